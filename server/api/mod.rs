@@ -1,0 +1,194 @@
+//! The HTTP side: REST under `/api/v1`, the WebSocket stream, and the dashboard pages.
+//! Handlers observe the control thread through its telemetry and command it through its queue;
+//! none of them touches hardware.
+
+mod error;
+mod pages;
+mod records;
+pub mod stream;
+
+pub use error::{ApiJson, ApiResult, AppError};
+
+use crate::control::settings::{GraspSettings, SettingsPatch};
+use crate::control::{Command, ControlHandle, Telemetry};
+use crate::sim::{SimCommand, SimFaults, SimStatus};
+use crate::store::Store;
+use crate::units::Milliamps;
+use axum::body::Bytes;
+use axum::extract::State;
+use axum::http::{header, HeaderValue, StatusCode};
+use axum::routing::{get, post, put};
+use axum::{Json, Router};
+use serde::Deserialize;
+use std::path::PathBuf;
+use std::sync::Arc;
+use tower_http::services::ServeDir;
+use tower_http::set_header::SetResponseHeaderLayer;
+use tower_http::trace::TraceLayer;
+
+/// What every handler can reach.
+#[derive(Clone)]
+pub struct AppState {
+    pub control: ControlHandle,
+    pub store: Store,
+    pub frames: stream::JpegFrames,
+    pub hard_max_current: Milliamps,
+    pub telemetry_hz: u32,
+    pub simulated: bool,
+    /// Serialises settings changes so two concurrent edits cannot interleave.
+    pub settings_lock: Arc<tokio::sync::Mutex<()>>,
+    /// Turns true when the service stops, so open streams close.
+    pub shutdown: tokio::sync::watch::Receiver<bool>,
+}
+
+/// The whole application as a router, for a server or for in-process tests.
+pub fn app(state: AppState, static_dir: PathBuf) -> Router {
+    let api = Router::new()
+        .route("/state", get(get_state))
+        .route("/grasp/start", post(start_grasp))
+        .route("/grasp/release", post(release))
+        .route("/estop", post(estop))
+        .route("/settings", get(get_settings).put(put_settings))
+        .route("/objects", get(records::objects).post(records::add_object))
+        .route("/patients", get(records::patients).post(records::add_patient))
+        .route("/trials", get(records::trials).post(records::add_trial))
+        .route("/grasps", get(records::grasps))
+        .route("/grasps/{id}", get(records::grasp))
+        .route("/stats/objects", get(records::object_stats))
+        .route("/stream", get(stream::stream))
+        .route("/sim", get(sim_status))
+        .route("/sim/pour", post(sim_pour))
+        .route("/sim/object", put(sim_object))
+        .route("/sim/faults", put(sim_faults))
+        .fallback(|| async { AppError::not_found("no such API endpoint: see README.md for the API") });
+    Router::new()
+        .route("/", get(pages::dashboard))
+        .route("/stats", get(pages::stats))
+        .nest("/api/v1", api)
+        .nest_service(
+            "/static",
+            tower::ServiceBuilder::new()
+                .layer(SetResponseHeaderLayer::overriding(header::CACHE_CONTROL, HeaderValue::from_static("no-cache")))
+                .service(ServeDir::new(static_dir)),
+        )
+        .layer(TraceLayer::new_for_http())
+        .with_state(state)
+}
+
+async fn get_state(State(s): State<AppState>) -> Json<Telemetry> {
+    Json(s.control.telemetry.borrow().clone())
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct StartBody {
+    #[serde(default)]
+    object_id: Option<i64>,
+    #[serde(default)]
+    patient_id: Option<i64>,
+}
+
+/// Parses an optional JSON body: empty means the type's default.
+fn optional_body<T: serde::de::DeserializeOwned + Default>(body: &Bytes) -> ApiResult<T> {
+    if body.iter().all(u8::is_ascii_whitespace) {
+        return Ok(T::default());
+    }
+    serde_json::from_slice(body).map_err(|e| {
+        let message = e.to_string();
+        let field = message.split('`').nth(1).map(str::to_string);
+        AppError { status: StatusCode::UNPROCESSABLE_ENTITY, code: "bad_request", message, field }
+    })
+}
+
+async fn start_grasp(State(s): State<AppState>, body: Bytes) -> ApiResult<Json<serde_json::Value>> {
+    let b: StartBody = optional_body(&body)?;
+    if let Some(id) = b.object_id {
+        if !s.store.objects().await?.iter().any(|o| o.id == id) {
+            return Err(AppError::invalid("object_id", format!("no object #{id}: add it first (POST /api/v1/objects)")));
+        }
+    }
+    if let Some(id) = b.patient_id {
+        if !s.store.patients().await?.iter().any(|p| p.id == id) {
+            return Err(AppError::invalid("patient_id", format!("no patient #{id}: add them first (POST /api/v1/patients)")));
+        }
+    }
+    let (object_id, patient_id) = (b.object_id, b.patient_id);
+    let id = s.control.request(|reply| Command::StartGrasp { object_id, patient_id, reply }).await?;
+    Ok(Json(serde_json::json!({"grasp_id": id})))
+}
+
+async fn release(State(s): State<AppState>) -> ApiResult<Json<serde_json::Value>> {
+    s.control.request(|reply| Command::Release { reply }).await?;
+    Ok(Json(serde_json::json!({"ok": true})))
+}
+
+async fn estop(State(s): State<AppState>) -> ApiResult<Json<serde_json::Value>> {
+    s.control.request(|reply| Command::EStop { reply }).await?;
+    Ok(Json(serde_json::json!({"ok": true})))
+}
+
+async fn get_settings(State(s): State<AppState>) -> Json<GraspSettings> {
+    Json(s.control.telemetry.borrow().settings.clone())
+}
+
+async fn put_settings(
+    State(s): State<AppState>,
+    ApiJson(body): ApiJson<serde_json::Map<String, serde_json::Value>>,
+) -> ApiResult<Json<GraspSettings>> {
+    let patch = SettingsPatch::from_json(&body)?;
+    let _guard = s.settings_lock.lock().await;
+    let settings = s.control.telemetry.borrow().settings.patched(&patch);
+    settings.validate(s.hard_max_current)?;
+    // Saved first: a setting the thread runs with must survive a restart.
+    s.store.save_settings(&settings).await?;
+    let update = settings.clone();
+    s.control.request(|reply| Command::UpdateSettings { settings: update, reply }).await?;
+    Ok(Json(settings))
+}
+
+async fn sim(s: &AppState, command: Option<SimCommand>) -> ApiResult<Json<SimStatus>> {
+    Ok(Json(s.control.request(|reply| Command::Sim { command, reply }).await?))
+}
+
+async fn sim_status(State(s): State<AppState>) -> ApiResult<Json<SimStatus>> {
+    sim(&s, None).await
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PourBody {
+    grams: f64,
+}
+
+/// Adds mass to the simulated object, as water poured into a held cup.
+async fn sim_pour(State(s): State<AppState>, ApiJson(b): ApiJson<PourBody>) -> ApiResult<Json<SimStatus>> {
+    if !(b.grams.is_finite() && b.grams.abs() <= 2000.0) {
+        return Err(AppError::invalid("grams", format!("grams must be between -2000 and 2000, got {}", b.grams)));
+    }
+    let mass = sim(&s, None).await?.0.object_mass_g;
+    if mass + b.grams < 1.0 {
+        return Err(AppError::invalid("grams", format!("the object weighs {mass} g: cannot remove {} g", -b.grams)));
+    }
+    sim(&s, Some(SimCommand::Pour { grams: b.grams })).await
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ObjectBody {
+    mass_g: f64,
+    friction: f64,
+}
+
+async fn sim_object(State(s): State<AppState>, ApiJson(b): ApiJson<ObjectBody>) -> ApiResult<Json<SimStatus>> {
+    if !(b.mass_g > 0.0 && b.mass_g <= 5000.0) {
+        return Err(AppError::invalid("mass_g", format!("mass_g must be between 0 and 5000, got {}", b.mass_g)));
+    }
+    if !(b.friction > 0.05 && b.friction <= 2.0) {
+        return Err(AppError::invalid("friction", format!("friction must be between 0.05 and 2, got {}", b.friction)));
+    }
+    sim(&s, Some(SimCommand::SetObject { mass_g: b.mass_g, friction: b.friction })).await
+}
+
+async fn sim_faults(State(s): State<AppState>, ApiJson(f): ApiJson<SimFaults>) -> ApiResult<Json<SimStatus>> {
+    sim(&s, Some(SimCommand::SetFaults(f))).await
+}

@@ -1,0 +1,68 @@
+//! Patients, objects, trials, grasps and success rates: thin handlers over the store.
+
+use super::{ApiJson, ApiResult, AppError, AppState};
+use crate::store::{Grasp, GraspEvent, NewObject, NewPatient, NewTrial, Object, ObjectStats, Patient, Trial};
+use axum::extract::{Path, Query, State};
+use axum::http::StatusCode;
+use axum::Json;
+use serde::{Deserialize, Serialize};
+
+#[derive(Deserialize)]
+pub struct Limit {
+    limit: Option<i64>,
+}
+
+impl Limit {
+    fn get(&self) -> ApiResult<i64> {
+        match self.limit {
+            None => Ok(100),
+            Some(n) if (1..=10_000).contains(&n) => Ok(n),
+            Some(n) => Err(AppError::invalid("limit", format!("limit must be between 1 and 10000, got {n}"))),
+        }
+    }
+}
+
+pub async fn objects(State(s): State<AppState>) -> ApiResult<Json<Vec<Object>>> {
+    Ok(Json(s.store.objects().await?))
+}
+
+pub async fn add_object(State(s): State<AppState>, ApiJson(o): ApiJson<NewObject>) -> ApiResult<(StatusCode, Json<Object>)> {
+    Ok((StatusCode::CREATED, Json(s.store.add_object(&o).await?)))
+}
+
+pub async fn patients(State(s): State<AppState>) -> ApiResult<Json<Vec<Patient>>> {
+    Ok(Json(s.store.patients().await?))
+}
+
+pub async fn add_patient(State(s): State<AppState>, ApiJson(p): ApiJson<NewPatient>) -> ApiResult<(StatusCode, Json<Patient>)> {
+    Ok((StatusCode::CREATED, Json(s.store.add_patient(&p).await?)))
+}
+
+pub async fn trials(State(s): State<AppState>, Query(l): Query<Limit>) -> ApiResult<Json<Vec<Trial>>> {
+    Ok(Json(s.store.trials(l.get()?).await?))
+}
+
+pub async fn add_trial(State(s): State<AppState>, ApiJson(t): ApiJson<NewTrial>) -> ApiResult<(StatusCode, Json<Trial>)> {
+    Ok((StatusCode::CREATED, Json(s.store.add_trial(&t).await?)))
+}
+
+pub async fn grasps(State(s): State<AppState>, Query(l): Query<Limit>) -> ApiResult<Json<Vec<Grasp>>> {
+    Ok(Json(s.store.grasps(l.get()?).await?))
+}
+
+#[derive(Serialize)]
+pub struct GraspDetail {
+    #[serde(flatten)]
+    grasp: Grasp,
+    events: Vec<GraspEvent>,
+}
+
+pub async fn grasp(State(s): State<AppState>, Path(id): Path<i64>) -> ApiResult<Json<GraspDetail>> {
+    let grasp = s.store.grasp(id).await?;
+    let events = s.store.grasp_events(id).await?;
+    Ok(Json(GraspDetail { grasp, events }))
+}
+
+pub async fn object_stats(State(s): State<AppState>) -> ApiResult<Json<Vec<ObjectStats>>> {
+    Ok(Json(s.store.object_stats().await?))
+}

@@ -1,0 +1,181 @@
+//! The live stream: `GET /api/v1/stream[?fps=N]` upgrades to a WebSocket that carries JSON
+//! telemetry and events as text and the tactile image as binary JPEG.
+//!
+//! Every frame is encoded once, by one encoder task, and the same bytes go to every viewer; no
+//! encoding happens while nobody watches. Each viewer has its own send loop: a slow one skips
+//! frames and lagged events instead of queueing them, and one that stops reading altogether is
+//! dropped after [`SEND_TIMEOUT`]. Nothing here can reach back into the control thread.
+
+use super::AppState;
+use crate::sensor::Frame;
+use axum::body::Bytes;
+use axum::extract::ws::{Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
+use axum::extract::{Query, State};
+use axum::response::Response;
+use futures_util::{SinkExt, StreamExt};
+use serde::{Deserialize, Serialize};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::{broadcast, watch};
+use tokio::time::{Instant, MissedTickBehavior};
+
+/// Highest frame rate a viewer can ask for.
+pub const MAX_FPS: u32 = 25;
+/// A viewer that cannot take a message for this long is disconnected.
+pub const SEND_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// The latest encoded frame and the number of viewers that want frames.
+#[derive(Clone)]
+pub struct JpegFrames {
+    pub latest: watch::Receiver<Option<Bytes>>,
+    viewers: Arc<AtomicUsize>,
+}
+
+/// Starts the encoder task over the control thread's frames.
+pub fn spawn_encoder(mut frames: watch::Receiver<Option<Arc<Frame>>>, quality: u8) -> JpegFrames {
+    let (tx, latest) = watch::channel(None);
+    let viewers = Arc::new(AtomicUsize::new(0));
+    let watching = viewers.clone();
+    tokio::spawn(async move {
+        while frames.changed().await.is_ok() {
+            if watching.load(Ordering::Relaxed) == 0 {
+                continue;
+            }
+            let Some(frame) = frames.borrow_and_update().clone() else { continue };
+            match tokio::task::spawn_blocking(move || encode_jpeg(&frame, quality)).await {
+                Ok(Ok(bytes)) => {
+                    tx.send_replace(Some(bytes));
+                }
+                Ok(Err(e)) => tracing::error!("JPEG encoding failed: {e}"),
+                Err(e) => tracing::error!("JPEG encoder task failed: {e}"),
+            }
+        }
+    });
+    JpegFrames { latest, viewers }
+}
+
+/// Encodes an RGB frame as a baseline JPEG.
+pub fn encode_jpeg(frame: &Frame, quality: u8) -> Result<Bytes, jpeg_encoder::EncodingError> {
+    let mut out = Vec::with_capacity(24 * 1024);
+    let encoder = jpeg_encoder::Encoder::new(&mut out, quality);
+    encoder.encode(&frame.rgb, frame.width as u16, frame.height as u16, jpeg_encoder::ColorType::Rgb)?;
+    Ok(Bytes::from(out))
+}
+
+#[derive(Deserialize)]
+pub struct StreamQuery {
+    fps: Option<u32>,
+}
+
+/// What a viewer may send: `{"fps": N}` (0 = no frames).
+#[derive(Deserialize)]
+struct ViewerRequest {
+    fps: u32,
+}
+
+#[derive(Serialize)]
+struct Tagged<'a, T: Serialize> {
+    #[serde(rename = "type")]
+    kind: &'a str,
+    #[serde(flatten)]
+    body: &'a T,
+}
+
+#[derive(Serialize)]
+struct EventMessage<'a> {
+    #[serde(rename = "type")]
+    kind: &'a str,
+    event: &'a crate::control::Event,
+}
+
+pub async fn stream(ws: WebSocketUpgrade, Query(q): Query<StreamQuery>, State(s): State<AppState>) -> Response {
+    let fps = q.fps.unwrap_or(MAX_FPS).min(MAX_FPS);
+    ws.on_upgrade(move |socket| viewer(socket, s, fps))
+}
+
+/// Counts a viewer for the encoder while it lives.
+struct ViewerGuard(Arc<AtomicUsize>);
+
+impl Drop for ViewerGuard {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
+async fn viewer(socket: WebSocket, s: AppState, fps: u32) {
+    s.frames.viewers.fetch_add(1, Ordering::Relaxed);
+    let _guard = ViewerGuard(s.frames.viewers.clone());
+    let (mut sink, mut incoming) = socket.split();
+    let (fps_tx, fps_rx) = watch::channel(fps);
+    let mut reader = tokio::spawn(async move {
+        while let Some(Ok(msg)) = incoming.next().await {
+            match msg {
+                Message::Text(t) => match serde_json::from_str::<ViewerRequest>(&t) {
+                    Ok(r) => {
+                        fps_tx.send_replace(r.fps.min(MAX_FPS));
+                    }
+                    Err(e) => tracing::debug!("ignored viewer message {t:?}: {e}"),
+                },
+                Message::Close(_) => break,
+                _ => {}
+            }
+        }
+    });
+
+    let mut telemetry_tick = tokio::time::interval(Duration::from_secs_f64(1.0 / s.telemetry_hz as f64));
+    telemetry_tick.set_missed_tick_behavior(MissedTickBehavior::Skip);
+    let mut events = s.control.events.subscribe();
+    let mut frames = s.frames.latest.clone();
+    frames.mark_unchanged();
+    let mut next_frame_due = Instant::now();
+    let mut shutdown = s.shutdown.clone();
+
+    loop {
+        let msg = tokio::select! {
+            _ = &mut reader => break,
+            _ = shutdown.changed() => {
+                let _ = sink.send(Message::Close(None)).await;
+                break;
+            }
+            _ = telemetry_tick.tick() => {
+                let t = s.control.telemetry.borrow().clone();
+                Message::Text(Utf8Bytes::from(serde_json::to_string(&Tagged { kind: "telemetry", body: &t }).expect("telemetry serialises")))
+            }
+            ev = events.recv() => match ev {
+                Ok(e) => Message::Text(Utf8Bytes::from(serde_json::to_string(&EventMessage { kind: "event", event: &e }).expect("event serialises"))),
+                // A viewer that fell behind skips ahead; the event log keeps everything.
+                Err(broadcast::error::RecvError::Lagged(_)) => continue,
+                Err(broadcast::error::RecvError::Closed) => break,
+            },
+            changed = frames.changed() => {
+                if changed.is_err() {
+                    break;
+                }
+                let fps = *fps_rx.borrow();
+                if fps == 0 {
+                    continue;
+                }
+                let period = Duration::from_secs_f64(1.0 / fps as f64);
+                let now = Instant::now();
+                // Frames go out on a fixed grid so the average rate is `fps`; a quarter period
+                // of slack absorbs the source's jitter, and a viewer that paused does not burst.
+                if now + period / 4 < next_frame_due {
+                    continue;
+                }
+                next_frame_due = (next_frame_due + period).max(now - period / 2);
+                let Some(bytes) = frames.borrow_and_update().clone() else { continue };
+                Message::Binary(bytes)
+            }
+        };
+        match tokio::time::timeout(SEND_TIMEOUT, sink.send(msg)).await {
+            Ok(Ok(())) => {}
+            Ok(Err(_)) => break,
+            Err(_) => {
+                tracing::warn!("dropping a viewer that took no data for {} s", SEND_TIMEOUT.as_secs());
+                break;
+            }
+        }
+    }
+    reader.abort();
+}

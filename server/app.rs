@@ -1,0 +1,124 @@
+//! Wiring: opens the database, builds the devices the config names, starts the control thread,
+//! the recorder, the JPEG encoder and the HTTP server — and stops them in the safe order.
+
+use crate::api::{self, stream, AppState};
+use crate::config::{Config, SensorKind, ServoKind};
+use crate::control::{self, ControlSetup, Hardware};
+use crate::perception::Perception;
+use crate::sim::{finger::SimFinger, tactile::SimTactile, Sim};
+use crate::store::{recorder, Store};
+use anyhow::Context;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tokio::sync::{oneshot, watch};
+use tokio::task::JoinHandle;
+
+/// A running service.
+pub struct Running {
+    pub addr: SocketAddr,
+    shutdown: oneshot::Sender<()>,
+    task: JoinHandle<anyhow::Result<()>>,
+}
+
+impl Running {
+    /// Stops the service: viewers are closed, the control thread finishes its tick and leaves the
+    /// finger safe, every pending record is written, and the database is closed.
+    pub async fn stop(self) -> anyhow::Result<()> {
+        let _ = self.shutdown.send(());
+        self.task.await.context("the server task panicked")?
+    }
+}
+
+fn build_hardware(config: &Config) -> Hardware {
+    let sim = Sim::new(&config.sim, Instant::now());
+    let source = match config.hardware.sensor {
+        SensorKind::Sim => Box::new(SimTactile::new(sim.clone(), config.sim.fps, config.sim.seed)),
+    };
+    let actuator = match config.hardware.servo {
+        ServoKind::Sim => Box::new(SimFinger::new(sim.clone(), config.sim.seed)),
+    };
+    Hardware { source, actuator, sim: Some(sim) }
+}
+
+/// Validates `config` and starts everything; returns once the server listens.
+pub async fn start(config: Config) -> anyhow::Result<Running> {
+    config.validate()?;
+    let db_path = config.database_path();
+    let store = Store::open(&db_path)
+        .await
+        .with_context(|| format!("cannot open the database {}", db_path.display()))?;
+    let hard_max = config.safety.hard_max_current_ma;
+    let settings = match store.load_settings().await? {
+        Some(saved) => match saved.validate(hard_max) {
+            Ok(()) => saved,
+            Err(e) => {
+                tracing::warn!("saved grasp settings no longer fit this config ({e}); using the config's [grasp] values");
+                config.grasp.clone()
+            }
+        },
+        None => config.grasp.clone(),
+    };
+    let (records_tx, records_rx) = tokio::sync::mpsc::unbounded_channel();
+    let control = control::spawn(ControlSetup {
+        hardware: build_hardware(&config),
+        perception: Perception::baseline(),
+        settings,
+        config: config.control.clone(),
+        next_grasp_id: store.next_grasp_id().await?,
+        records: records_tx,
+    })
+    .context("cannot start the control thread")?;
+    let handle = control.handle.clone();
+    let recorder = tokio::spawn(recorder::run(store.clone(), records_rx, handle.events.clone(), handle.epoch));
+    let (stop_viewers, viewers_stop) = watch::channel(false);
+    let state = AppState {
+        frames: stream::spawn_encoder(handle.frames.clone(), config.stream.jpeg_quality),
+        control: handle,
+        store: store.clone(),
+        hard_max_current: hard_max,
+        telemetry_hz: config.stream.telemetry_hz,
+        simulated: matches!(config.hardware.servo, ServoKind::Sim) || matches!(config.hardware.sensor, SensorKind::Sim),
+        settings_lock: Arc::new(tokio::sync::Mutex::new(())),
+        shutdown: viewers_stop,
+    };
+    let router = api::app(state, config.server.static_dir.clone());
+    let bind = config.server.bind;
+    let listener = match tokio::net::TcpListener::bind(bind).await {
+        Ok(l) => l,
+        Err(e) => {
+            tokio::task::spawn_blocking(move || control.stop()).await?;
+            return Err(e).with_context(|| {
+                format!("cannot listen on {bind}: is another sixthfinger running? choose another address with --bind")
+            });
+        }
+    };
+    let addr = listener.local_addr()?;
+    tracing::info!("dashboard on http://{addr}/ (database {})", db_path.display());
+    let (shutdown, shutdown_rx) = oneshot::channel::<()>();
+    let task = tokio::spawn(async move {
+        let (server_stop_tx, server_stop_rx) = oneshot::channel::<()>();
+        let server = tokio::spawn(async move {
+            axum::serve(listener, router)
+                .with_graceful_shutdown(async {
+                    let _ = server_stop_rx.await;
+                })
+                .await
+        });
+        let _ = shutdown_rx.await;
+        tracing::info!("shutting down");
+        stop_viewers.send_replace(true);
+        let _ = server_stop_tx.send(());
+        // Open WebSockets were told to close; do not wait on a client that ignores it.
+        match tokio::time::timeout(Duration::from_secs(5), server).await {
+            Ok(r) => r.context("the HTTP server task panicked")?.context("the HTTP server failed")?,
+            Err(_) => tracing::warn!("some connections did not close within 5 s; stopping anyway"),
+        }
+        tokio::task::spawn_blocking(move || control.stop()).await?;
+        recorder.await.context("the recorder task panicked")?;
+        store.close().await;
+        tracing::info!("stopped cleanly");
+        Ok(())
+    });
+    Ok(Running { addr, shutdown, task })
+}

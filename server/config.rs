@@ -1,0 +1,295 @@
+//! Service configuration: a TOML file, overridden by command-line flags, validated once at
+//! start-up so that a wrong value stops the service with the key and the reason.
+
+use crate::control::settings::GraspSettings;
+use crate::units::Milliamps;
+use serde::{Deserialize, Serialize};
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+
+/// The whole configuration. Every section and key is optional; unknown keys are errors, so a
+/// typo never silently falls back to a default.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    pub server: ServerConfig,
+    pub hardware: HardwareConfig,
+    pub control: ControlConfig,
+    /// Start-up values of the therapist's grasp settings (later changes are kept in the database).
+    pub grasp: GraspSettings,
+    pub safety: SafetyConfig,
+    pub sim: SimConfig,
+    pub stream: StreamConfig,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServerConfig {
+    /// Address and port the HTTP server listens on.
+    pub bind: SocketAddr,
+    /// Folder for the database and recordings; created if missing.
+    pub data_dir: PathBuf,
+    /// Database file; relative paths are inside `data_dir`.
+    pub database: PathBuf,
+    /// Folder of the dashboard's static files (JS, CSS).
+    pub static_dir: PathBuf,
+    /// There is no login yet: binding to a non-loopback address needs this explicit opt-in.
+    pub allow_unauthenticated_lan: bool,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        ServerConfig {
+            bind: SocketAddr::from(([127, 0, 0, 1], 8080)),
+            data_dir: PathBuf::from("data"),
+            database: PathBuf::from("sixthfinger.db"),
+            static_dir: PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/web/static")),
+            allow_unauthenticated_lan: false,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SensorKind {
+    /// The built-in gel simulator driven by the finger/object physics.
+    #[default]
+    Sim,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ServoKind {
+    /// The simulated finger actuator sharing the simulator's physics.
+    #[default]
+    Sim,
+}
+
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HardwareConfig {
+    pub sensor: SensorKind,
+    pub servo: ServoKind,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControlConfig {
+    /// Control tick period.
+    pub tick_ms: u32,
+    /// Closing without touch for this long ends the grasp ("no object").
+    pub closing_timeout_ms: u32,
+    /// After touch, time at the initial grip current before slip watch starts.
+    pub settle_ms: u32,
+    /// Opening that takes longer than this raises a fault.
+    pub release_timeout_ms: u32,
+    /// Touch lost for this long while holding ends the grasp as "contact lost".
+    pub contact_lost_ms: u32,
+    /// No new tactile frame for this long is a sensor loss.
+    pub sensor_timeout_ms: u32,
+}
+
+impl Default for ControlConfig {
+    fn default() -> Self {
+        ControlConfig {
+            tick_ms: 10,
+            closing_timeout_ms: 4000,
+            settle_ms: 200,
+            release_timeout_ms: 3000,
+            contact_lost_ms: 300,
+            sensor_timeout_ms: 500,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetyConfig {
+    /// Absolute ceiling for any grip current setting of this installation.
+    pub hard_max_current_ma: Milliamps,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        SafetyConfig { hard_max_current_ma: Milliamps(2000) }
+    }
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimConfig {
+    /// Mass of the simulated object.
+    pub object_mass_g: f64,
+    /// Static friction coefficient between gel and object.
+    pub friction: f64,
+    /// Seed of the sensor noise, so simulated runs repeat.
+    pub seed: u64,
+    /// Simulated camera frame rate.
+    pub fps: f64,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        SimConfig { object_mass_g: 200.0, friction: 0.6, seed: 1, fps: 25.0 }
+    }
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StreamConfig {
+    /// JPEG quality of the frames sent to viewers (1–100).
+    pub jpeg_quality: u8,
+    /// Telemetry messages per second sent to each viewer.
+    pub telemetry_hz: u32,
+}
+
+impl Default for StreamConfig {
+    fn default() -> Self {
+        StreamConfig { jpeg_quality: 80, telemetry_hz: 25 }
+    }
+}
+
+/// A configuration problem, naming the file, the key and what to do.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config file {path}: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error("config file {path} is not valid: {message}")]
+    Parse { path: PathBuf, message: String },
+    #[error("config key `{key}` = {value}: {reason}")]
+    Invalid { key: String, value: String, reason: String },
+}
+
+fn invalid(key: &str, value: impl std::fmt::Display, reason: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid { key: key.to_string(), value: value.to_string(), reason: reason.into() }
+}
+
+impl Config {
+    /// Reads `path` (TOML). Nothing is validated yet: flags may still override values.
+    pub fn from_file(path: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+        Config::from_toml(&text).map_err(|message| ConfigError::Parse { path: path.to_path_buf(), message })
+    }
+
+    /// Parses TOML text; the error message names the line and key.
+    pub fn from_toml(text: &str) -> Result<Config, String> {
+        toml::from_str(text).map_err(|e| e.to_string().trim_end().to_string())
+    }
+
+    /// The database file, resolved against the data dir.
+    pub fn database_path(&self) -> PathBuf {
+        self.server.data_dir.join(&self.server.database)
+    }
+
+    /// Checks every value that has a valid range; the first bad key is reported.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let s = &self.server;
+        if !s.bind.ip().is_loopback() && !s.allow_unauthenticated_lan {
+            return Err(invalid(
+                "server.bind",
+                s.bind,
+                "binding to a non-loopback address would open grasp control to the network without a login; \
+                 bind 127.0.0.1, or set server.allow_unauthenticated_lan = true on a closed clinic network",
+            ));
+        }
+        if s.data_dir.as_os_str().is_empty() {
+            return Err(invalid("server.data_dir", "\"\"", "must name a folder (it is created if missing)"));
+        }
+        if !s.static_dir.join("app.js").is_file() {
+            return Err(invalid(
+                "server.static_dir",
+                s.static_dir.display(),
+                "does not hold the dashboard's app.js; point it at the repository's web/static folder",
+            ));
+        }
+        let c = &self.control;
+        let range = |key: &str, v: u32, lo: u32, hi: u32| {
+            if (lo..=hi).contains(&v) {
+                Ok(())
+            } else {
+                Err(invalid(key, v, format!("must be between {lo} and {hi}")))
+            }
+        };
+        range("control.tick_ms", c.tick_ms, 1, 100)?;
+        range("control.closing_timeout_ms", c.closing_timeout_ms, 100, 60_000)?;
+        range("control.settle_ms", c.settle_ms, 0, 5_000)?;
+        range("control.release_timeout_ms", c.release_timeout_ms, 100, 60_000)?;
+        range("control.contact_lost_ms", c.contact_lost_ms, c.tick_ms, 10_000)?;
+        range("control.sensor_timeout_ms", c.sensor_timeout_ms, 2 * c.tick_ms, 10_000)?;
+        let hard = self.safety.hard_max_current_ma;
+        // 6.5 A is the MX-64's own current limit (1941 × 3.36 mA).
+        if hard.0 <= 0 || hard.0 > 6_500 {
+            return Err(invalid("safety.hard_max_current_ma", hard.0, "must be between 1 and 6500 mA"));
+        }
+        self.grasp
+            .validate(hard)
+            .map_err(|e| invalid(&format!("grasp.{}", e.field), field_value(&self.grasp, &e.field), e.reason))?;
+        let sim = &self.sim;
+        if !(sim.object_mass_g > 0.0 && sim.object_mass_g <= 5_000.0) {
+            return Err(invalid("sim.object_mass_g", sim.object_mass_g, "must be between 0 and 5000 g"));
+        }
+        if !(sim.friction > 0.05 && sim.friction <= 2.0) {
+            return Err(invalid("sim.friction", sim.friction, "must be between 0.05 and 2"));
+        }
+        if !(sim.fps >= 1.0 && sim.fps <= 120.0) {
+            return Err(invalid("sim.fps", sim.fps, "must be between 1 and 120"));
+        }
+        if !(1..=100).contains(&self.stream.jpeg_quality) {
+            return Err(invalid("stream.jpeg_quality", self.stream.jpeg_quality, "must be between 1 and 100"));
+        }
+        range("stream.telemetry_hz", self.stream.telemetry_hz, 1, 100)?;
+        Ok(())
+    }
+}
+
+fn field_value(settings: &GraspSettings, field: &str) -> String {
+    serde_json::to_value(settings)
+        .ok()
+        .and_then(|v| v.get(field).map(|x| x.to_string()))
+        .unwrap_or_default()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_validate() {
+        Config::default().validate().unwrap();
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let e = Config::from_toml("[control]\ntick_msec = 5\n").unwrap_err();
+        assert!(e.contains("tick_msec"), "{e}");
+    }
+
+    #[test]
+    fn out_of_range_value_names_key_and_reason() {
+        let c = Config::from_toml("[control]\ntick_ms = 0\n").unwrap();
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("control.tick_ms") && e.contains("between 1 and 100"), "{e}");
+    }
+
+    #[test]
+    fn grasp_defaults_above_hard_cap_are_refused() {
+        let c = Config::from_toml("[grasp]\nmax_current_ma = 3000\n").unwrap();
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("grasp.max_current_ma") && e.contains("3000"), "{e}");
+    }
+
+    #[test]
+    fn lan_bind_needs_opt_in() {
+        let c = Config::from_toml("[server]\nbind = \"0.0.0.0:8080\"\n").unwrap();
+        assert!(c.validate().unwrap_err().to_string().contains("server.bind"));
+        let c = Config::from_toml("[server]\nbind = \"0.0.0.0:8080\"\nallow_unauthenticated_lan = true\n").unwrap();
+        c.validate().unwrap();
+    }
+
+    #[test]
+    fn wrong_type_is_a_parse_error() {
+        let e = Config::from_toml("[sim]\nfriction = \"high\"\n").unwrap_err();
+        assert!(e.contains("friction"), "{e}");
+    }
+}

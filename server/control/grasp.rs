@@ -1,0 +1,602 @@
+//! The grasp state machine (the paper's Fig. 3):
+//!
+//! `Idle → Closing → Touching → Holding ⇄ Regrip → Releasing → Idle`, and `Fault` from anywhere.
+//!
+//! Pure logic: observations in, the actuator goal and events out. The control thread applies the
+//! goal to the hardware; tests drive the machine with made-up observations and clocks.
+
+use super::force::ForcePolicy;
+use super::settings::GraspSettings;
+use crate::config::ControlConfig;
+use crate::units::{Closure, Milliamps};
+use serde::Serialize;
+use std::time::{Duration, Instant};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GraspState {
+    Idle,
+    Closing,
+    Touching,
+    Holding,
+    Regrip,
+    Releasing,
+    Fault,
+}
+
+impl GraspState {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            GraspState::Idle => "idle",
+            GraspState::Closing => "closing",
+            GraspState::Touching => "touching",
+            GraspState::Holding => "holding",
+            GraspState::Regrip => "regrip",
+            GraspState::Releasing => "releasing",
+            GraspState::Fault => "fault",
+        }
+    }
+
+    /// The finger is on or moving towards an object.
+    pub fn is_grasping(self) -> bool {
+        matches!(self, GraspState::Closing | GraspState::Touching | GraspState::Holding | GraspState::Regrip)
+    }
+}
+
+/// What the actuator should be doing.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ActuatorGoal {
+    pub torque: bool,
+    pub position: Closure,
+    pub current: Milliamps,
+}
+
+/// How a grasp ended, as stored with its trial.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EndReason {
+    /// Released on command.
+    Released,
+    /// Closed fully, or for too long, without touching anything.
+    NoContact,
+    /// Contact was lost while holding (the object fell).
+    ContactLost,
+    EStop,
+    Fault,
+    /// The service stopped during the grasp.
+    Aborted,
+}
+
+impl EndReason {
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            EndReason::Released => "released",
+            EndReason::NoContact => "no_contact",
+            EndReason::ContactLost => "contact_lost",
+            EndReason::EStop => "estop",
+            EndReason::Fault => "fault",
+            EndReason::Aborted => "aborted",
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EventKind {
+    State,
+    Touch,
+    Slip,
+    ForceStep,
+    Fault,
+    GraspSaved,
+    Info,
+}
+
+/// Something worth a line in the event log.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MachineEvent {
+    pub kind: EventKind,
+    pub message: String,
+    pub current: Option<Milliamps>,
+}
+
+/// The inputs of one tick.
+#[derive(Clone, Copy, Debug)]
+pub struct Observation {
+    pub now: Instant,
+    pub in_contact: bool,
+    pub slipping: bool,
+    pub slip_onset: bool,
+    pub closure: Closure,
+    pub present_current: Milliamps,
+}
+
+/// Timing limits of the machine, from the config.
+#[derive(Clone, Copy, Debug)]
+pub struct Timing {
+    pub closing_timeout: Duration,
+    pub settle: Duration,
+    pub release_timeout: Duration,
+    pub contact_lost: Duration,
+}
+
+impl From<&ControlConfig> for Timing {
+    fn from(c: &ControlConfig) -> Timing {
+        let ms = |v: u32| Duration::from_millis(v as u64);
+        Timing {
+            closing_timeout: ms(c.closing_timeout_ms),
+            settle: ms(c.settle_ms),
+            release_timeout: ms(c.release_timeout_ms),
+            contact_lost: ms(c.contact_lost_ms),
+        }
+    }
+}
+
+/// Why a command was refused.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum CommandError {
+    #[error("a grasp is already running (state {0}): release it first")]
+    Busy(&'static str),
+    #[error("the finger is in the fault state ({0}): press Release to reset and open it first")]
+    InFault(String),
+    #[error("the finger is still opening: wait until it is idle")]
+    Releasing,
+}
+
+/// Closure at which the finger counts as open.
+const OPEN_ENOUGH: f32 = 0.05;
+/// Closure at which a closing finger has found nothing.
+const CLOSED_ON_NOTHING: f32 = 0.97;
+
+pub struct GraspMachine {
+    state: GraspState,
+    entered: Instant,
+    goal: ActuatorGoal,
+    settings: GraspSettings,
+    policy: ForcePolicy,
+    timing: Timing,
+    fault: Option<String>,
+    last_raise: Option<Instant>,
+    last_contact: Instant,
+    at_cap_reported: bool,
+    slip_count: u32,
+    peak_current: Milliamps,
+    /// A grasp is in progress (from start until its end is recorded).
+    active: bool,
+    end: Option<EndReason>,
+    ended: Option<EndReason>,
+    events: Vec<MachineEvent>,
+}
+
+impl GraspMachine {
+    pub fn new(settings: GraspSettings, timing: Timing, now: Instant) -> GraspMachine {
+        GraspMachine {
+            state: GraspState::Idle,
+            entered: now,
+            goal: ActuatorGoal { torque: true, position: Closure::OPEN, current: settings.approach_current_ma },
+            policy: ForcePolicy::from_settings(&settings),
+            settings,
+            timing,
+            fault: None,
+            last_raise: None,
+            last_contact: now,
+            at_cap_reported: false,
+            slip_count: 0,
+            peak_current: Milliamps::ZERO,
+            active: false,
+            end: None,
+            ended: None,
+            events: Vec::with_capacity(16),
+        }
+    }
+
+    pub fn state(&self) -> GraspState {
+        self.state
+    }
+    pub fn goal(&self) -> ActuatorGoal {
+        self.goal
+    }
+    pub fn fault_reason(&self) -> Option<&str> {
+        self.fault.as_deref()
+    }
+    pub fn slip_count(&self) -> u32 {
+        self.slip_count
+    }
+    pub fn peak_current(&self) -> Milliamps {
+        self.peak_current
+    }
+    pub fn settings(&self) -> &GraspSettings {
+        &self.settings
+    }
+
+    /// Events since the last call.
+    pub fn drain_events(&mut self) -> std::vec::Drain<'_, MachineEvent> {
+        self.events.drain(..)
+    }
+
+    /// Whether a grasp is in progress.
+    pub fn is_active(&self) -> bool {
+        self.active
+    }
+
+    /// The end of a grasp, once, when it has fully ended (finger open, or fault).
+    pub fn take_ended(&mut self) -> Option<EndReason> {
+        self.ended.take()
+    }
+
+    fn emit(&mut self, kind: EventKind, message: String) {
+        let current = Some(self.goal.current);
+        self.events.push(MachineEvent { kind, message, current });
+    }
+
+    fn enter(&mut self, state: GraspState, now: Instant, why: &str) {
+        if state == self.state {
+            return;
+        }
+        self.state = state;
+        self.entered = now;
+        let msg = if why.is_empty() { format!("→ {}", state.as_str()) } else { format!("→ {}: {why}", state.as_str()) };
+        self.emit(EventKind::State, msg);
+    }
+
+    /// Ends the grasp in progress, if any, with the reason set earlier or else `reason`.
+    fn finish(&mut self, reason: EndReason) {
+        if self.active {
+            self.active = false;
+            self.ended = Some(self.end.take().unwrap_or(reason));
+        }
+    }
+
+    /// Start pressed: close on the object at the approach current.
+    pub fn start(&mut self, now: Instant) -> Result<(), CommandError> {
+        match self.state {
+            GraspState::Idle => {}
+            GraspState::Fault => return Err(CommandError::InFault(self.fault.clone().unwrap_or_default())),
+            GraspState::Releasing => return Err(CommandError::Releasing),
+            s => return Err(CommandError::Busy(s.as_str())),
+        }
+        self.slip_count = 0;
+        self.peak_current = Milliamps::ZERO;
+        self.last_raise = None;
+        self.at_cap_reported = false;
+        self.active = true;
+        self.end = None;
+        self.ended = None;
+        self.goal = ActuatorGoal { torque: true, position: Closure::CLOSED, current: self.settings.approach_current_ma };
+        self.enter(GraspState::Closing, now, "start pressed");
+        Ok(())
+    }
+
+    /// Release pressed: open to home. From the fault state this is the reset.
+    pub fn release(&mut self, now: Instant) {
+        match self.state {
+            GraspState::Idle | GraspState::Releasing => {}
+            GraspState::Fault => {
+                self.fault = None;
+                self.goal = ActuatorGoal { torque: true, position: Closure::OPEN, current: self.settings.approach_current_ma };
+                self.enter(GraspState::Releasing, now, "reset: opening the finger");
+            }
+            _ => self.open(now, EndReason::Released, "release pressed"),
+        }
+    }
+
+    fn open(&mut self, now: Instant, end: EndReason, why: &str) {
+        self.end.get_or_insert(end);
+        self.goal.position = Closure::OPEN;
+        self.goal.current = self.settings.approach_current_ma;
+        self.enter(GraspState::Releasing, now, why);
+    }
+
+    /// E-stop: torque off at once, from any state.
+    pub fn estop(&mut self, now: Instant) {
+        self.goal.torque = false;
+        self.fault_with(now, EndReason::EStop, "e-stop pressed: torque is off".into());
+    }
+
+    /// A hardware fault. `torque_off` for servo errors; sensor loss keeps the current grip.
+    pub fn fault(&mut self, now: Instant, reason: String, torque_off: bool) {
+        if torque_off {
+            self.goal.torque = false;
+        }
+        self.fault_with(now, EndReason::Fault, reason);
+    }
+
+    fn fault_with(&mut self, now: Instant, end: EndReason, reason: String) {
+        if self.state == GraspState::Fault && self.fault.as_deref() == Some(reason.as_str()) {
+            return;
+        }
+        self.end.get_or_insert(end);
+        self.finish(EndReason::Fault);
+        self.emit(EventKind::Fault, reason.clone());
+        self.fault = Some(reason);
+        self.enter(GraspState::Fault, now, "");
+    }
+
+    /// New therapist settings. A lowered cap takes effect at once.
+    pub fn apply_settings(&mut self, settings: GraspSettings) {
+        self.policy = ForcePolicy::from_settings(&settings);
+        if self.goal.current > settings.max_current_ma {
+            self.goal.current = settings.max_current_ma;
+            self.emit(EventKind::ForceStep, format!("grip current lowered to the new cap {}", settings.max_current_ma));
+        }
+        self.settings = settings;
+    }
+
+    /// One control tick.
+    pub fn tick(&mut self, obs: &Observation) {
+        let now = obs.now;
+        let in_state = now.saturating_duration_since(self.entered);
+        if self.state.is_grasping() {
+            self.peak_current = self.peak_current.max(obs.present_current);
+        }
+        match self.state {
+            GraspState::Idle | GraspState::Fault => {}
+            GraspState::Closing => {
+                if obs.in_contact {
+                    self.goal.current = self.settings.initial_current_ma;
+                    self.last_contact = now;
+                    self.emit(EventKind::Touch, format!("touch: grip at {}", self.goal.current));
+                    self.enter(GraspState::Touching, now, "contact");
+                } else if in_state >= self.timing.closing_timeout || obs.closure.0 >= CLOSED_ON_NOTHING {
+                    self.open(now, EndReason::NoContact, "no object touched: is it in the hand?");
+                }
+            }
+            GraspState::Touching => {
+                if obs.in_contact {
+                    self.last_contact = now;
+                }
+                if in_state >= self.timing.settle {
+                    self.enter(GraspState::Holding, now, "watching for slip");
+                }
+            }
+            GraspState::Holding | GraspState::Regrip => self.hold(obs),
+            GraspState::Releasing => {
+                if obs.closure.0 <= OPEN_ENOUGH {
+                    self.finish(EndReason::Released);
+                    self.enter(GraspState::Idle, now, "finger open");
+                } else if in_state >= self.timing.release_timeout {
+                    let why = format!(
+                        "the finger did not open within {} ms (closure {:.2}): torque is off; check the tendon and the servo",
+                        self.timing.release_timeout.as_millis(),
+                        obs.closure.0
+                    );
+                    self.fault(now, why, true);
+                }
+            }
+        }
+    }
+
+    fn hold(&mut self, obs: &Observation) {
+        let now = obs.now;
+        if obs.in_contact {
+            self.last_contact = now;
+        } else if now.saturating_duration_since(self.last_contact) >= self.timing.contact_lost {
+            self.open(now, EndReason::ContactLost, "contact lost: the object slipped out");
+            return;
+        }
+        if obs.slip_onset {
+            self.slip_count += 1;
+            self.emit(EventKind::Slip, format!("slip #{}", self.slip_count));
+        }
+        if obs.slipping {
+            self.enter(GraspState::Regrip, now, "slip");
+            if let Some(next) = self.policy.on_slip(self.goal.current, self.last_raise, now) {
+                self.goal.current = next;
+                self.last_raise = Some(now);
+                self.emit(EventKind::ForceStep, format!("grip raised to {next}"));
+            } else if self.goal.current >= self.policy.cap && !self.at_cap_reported {
+                self.at_cap_reported = true;
+                self.emit(EventKind::Info, format!("slipping at the force cap {}: consider releasing", self.policy.cap));
+            }
+        } else if self.state == GraspState::Regrip && self.policy.ready(self.last_raise, now) {
+            self.enter(GraspState::Holding, now, "slip stopped");
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    const MS: Duration = Duration::from_millis(1);
+
+    fn timing() -> Timing {
+        Timing { closing_timeout: 4000 * MS, settle: 200 * MS, release_timeout: 3000 * MS, contact_lost: 300 * MS }
+    }
+
+    struct Rig {
+        m: GraspMachine,
+        now: Instant,
+        obs: Observation,
+    }
+
+    impl Rig {
+        fn new() -> Rig {
+            let now = Instant::now();
+            let obs = Observation {
+                now,
+                in_contact: false,
+                slipping: false,
+                slip_onset: false,
+                closure: Closure(0.0),
+                present_current: Milliamps(0),
+            };
+            Rig { m: GraspMachine::new(GraspSettings::default(), timing(), now), now, obs }
+        }
+        fn run(&mut self, ms: u64) {
+            for _ in 0..ms / 10 {
+                self.now += 10 * MS;
+                self.obs.now = self.now;
+                self.m.tick(&self.obs);
+                self.obs.slip_onset = false;
+            }
+        }
+        fn kinds(&mut self) -> Vec<EventKind> {
+            self.m.drain_events().map(|e| e.kind).collect()
+        }
+    }
+
+    #[test]
+    fn a_grasp_like_the_paper_figure_3() {
+        let mut r = Rig::new();
+        r.m.start(r.now).unwrap();
+        assert_eq!(r.m.state(), GraspState::Closing);
+        assert_eq!(r.m.goal().current, Milliamps(150), "approach current while closing");
+        r.obs.closure = Closure(0.56);
+        r.obs.in_contact = true;
+        r.run(10);
+        assert_eq!(r.m.state(), GraspState::Touching);
+        assert_eq!(r.m.goal().current, Milliamps(500), "initial grip on touch");
+        r.run(200);
+        assert_eq!(r.m.state(), GraspState::Holding);
+        r.obs.slipping = true;
+        r.obs.slip_onset = true;
+        r.run(10);
+        assert_eq!(r.m.state(), GraspState::Regrip);
+        assert_eq!(r.m.goal().current, Milliamps(600));
+        r.run(100);
+        assert_eq!(r.m.goal().current, Milliamps(600), "refractory: no second step within 150 ms");
+        r.run(60);
+        assert_eq!(r.m.goal().current, Milliamps(700));
+        r.obs.slipping = false;
+        r.run(200);
+        assert_eq!(r.m.state(), GraspState::Holding);
+        assert_eq!(r.m.slip_count(), 1);
+        r.m.release(r.now);
+        assert_eq!(r.m.state(), GraspState::Releasing);
+        assert_eq!(r.m.goal().position, Closure::OPEN);
+        r.obs.in_contact = false;
+        r.obs.closure = Closure(0.02);
+        r.run(10);
+        assert_eq!(r.m.state(), GraspState::Idle);
+        assert_eq!(r.m.take_ended(), Some(EndReason::Released));
+        let kinds = r.kinds();
+        assert!(kinds.contains(&EventKind::Touch) && kinds.contains(&EventKind::Slip));
+        assert_eq!(kinds.iter().filter(|k| **k == EventKind::ForceStep).count(), 2);
+    }
+
+    #[test]
+    fn closing_on_nothing_opens_again() {
+        let mut r = Rig::new();
+        r.m.start(r.now).unwrap();
+        r.obs.closure = Closure(0.99);
+        r.run(10);
+        assert_eq!(r.m.state(), GraspState::Releasing);
+        r.obs.closure = Closure(0.0);
+        r.run(10);
+        assert_eq!(r.m.take_ended(), Some(EndReason::NoContact));
+    }
+
+    #[test]
+    fn losing_contact_while_holding_ends_the_grasp() {
+        let mut r = Rig::new();
+        r.m.start(r.now).unwrap();
+        r.obs.in_contact = true;
+        r.run(300);
+        assert_eq!(r.m.state(), GraspState::Holding);
+        r.obs.in_contact = false;
+        r.run(200);
+        assert_eq!(r.m.state(), GraspState::Holding, "a short gap is tolerated");
+        r.run(200);
+        assert_eq!(r.m.state(), GraspState::Releasing);
+        r.obs.closure = Closure(0.0);
+        r.run(10);
+        assert_eq!(r.m.take_ended(), Some(EndReason::ContactLost));
+    }
+
+    #[test]
+    fn estop_drops_torque_and_blocks_start_until_reset() {
+        let mut r = Rig::new();
+        r.m.start(r.now).unwrap();
+        r.m.estop(r.now);
+        assert_eq!(r.m.state(), GraspState::Fault);
+        assert!(!r.m.goal().torque);
+        assert_eq!(r.m.take_ended(), Some(EndReason::EStop));
+        assert!(matches!(r.m.start(r.now), Err(CommandError::InFault(_))));
+        r.m.release(r.now);
+        assert!(r.m.goal().torque && r.m.state() == GraspState::Releasing);
+        r.run(10);
+        assert_eq!(r.m.state(), GraspState::Idle);
+        assert_eq!(r.m.take_ended(), None, "the reset is not a second grasp");
+        r.m.start(r.now).unwrap();
+    }
+
+    #[test]
+    fn sensor_loss_keeps_the_grip() {
+        let mut r = Rig::new();
+        r.m.start(r.now).unwrap();
+        r.obs.in_contact = true;
+        r.run(300);
+        let before = r.m.goal();
+        r.m.fault(r.now, "tactile sensor lost".into(), false);
+        assert_eq!(r.m.state(), GraspState::Fault);
+        assert_eq!(r.m.goal(), before, "grip unchanged on sensor loss");
+    }
+
+    #[test]
+    fn second_start_is_refused_while_busy() {
+        let mut r = Rig::new();
+        r.m.start(r.now).unwrap();
+        assert_eq!(r.m.start(r.now), Err(CommandError::Busy("closing")));
+    }
+
+    #[test]
+    fn lowering_the_cap_mid_grasp_clamps_at_once() {
+        let mut r = Rig::new();
+        r.m.start(r.now).unwrap();
+        r.obs.in_contact = true;
+        r.run(300);
+        let s = GraspSettings { max_current_ma: Milliamps(400), initial_current_ma: Milliamps(300), ..GraspSettings::default() };
+        r.m.apply_settings(s);
+        assert_eq!(r.m.goal().current, Milliamps(400));
+    }
+
+    #[test]
+    fn release_that_never_opens_faults_with_torque_off() {
+        let mut r = Rig::new();
+        r.m.start(r.now).unwrap();
+        r.obs.in_contact = true;
+        r.obs.closure = Closure(0.6);
+        r.run(300);
+        r.m.release(r.now);
+        r.run(3100);
+        assert_eq!(r.m.state(), GraspState::Fault);
+        assert!(!r.m.goal().torque);
+        assert!(r.m.fault_reason().unwrap().contains("did not open"));
+    }
+
+    proptest! {
+        /// Whatever the commands, observations and settings changes, the goal current stays at
+        /// or under the cap in force.
+        #[test]
+        fn goal_current_never_exceeds_the_cap(ops in proptest::collection::vec((0u8..8, 0u64..300, 100i32..2000), 1..300)) {
+            let mut r = Rig::new();
+            let mut cap = r.m.settings().max_current_ma;
+            for (op, ms, value) in ops {
+                match op {
+                    0 => { let _ = r.m.start(r.now); }
+                    1 => r.m.release(r.now),
+                    2 => { r.obs.in_contact = !r.obs.in_contact; }
+                    3 => { r.obs.slipping = true; r.obs.slip_onset = true; }
+                    4 => { r.obs.slipping = false; }
+                    5 => {
+                        let s = GraspSettings {
+                            max_current_ma: Milliamps(value),
+                            initial_current_ma: Milliamps(value.min(500)),
+                            approach_current_ma: Milliamps(value.min(150)),
+                            force_step_ma: Milliamps(value.min(100)),
+                            ..GraspSettings::default()
+                        };
+                        cap = s.max_current_ma;
+                        r.m.apply_settings(s);
+                    }
+                    6 => { r.obs.closure = Closure((value as f32 / 2000.0).min(1.0)); }
+                    _ => r.m.estop(r.now),
+                }
+                r.run(ms);
+                prop_assert!(r.m.goal().current <= cap, "goal {} over cap {}", r.m.goal().current, cap);
+            }
+        }
+    }
+}

@@ -1,0 +1,539 @@
+//! The control thread: the only owner of the hardware and of the grasp state.
+//!
+//! Each tick (`Controller::step`): drain commands → poll the tactile source → perceive → read the
+//! servo status → advance the grasp machine → write changed goals → publish. Publishing never
+//! waits: the latest telemetry and frame go out through `watch` (`send_replace`), events through
+//! `broadcast` (a slow viewer lags and skips ahead), database records through an unbounded queue
+//! that a store task drains. So no viewer and no disk can delay a tick.
+
+pub mod force;
+pub mod grasp;
+pub mod settings;
+pub mod stats;
+
+use crate::config::ControlConfig;
+use crate::perception::{Percept, Perception};
+use crate::sensor::{Frame, TactileSource};
+use crate::servo::{ActuatorError, ActuatorStatus, FingerActuator};
+use crate::sim::{Sim, SimCommand, SimStatus};
+use crate::units::{unix_ms_now, Closure, Milliamps};
+use grasp::{ActuatorGoal, CommandError, EndReason, EventKind, GraspMachine, GraspState, Observation, Timing};
+use serde::Serialize;
+use settings::GraspSettings;
+use stats::{TickRecorder, TickStats};
+use std::sync::mpsc::{self, Receiver, SyncSender, TryRecvError, TrySendError};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+use tokio::sync::{broadcast, oneshot, watch};
+
+/// The latest state of the finger, published every tick.
+#[derive(Clone, Debug, Serialize)]
+pub struct Telemetry {
+    pub tick: u64,
+    /// Milliseconds since the service started.
+    pub t_ms: u64,
+    pub state: GraspState,
+    pub fault: Option<String>,
+    pub grasp_id: Option<i64>,
+    pub object_id: Option<i64>,
+    pub patient_id: Option<i64>,
+    pub goal_current_ma: Milliamps,
+    pub present_current_ma: Milliamps,
+    pub closure: Closure,
+    pub temperature_c: f32,
+    pub touch: f32,
+    pub slip: f32,
+    pub in_contact: bool,
+    pub slip_count: u32,
+    pub peak_current_ma: Milliamps,
+    pub frame_seq: Option<u64>,
+    pub frame_age_ms: Option<f64>,
+    pub tick_stats: TickStats,
+    pub sensor: String,
+    pub servo: String,
+    pub touch_detector: &'static str,
+    pub slip_detector: &'static str,
+    pub settings: GraspSettings,
+}
+
+/// One line of a grasp's event log.
+#[derive(Clone, Debug, Serialize)]
+pub struct Event {
+    pub t_ms: u64,
+    pub grasp_id: Option<i64>,
+    pub kind: EventKind,
+    pub message: String,
+    pub current_ma: Option<Milliamps>,
+}
+
+/// What the control thread asks the store to persist, in order.
+#[derive(Clone, Debug)]
+pub enum Record {
+    GraspStarted { id: i64, at_ms: i64, object_id: Option<i64>, patient_id: Option<i64>, settings: GraspSettings },
+    Event { grasp_id: i64, at_ms: i64, kind: EventKind, message: String, current: Option<Milliamps> },
+    GraspEnded { id: i64, at_ms: i64, reason: EndReason, peak_current: Milliamps, slip_count: u32 },
+}
+
+/// Why the control thread did not do what was asked.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ControlError {
+    #[error(transparent)]
+    Refused(#[from] CommandError),
+    #[error("no tactile frame has arrived yet: the sensor is not delivering images, so touch cannot be detected")]
+    NoFrame,
+    #[error("this command needs the simulator, but the service runs on real hardware")]
+    NotSimulated,
+    #[error("the servo refused: {0}")]
+    Actuator(#[from] ActuatorError),
+    #[error("the control thread is busy; try again")]
+    Busy,
+    #[error("the control thread has stopped (see the service log); restart the service")]
+    Stopped,
+}
+
+type Reply<T> = oneshot::Sender<Result<T, ControlError>>;
+
+/// Requests to the control thread; each carries where to send its answer.
+pub enum Command {
+    StartGrasp { object_id: Option<i64>, patient_id: Option<i64>, reply: Reply<i64> },
+    Release { reply: Reply<()> },
+    EStop { reply: Reply<()> },
+    /// Already validated by the caller.
+    UpdateSettings { settings: GraspSettings, reply: Reply<()> },
+    Sim { command: Option<SimCommand>, reply: Reply<SimStatus> },
+    Shutdown,
+}
+
+/// The devices the control thread owns.
+pub struct Hardware {
+    pub source: Box<dyn TactileSource>,
+    pub actuator: Box<dyn FingerActuator>,
+    /// Present when the devices are simulated, for the simulator's test hooks.
+    pub sim: Option<Sim>,
+}
+
+/// The web side's view of the control thread.
+#[derive(Clone)]
+pub struct ControlHandle {
+    commands: SyncSender<Command>,
+    pub telemetry: watch::Receiver<Telemetry>,
+    pub events: broadcast::Sender<Event>,
+    pub frames: watch::Receiver<Option<Arc<Frame>>>,
+    /// Service start: the zero of every `t_ms`.
+    pub epoch: Instant,
+}
+
+impl ControlHandle {
+    /// Sends a command and waits for its answer (the thread answers within a tick or two).
+    pub async fn request<T>(&self, make: impl FnOnce(Reply<T>) -> Command) -> Result<T, ControlError> {
+        let (tx, rx) = oneshot::channel();
+        match self.commands.try_send(make(tx)) {
+            Ok(()) => {}
+            Err(TrySendError::Full(_)) => return Err(ControlError::Busy),
+            Err(TrySendError::Disconnected(_)) => return Err(ControlError::Stopped),
+        }
+        match tokio::time::timeout(Duration::from_secs(2), rx).await {
+            Ok(Ok(answer)) => answer,
+            Ok(Err(_)) | Err(_) => Err(ControlError::Stopped),
+        }
+    }
+
+    /// Asks the thread to stop after its current tick.
+    pub fn shutdown(&self) {
+        let _ = self.commands.send(Command::Shutdown);
+    }
+}
+
+/// The running control thread.
+pub struct ControlThread {
+    pub handle: ControlHandle,
+    join: JoinHandle<()>,
+}
+
+impl ControlThread {
+    /// Stops the thread and waits for it (it leaves the actuator safe).
+    pub fn stop(self) {
+        self.handle.shutdown();
+        if self.join.join().is_err() {
+            tracing::error!("the control thread panicked");
+        }
+    }
+}
+
+/// Everything the control thread starts with.
+pub struct ControlSetup {
+    pub hardware: Hardware,
+    pub perception: Perception,
+    pub settings: GraspSettings,
+    pub config: ControlConfig,
+    /// The id the next grasp gets (one past the largest in the database).
+    pub next_grasp_id: i64,
+    pub records: tokio::sync::mpsc::UnboundedSender<Record>,
+}
+
+/// Starts the control thread.
+pub fn spawn(setup: ControlSetup) -> std::io::Result<ControlThread> {
+    let epoch = Instant::now();
+    let (cmd_tx, cmd_rx) = mpsc::sync_channel(64);
+    let (events, _) = broadcast::channel(256);
+    let (frames_tx, frames_rx) = watch::channel(None);
+    let controller = Controller::new(setup, epoch, cmd_rx, events.clone(), frames_tx);
+    let (telemetry_tx, telemetry_rx) = watch::channel(controller.telemetry());
+    let join = std::thread::Builder::new().name("control".into()).spawn(move || controller.run(telemetry_tx))?;
+    let handle = ControlHandle { commands: cmd_tx, telemetry: telemetry_rx, events, frames: frames_rx, epoch };
+    Ok(ControlThread { handle, join })
+}
+
+struct Controller {
+    hw: Hardware,
+    perception: Perception,
+    machine: GraspMachine,
+    config: ControlConfig,
+    epoch: Instant,
+    commands: Receiver<Command>,
+    events: broadcast::Sender<Event>,
+    frames: watch::Sender<Option<Arc<Frame>>>,
+    records: tokio::sync::mpsc::UnboundedSender<Record>,
+    tick: u64,
+    stats: TickRecorder,
+    tick_stats: TickStats,
+    next_grasp_id: i64,
+    grasp: Option<(i64, Option<i64>, Option<i64>)>,
+    last_frame: Option<Arc<Frame>>,
+    last_frame_at: Instant,
+    percept: Percept,
+    status: ActuatorStatus,
+    applied: Option<ActuatorGoal>,
+    sensor_lost: bool,
+}
+
+impl Controller {
+    fn new(
+        setup: ControlSetup,
+        epoch: Instant,
+        commands: Receiver<Command>,
+        events: broadcast::Sender<Event>,
+        frames: watch::Sender<Option<Arc<Frame>>>,
+    ) -> Controller {
+        let timing = Timing::from(&setup.config);
+        Controller {
+            hw: setup.hardware,
+            perception: setup.perception,
+            machine: GraspMachine::new(setup.settings, timing, epoch),
+            config: setup.config,
+            epoch,
+            commands,
+            events,
+            frames,
+            records: setup.records,
+            tick: 0,
+            stats: TickRecorder::default(),
+            tick_stats: TickStats::default(),
+            next_grasp_id: setup.next_grasp_id,
+            grasp: None,
+            last_frame: None,
+            last_frame_at: epoch,
+            percept: Percept::default(),
+            status: ActuatorStatus::default(),
+            applied: None,
+            sensor_lost: false,
+        }
+    }
+
+    fn run(mut self, telemetry: watch::Sender<Telemetry>) {
+        tracing::info!(sensor = self.hw.source.name(), servo = self.hw.actuator.name(), "control thread started");
+        let period = Duration::from_millis(self.config.tick_ms as u64);
+        let mut next = Instant::now();
+        let mut previous: Option<Instant> = None;
+        loop {
+            let start = Instant::now();
+            let keep_going = self.step(start);
+            let busy = start.elapsed();
+            if let Some(p) = previous {
+                self.stats.record(start - p, busy);
+            }
+            previous = Some(start);
+            if self.tick % 25 == 0 {
+                self.tick_stats = self.stats.stats();
+            }
+            telemetry.send_replace(self.telemetry());
+            if !keep_going {
+                break;
+            }
+            next += period;
+            let now = Instant::now();
+            if next > now {
+                std::thread::sleep(next - now);
+            } else {
+                self.stats.overruns += 1;
+                next = now;
+            }
+        }
+        tracing::info!("control thread stopping");
+        // Dropping the controller leaves the finger safe (see `Drop`).
+    }
+
+    /// One tick. Returns false when asked to shut down.
+    fn step(&mut self, now: Instant) -> bool {
+        self.tick += 1;
+        loop {
+            match self.commands.try_recv() {
+                Ok(Command::Shutdown) | Err(TryRecvError::Disconnected) => return false,
+                Ok(cmd) => self.handle(cmd, now),
+                Err(TryRecvError::Empty) => break,
+            }
+        }
+        let new_frame = self.poll_sensor(now);
+        let status = self.hw.actuator.read_status(now);
+        match status {
+            Ok(s) => self.status = s,
+            Err(e) => self.actuator_fault(now, e),
+        }
+        let obs = Observation {
+            now,
+            in_contact: self.percept.in_contact,
+            slipping: self.percept.slipping && new_frame,
+            slip_onset: self.percept.slip_onset && new_frame,
+            closure: self.status.closure,
+            present_current: self.status.present_current,
+        };
+        if !self.sensor_lost {
+            self.machine.tick(&obs);
+        }
+        self.apply_goal(now);
+        self.flush(now);
+        true
+    }
+
+    /// Polls the tactile source; true when a new frame was perceived this tick.
+    fn poll_sensor(&mut self, now: Instant) -> bool {
+        match self.hw.source.poll_frame(now) {
+            Ok(Some(frame)) => {
+                if self.sensor_lost {
+                    self.sensor_lost = false;
+                    self.info(now, format!("tactile sensor {} is delivering frames again", self.hw.source.name()));
+                }
+                let s = self.machine.settings();
+                let (touch, slip) = (s.touch_threshold, s.slip_threshold);
+                self.percept = self.perception.process(&frame, touch, slip);
+                self.last_frame_at = frame.captured;
+                let frame = Arc::new(frame);
+                self.last_frame = Some(frame.clone());
+                self.frames.send_replace(Some(frame));
+                true
+            }
+            Ok(None) => {
+                let silent = now.saturating_duration_since(self.last_frame_at);
+                if silent > Duration::from_millis(self.config.sensor_timeout_ms as u64) && !self.sensor_lost {
+                    self.sensor_fault(now, format!("no tactile frame for {} ms", silent.as_millis()));
+                }
+                false
+            }
+            Err(e) => {
+                if !self.sensor_lost {
+                    self.sensor_fault(now, e.to_string());
+                }
+                false
+            }
+        }
+    }
+
+    fn sensor_fault(&mut self, now: Instant, why: String) {
+        self.sensor_lost = true;
+        self.percept = Percept::default();
+        if self.machine.is_active() {
+            // Keep the present grip: opening or squeezing blind are both worse.
+            self.machine.fault(now, format!("{why}: grip kept at {}; check the sensor cable, then press Reset", self.machine.goal().current), false);
+        } else {
+            self.info(now, format!("{why}: grasps cannot start until frames return"));
+        }
+    }
+
+    fn actuator_fault(&mut self, now: Instant, e: ActuatorError) {
+        let torque_off = matches!(e, ActuatorError::Hardware(_));
+        let msg = match &e {
+            ActuatorError::Hardware(_) => format!("{e}"),
+            _ => format!("{e}; check the servo power and cable"),
+        };
+        self.machine.fault(now, msg, torque_off);
+        // Make the next goal write happen again once the servo answers.
+        self.applied = None;
+    }
+
+    fn handle(&mut self, cmd: Command, now: Instant) {
+        match cmd {
+            Command::StartGrasp { object_id, patient_id, reply } => {
+                let _ = reply.send(self.start(now, object_id, patient_id));
+            }
+            Command::Release { reply } => {
+                self.machine.release(now);
+                let _ = reply.send(Ok(()));
+            }
+            Command::EStop { reply } => {
+                self.machine.estop(now);
+                // Torque off now, not at the end of the tick.
+                self.apply_goal(now);
+                let _ = reply.send(Ok(()));
+            }
+            Command::UpdateSettings { settings, reply } => {
+                self.machine.apply_settings(settings);
+                let _ = reply.send(Ok(()));
+            }
+            Command::Sim { command, reply } => {
+                let answer = match &self.hw.sim {
+                    None => Err(ControlError::NotSimulated),
+                    Some(sim) => Ok(match command {
+                        Some(c) => sim.apply(&c),
+                        None => sim.status(),
+                    }),
+                };
+                let _ = reply.send(answer);
+            }
+            Command::Shutdown => unreachable!("handled by step"),
+        }
+    }
+
+    fn start(&mut self, now: Instant, object_id: Option<i64>, patient_id: Option<i64>) -> Result<i64, ControlError> {
+        if self.sensor_lost {
+            return Err(ControlError::NoFrame);
+        }
+        let reference = self.last_frame.clone().ok_or(ControlError::NoFrame)?;
+        self.machine.start(now)?;
+        self.perception.reset(&reference);
+        self.percept = Percept::default();
+        let id = self.next_grasp_id;
+        self.next_grasp_id += 1;
+        self.grasp = Some((id, object_id, patient_id));
+        let settings = self.machine.settings().clone();
+        let _ = self.records.send(Record::GraspStarted { id, at_ms: unix_ms_now(), object_id, patient_id, settings });
+        Ok(id)
+    }
+
+    /// Writes whatever part of the goal changed since the last write.
+    fn apply_goal(&mut self, now: Instant) {
+        let goal = self.machine.goal();
+        let last = self.applied;
+        let result = (|| -> Result<(), ActuatorError> {
+            let a = self.hw.actuator.as_mut();
+            if last.map(|l| l.torque) != Some(goal.torque) && !goal.torque {
+                a.disable()?;
+            }
+            if last.map(|l| l.current) != Some(goal.current) {
+                a.set_goal_current(goal.current)?;
+            }
+            if last.map(|l| l.position) != Some(goal.position) {
+                a.set_goal_position(goal.position)?;
+            }
+            if last.map(|l| l.torque) != Some(goal.torque) && goal.torque {
+                a.enable()?;
+            }
+            Ok(())
+        })();
+        match result {
+            Ok(()) => self.applied = Some(goal),
+            Err(e) => {
+                if self.machine.state() != GraspState::Fault {
+                    self.actuator_fault(now, e);
+                }
+            }
+        }
+    }
+
+    fn t_ms(&self, now: Instant) -> u64 {
+        now.saturating_duration_since(self.epoch).as_millis() as u64
+    }
+
+    fn info(&mut self, now: Instant, message: String) {
+        tracing::warn!("{message}");
+        let grasp_id = self.grasp.map(|g| g.0);
+        let _ = self.events.send(Event { t_ms: self.t_ms(now), grasp_id, kind: EventKind::Info, message, current_ma: None });
+    }
+
+    /// Publishes the machine's events and records a grasp that ended.
+    fn flush(&mut self, now: Instant) {
+        let t_ms = self.t_ms(now);
+        let grasp_id = self.grasp.map(|g| g.0);
+        let at_ms = unix_ms_now();
+        for e in self.machine.drain_events() {
+            if e.kind == EventKind::Fault {
+                tracing::error!("{}", e.message);
+            } else {
+                tracing::debug!("{}", e.message);
+            }
+            if let Some(id) = grasp_id {
+                let _ = self.records.send(Record::Event {
+                    grasp_id: id,
+                    at_ms,
+                    kind: e.kind,
+                    message: e.message.clone(),
+                    current: e.current,
+                });
+            }
+            let _ = self.events.send(Event { t_ms, grasp_id, kind: e.kind, message: e.message, current_ma: e.current });
+        }
+        if let Some(reason) = self.machine.take_ended() {
+            if let Some((id, _, _)) = self.grasp.take() {
+                let _ = self.records.send(Record::GraspEnded {
+                    id,
+                    at_ms,
+                    reason,
+                    peak_current: self.machine.peak_current(),
+                    slip_count: self.machine.slip_count(),
+                });
+            }
+        }
+    }
+
+    fn telemetry(&self) -> Telemetry {
+        let now = Instant::now();
+        let (touch_detector, slip_detector) = self.perception.names();
+        let grasp = self.grasp.unwrap_or_default();
+        Telemetry {
+            tick: self.tick,
+            t_ms: self.t_ms(now),
+            state: self.machine.state(),
+            fault: self.machine.fault_reason().map(str::to_string),
+            grasp_id: self.grasp.map(|g| g.0),
+            object_id: grasp.1,
+            patient_id: grasp.2,
+            goal_current_ma: self.machine.goal().current,
+            present_current_ma: self.status.present_current,
+            closure: self.status.closure,
+            temperature_c: self.status.temperature_c,
+            touch: self.percept.touch,
+            slip: self.percept.slip,
+            in_contact: self.percept.in_contact,
+            slip_count: self.machine.slip_count(),
+            peak_current_ma: self.machine.peak_current(),
+            frame_seq: self.last_frame.as_ref().map(|f| f.seq),
+            frame_age_ms: self.last_frame.as_ref().map(|f| now.saturating_duration_since(f.captured).as_secs_f64() * 1e3),
+            tick_stats: self.tick_stats,
+            sensor: self.hw.source.name().to_string(),
+            servo: self.hw.actuator.name().to_string(),
+            touch_detector,
+            slip_detector,
+            settings: self.machine.settings().clone(),
+        }
+    }
+
+}
+
+impl Drop for Controller {
+    /// Leaves the finger safe on shutdown and on panic: an unfinished grasp is recorded as
+    /// aborted and the torque goes off (the tendon slackens and the finger opens).
+    fn drop(&mut self) {
+        if let Some((id, _, _)) = self.grasp.take() {
+            let _ = self.records.send(Record::GraspEnded {
+                id,
+                at_ms: unix_ms_now(),
+                reason: EndReason::Aborted,
+                peak_current: self.machine.peak_current(),
+                slip_count: self.machine.slip_count(),
+            });
+        }
+        if let Err(e) = self.hw.actuator.disable() {
+            tracing::error!("could not turn the servo torque off at shutdown: {e}");
+        }
+    }
+}

@@ -1,0 +1,17 @@
+//! sixthfinger: the control software of a wearable soft robotic extra finger. A control thread
+//! owns the tactile sensor and the servo, detects touch and slip, and raises the grip on slip;
+//! an axum server streams its state to a browser dashboard and keeps every trial in SQLite.
+//!
+//! Data flows one way: `sensor → perception → control → servo`; `api` and `store` observe and
+//! command through the control thread's channels. See `docs/architecture.md`.
+
+pub mod api;
+pub mod app;
+pub mod config;
+pub mod control;
+pub mod perception;
+pub mod sensor;
+pub mod servo;
+pub mod sim;
+pub mod store;
+pub mod units;

@@ -1,0 +1,261 @@
+//! Non-learned detectors: the fallback when no model is loaded and the comparison row for models.
+//!
+//! - [`DiffTouch`]: the share of the image whose brightness differs from the untouched reference.
+//! - [`MarkerFlowSlip`]: finds the dark marker dots, matches them to the previous frame and rates
+//!   the common (translational) part of their motion. Pressing moves markers radially, which
+//!   cancels out; sliding drags them together, which does not.
+//!
+//! Both keep their buffers between frames: the per-frame path does not allocate.
+
+use super::{logistic, SlipDetector, TouchDetector};
+use crate::sensor::Frame;
+
+/// Sampling stride of the touch detector, px.
+const TOUCH_STRIDE: u32 = 4;
+/// A sample counts as changed beyond this luma difference.
+const TOUCH_DELTA: i16 = 15;
+
+/// Touch from the fraction of changed pixels against the reference.
+pub struct DiffTouch {
+    reference: Vec<u8>,
+    width: u32,
+    height: u32,
+}
+
+impl DiffTouch {
+    pub fn new() -> DiffTouch {
+        DiffTouch { reference: Vec::new(), width: 0, height: 0 }
+    }
+
+    fn samples(frame: &Frame) -> impl Iterator<Item = u8> + '_ {
+        (0..frame.height / TOUCH_STRIDE).flat_map(move |j| {
+            (0..frame.width / TOUCH_STRIDE).map(move |i| frame.luma(i * TOUCH_STRIDE, j * TOUCH_STRIDE))
+        })
+    }
+
+    /// Fraction (0–1) of samples that changed against the reference.
+    pub fn changed_fraction(&self, frame: &Frame) -> f32 {
+        if frame.width != self.width || frame.height != self.height || self.reference.is_empty() {
+            return 0.0;
+        }
+        let changed = Self::samples(frame)
+            .zip(self.reference.iter())
+            .filter(|(now, then)| (*now as i16 - **then as i16).abs() > TOUCH_DELTA)
+            .count();
+        changed as f32 / self.reference.len() as f32
+    }
+}
+
+impl Default for DiffTouch {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl TouchDetector for DiffTouch {
+    fn name(&self) -> &'static str {
+        "diff-baseline"
+    }
+
+    fn set_reference(&mut self, reference: &Frame) {
+        self.reference.clear();
+        self.reference.extend(Self::samples(reference));
+        self.width = reference.width;
+        self.height = reference.height;
+    }
+
+    fn touch_probability(&mut self, frame: &Frame) -> f32 {
+        // About 1 % of the image changed is a light touch (a 15 px contact patch).
+        logistic(self.changed_fraction(frame), 0.012, 0.003)
+    }
+}
+
+/// Marker pixels are darker than this luma.
+const MARKER_LUMA: u8 = 50;
+const MIN_MARKER_AREA: u32 = 8;
+const MAX_MARKER_AREA: u32 = 400;
+/// A marker moves less than this between two frames, px.
+const MAX_MATCH_PX: f32 = 8.0;
+/// Motion below this is noise, px/frame.
+const MOVING_PX: f32 = 0.2;
+
+/// Slip from the common motion of the marker dots between consecutive frames.
+pub struct MarkerFlowSlip {
+    previous: Vec<[f32; 2]>,
+    current: Vec<[f32; 2]>,
+    mask: Vec<bool>,
+    stack: Vec<u32>,
+    /// Last frame's score, px/frame.
+    pub last_score: f32,
+}
+
+impl MarkerFlowSlip {
+    pub fn new() -> MarkerFlowSlip {
+        MarkerFlowSlip {
+            previous: Vec::with_capacity(256),
+            current: Vec::with_capacity(256),
+            mask: Vec::new(),
+            stack: Vec::with_capacity(1024),
+            last_score: 0.0,
+        }
+    }
+
+    /// Finds marker centroids in `frame` into `self.current`.
+    fn find_markers(&mut self, frame: &Frame) {
+        let (w, h) = (frame.width, frame.height);
+        self.mask.clear();
+        self.mask.extend((0..w * h).map(|i| frame.luma(i % w, i / w) < MARKER_LUMA));
+        self.current.clear();
+        for start in 0..(w * h) {
+            if !self.mask[start as usize] {
+                continue;
+            }
+            // Flood fill one dark blob, weighting pixels by how dark they are.
+            self.mask[start as usize] = false;
+            self.stack.clear();
+            self.stack.push(start);
+            let (mut area, mut sw, mut sx, mut sy) = (0u32, 0f32, 0f32, 0f32);
+            while let Some(p) = self.stack.pop() {
+                let (x, y) = (p % w, p / w);
+                let weight = (MARKER_LUMA - frame.luma(x, y)) as f32 + 1.0;
+                area += 1;
+                sw += weight;
+                sx += weight * x as f32;
+                sy += weight * y as f32;
+                let neighbours = [
+                    (x > 0).then(|| p - 1),
+                    (x + 1 < w).then(|| p + 1),
+                    (y > 0).then(|| p - w),
+                    (y + 1 < h).then(|| p + w),
+                ];
+                for q in neighbours.into_iter().flatten() {
+                    if self.mask[q as usize] {
+                        self.mask[q as usize] = false;
+                        self.stack.push(q);
+                    }
+                }
+            }
+            if (MIN_MARKER_AREA..=MAX_MARKER_AREA).contains(&area) && self.current.len() < self.current.capacity() {
+                self.current.push([sx / sw, sy / sw]);
+            }
+        }
+    }
+
+    /// Magnitude of the mean displacement of the markers that moved, px/frame.
+    fn common_motion(&self) -> f32 {
+        let (mut sum, mut moving) = ([0f32; 2], 0u32);
+        for c in &self.current {
+            let nearest = self
+                .previous
+                .iter()
+                .map(|p| [c[0] - p[0], c[1] - p[1]])
+                .min_by(|a, b| (a[0].hypot(a[1])).total_cmp(&b[0].hypot(b[1])));
+            if let Some(d) = nearest {
+                let len = d[0].hypot(d[1]);
+                if len <= MAX_MATCH_PX && len >= MOVING_PX {
+                    sum[0] += d[0];
+                    sum[1] += d[1];
+                    moving += 1;
+                }
+            }
+        }
+        // At least four movers to call it a field: a lone marker jumping is noise.
+        if moving < 4 {
+            return 0.0;
+        }
+        sum[0].hypot(sum[1]) / moving as f32
+    }
+}
+
+impl Default for MarkerFlowSlip {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl SlipDetector for MarkerFlowSlip {
+    fn name(&self) -> &'static str {
+        "marker-flow-baseline"
+    }
+
+    fn reset(&mut self) {
+        self.previous.clear();
+        self.last_score = 0.0;
+    }
+
+    fn slip_probability(&mut self, frame: &Frame) -> f32 {
+        self.find_markers(frame);
+        self.last_score = if self.previous.is_empty() { 0.0 } else { self.common_motion() };
+        std::mem::swap(&mut self.previous, &mut self.current);
+        logistic(self.last_score, 0.35, 0.08)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sensor::{FRAME_HEIGHT, FRAME_WIDTH};
+    use crate::sim::gel::GelRenderer;
+    use crate::sim::physics::ContactState;
+    use std::time::Instant;
+
+    fn frames(states: &[ContactState]) -> Vec<Frame> {
+        let mut r = GelRenderer::new(3);
+        let t0 = Instant::now();
+        states
+            .iter()
+            .enumerate()
+            .map(|(i, c)| {
+                let mut rgb = vec![0; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
+                r.render(c, i as f64 / 25.0, &mut rgb);
+                Frame { seq: i as u64, captured: t0, width: FRAME_WIDTH, height: FRAME_HEIGHT, rgb }
+            })
+            .collect()
+    }
+
+    fn pressed(n: f64) -> ContactState {
+        ContactState { normal_n: n, stick_ratio: 1.0, ..Default::default() }
+    }
+
+    #[test]
+    fn finds_every_marker_of_the_untouched_gel() {
+        let f = frames(&[ContactState::default()]);
+        let mut s = MarkerFlowSlip::new();
+        s.find_markers(&f[0]);
+        assert_eq!(s.current.len(), 63);
+    }
+
+    #[test]
+    fn touch_fires_on_contact_only() {
+        let f = frames(&[ContactState::default(), ContactState::default(), pressed(0.05), pressed(1.2)]);
+        let mut t = DiffTouch::new();
+        t.set_reference(&f[0]);
+        assert!(t.touch_probability(&f[1]) < 0.1, "noise alone is no touch");
+        assert!(t.touch_probability(&f[3]) > 0.9, "a 1.2 N press is a touch");
+    }
+
+    #[test]
+    fn pressing_harder_is_not_slip() {
+        let states: Vec<_> = (0..20).map(|i| pressed(1.0 + i as f64 * 0.5)).collect();
+        let mut s = MarkerFlowSlip::new();
+        let worst = frames(&states).iter().map(|f| s.slip_probability(f)).fold(0f32, f32::max);
+        assert!(worst < 0.2, "radial marker motion from pressing rated {worst}");
+    }
+
+    #[test]
+    fn sliding_is_slip() {
+        let states: Vec<_> = (0..20)
+            .map(|i| ContactState {
+                normal_n: 4.0,
+                shear_n: 1.9,
+                stick_ratio: 0.0,
+                slipping: true,
+                slip_disp_m: i as f64 * 0.0008 / 2.3,
+            })
+            .collect();
+        let mut s = MarkerFlowSlip::new();
+        let probs: Vec<f32> = frames(&states).iter().map(|f| s.slip_probability(f)).collect();
+        let firing = probs.iter().filter(|p| **p > 0.5).count();
+        assert!(firing >= 15, "slip rated {probs:?}");
+    }
+}

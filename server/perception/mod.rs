@@ -1,0 +1,93 @@
+//! Perception: frames in, probabilities and events out. Pure — no I/O, no clocks — so the same
+//! code runs live on the control thread and offline over recordings.
+//!
+//! Detectors sit behind two small traits so learned models can join or replace the non-learned
+//! baselines of [`baseline`] without the control thread noticing.
+
+pub mod baseline;
+pub mod gate;
+
+use crate::sensor::Frame;
+pub use gate::Hysteresis;
+
+/// Decides contact against a no-contact reference image.
+pub trait TouchDetector: Send {
+    fn name(&self) -> &'static str;
+    /// The gel as it looks untouched; called at the start of each grasp.
+    fn set_reference(&mut self, reference: &Frame);
+    /// Probability (0–1) that something touches the gel in `frame`.
+    fn touch_probability(&mut self, frame: &Frame) -> f32;
+}
+
+/// Sees frames one by one, in order, and rates each for slip. It may keep a window of past
+/// frames; it never sees future ones.
+pub trait SlipDetector: Send {
+    fn name(&self) -> &'static str;
+    /// Forget all history (a new grasp starts).
+    fn reset(&mut self);
+    /// Probability (0–1) that the object slips at `frame`.
+    fn slip_probability(&mut self, frame: &Frame) -> f32;
+}
+
+/// The perception result of one frame.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Percept {
+    pub touch: f32,
+    pub slip: f32,
+    pub in_contact: bool,
+    /// Slip is going on (debounced).
+    pub slipping: bool,
+    /// A new slip event starts at this frame.
+    pub slip_onset: bool,
+}
+
+/// Touch and slip detectors with the debouncing that turns their probabilities into decisions.
+pub struct Perception {
+    touch: Box<dyn TouchDetector>,
+    slip: Box<dyn SlipDetector>,
+    contact_gate: Hysteresis,
+    slip_gate: Hysteresis,
+}
+
+impl Perception {
+    pub fn new(touch: Box<dyn TouchDetector>, slip: Box<dyn SlipDetector>) -> Perception {
+        Perception { touch, slip, contact_gate: Hysteresis::new(2, 3), slip_gate: Hysteresis::new(2, 3) }
+    }
+
+    /// The non-learned baselines.
+    pub fn baseline() -> Perception {
+        Perception::new(Box::new(baseline::DiffTouch::new()), Box::new(baseline::MarkerFlowSlip::new()))
+    }
+
+    /// Names of the detectors in use, for telemetry.
+    pub fn names(&self) -> (&'static str, &'static str) {
+        (self.touch.name(), self.slip.name())
+    }
+
+    /// Starts a new grasp with `reference` as the untouched gel.
+    pub fn reset(&mut self, reference: &Frame) {
+        self.touch.set_reference(reference);
+        self.slip.reset();
+        self.contact_gate.reset();
+        self.slip_gate.reset();
+    }
+
+    /// Rates one frame. Slip is only reported while in contact.
+    pub fn process(&mut self, frame: &Frame, touch_threshold: f32, slip_threshold: f32) -> Percept {
+        let touch = self.touch.touch_probability(frame);
+        let slip = self.slip.slip_probability(frame);
+        let (in_contact, _) = self.contact_gate.update(touch >= touch_threshold, touch < 0.7 * touch_threshold);
+        let (slipping, slip_onset) = if in_contact {
+            self.slip_gate.update(slip >= slip_threshold, slip < 0.6 * slip_threshold)
+        } else {
+            self.slip_gate.reset();
+            (false, false)
+        };
+        Percept { touch, slip, in_contact, slipping, slip_onset }
+    }
+}
+
+/// Maps a raw score to 0–1 around `centre` with a given `width` (logistic).
+pub(crate) fn logistic(x: f32, centre: f32, width: f32) -> f32 {
+    1.0 / (1.0 + (-(x - centre) / width).exp())
+}

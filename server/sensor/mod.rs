@@ -1,0 +1,52 @@
+//! Tactile sensors: the [`TactileSource`] trait and the frame type every source produces.
+//! Sources today: the simulator (`crate::sim::tactile`). The GelSight Mini and replay join here.
+
+use std::time::Instant;
+
+/// Working image size of the perception pipeline (the GelSight Mini's official 320×240 after crop).
+pub const FRAME_WIDTH: u32 = 320;
+pub const FRAME_HEIGHT: u32 = 240;
+
+/// One tactile image, RGB8, row-major, stamped at capture.
+#[derive(Clone, Debug)]
+pub struct Frame {
+    /// Counts frames of this source from 0; a gap means frames were dropped.
+    pub seq: u64,
+    /// When the source captured the image (not when it was processed).
+    pub captured: Instant,
+    pub width: u32,
+    pub height: u32,
+    pub rgb: Vec<u8>,
+}
+
+impl Frame {
+    /// The RGB triple at (x, y).
+    #[inline]
+    pub fn pixel(&self, x: u32, y: u32) -> [u8; 3] {
+        let i = ((y * self.width + x) * 3) as usize;
+        [self.rgb[i], self.rgb[i + 1], self.rgb[i + 2]]
+    }
+
+    /// Luma (0–255) at (x, y), integer Rec. 601 weights.
+    #[inline]
+    pub fn luma(&self, x: u32, y: u32) -> u8 {
+        let [r, g, b] = self.pixel(x, y);
+        ((r as u32 * 77 + g as u32 * 150 + b as u32 * 29) >> 8) as u8
+    }
+}
+
+/// A sensor failure the control thread must react to.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum SensorError {
+    #[error("tactile sensor lost: {0}")]
+    Lost(String),
+}
+
+/// A source of tactile frames, owned and polled by the control thread.
+pub trait TactileSource: Send {
+    /// Short name for logs and telemetry ("sim", "gelsight", "replay").
+    fn name(&self) -> &str;
+    /// The newest frame captured since the last call, if any. Must not block for longer than a
+    /// small fraction of a control tick.
+    fn poll_frame(&mut self, now: Instant) -> Result<Option<Frame>, SensorError>;
+}

@@ -1,0 +1,43 @@
+//! The finger actuator: what the control thread asks of the servo, whatever drives it.
+//! Today: the simulated finger (`crate::sim::finger`); the Dynamixel MX-64 driver joins here.
+//!
+//! The actuator works like the MX-64's current-based position mode (operating mode 5): it moves
+//! towards a goal position, and the goal current caps its force. Closing on an object with a goal
+//! position beyond it makes the grip force follow the goal current.
+
+use crate::units::{Closure, Milliamps};
+use std::time::Instant;
+
+/// What the actuator reports once per control tick.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ActuatorStatus {
+    pub present_current: Milliamps,
+    pub closure: Closure,
+    pub torque_enabled: bool,
+    pub temperature_c: f32,
+}
+
+/// An actuator failure; the control thread turns it into the Fault state.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ActuatorError {
+    #[error("servo did not answer: {0}")]
+    NoResponse(String),
+    #[error("servo reported a hardware error: {0}; torque is off until it is rebooted")]
+    Hardware(String),
+    #[error("servo link failed: {0}")]
+    Link(String),
+}
+
+/// The finger's motor, owned by the control thread.
+pub trait FingerActuator: Send {
+    /// Short name for logs and telemetry ("sim", "mx64").
+    fn name(&self) -> &str;
+    /// Torque on, in current-based position mode.
+    fn enable(&mut self) -> Result<(), ActuatorError>;
+    /// Torque off: the tendon goes slack and the finger opens by its own elasticity.
+    fn disable(&mut self) -> Result<(), ActuatorError>;
+    fn set_goal_position(&mut self, goal: Closure) -> Result<(), ActuatorError>;
+    fn set_goal_current(&mut self, goal: Milliamps) -> Result<(), ActuatorError>;
+    /// One read of the status block.
+    fn read_status(&mut self, now: Instant) -> Result<ActuatorStatus, ActuatorError>;
+}

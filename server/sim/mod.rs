@@ -1,0 +1,107 @@
+//! The embedded simulator: one shared mechanical [`physics::World`] seen by a simulated finger
+//! actuator ([`finger::SimFinger`]) and a simulated tactile sensor ([`tactile::SimTactile`]).
+//! Physics and rendering are kept apart (`physics.rs` vs `gel.rs`) so either can deepen alone.
+//!
+//! Both halves live on the control thread; the mutex only serialises the two of them and the
+//! control thread's handling of [`SimCommand`]s, never the web side.
+
+pub mod finger;
+pub mod gel;
+pub mod physics;
+pub mod tactile;
+
+use crate::config::SimConfig;
+use serde::{Deserialize, Serialize};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::Instant;
+
+/// Faults the simulator can inject, to exercise the controller's fault handling.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimFaults {
+    /// The tactile sensor stops delivering frames (cable pulled).
+    pub sensor_disconnected: bool,
+    /// The servo stops answering.
+    pub servo_silent: bool,
+    /// The servo reports an overload hardware error and drops torque.
+    pub servo_overload: bool,
+}
+
+/// Requests to the simulator, sent through the control thread.
+#[derive(Clone, Debug, PartialEq)]
+pub enum SimCommand {
+    /// Adds mass to the object (water poured into the held cup).
+    Pour { grams: f64 },
+    /// Replaces the object's mass and friction.
+    SetObject { mass_g: f64, friction: f64 },
+    SetFaults(SimFaults),
+}
+
+/// What the simulator reports back about its object and faults.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SimStatus {
+    pub object_mass_g: f64,
+    pub friction: f64,
+    pub faults: SimFaults,
+}
+
+/// The state both simulated devices share.
+#[derive(Debug)]
+pub struct SimState {
+    pub world: physics::World,
+    pub faults: SimFaults,
+}
+
+/// A handle on the shared simulator state; time is seconds since `epoch`.
+#[derive(Clone)]
+pub struct Sim {
+    state: Arc<Mutex<SimState>>,
+    epoch: Instant,
+}
+
+impl Sim {
+    pub fn new(config: &SimConfig, epoch: Instant) -> Sim {
+        let world = physics::World::new(config.object_mass_g / 1000.0, config.friction);
+        Sim { state: Arc::new(Mutex::new(SimState { world, faults: SimFaults::default() })), epoch }
+    }
+
+    /// Locks the state after advancing the physics to `now`.
+    pub fn at(&self, now: Instant) -> MutexGuard<'_, SimState> {
+        let mut s = self.lock();
+        s.world.advance_to(now.saturating_duration_since(self.epoch).as_secs_f64());
+        s
+    }
+
+    fn lock(&self) -> MutexGuard<'_, SimState> {
+        // A panic while holding the lock leaves plain numbers behind: keep using them.
+        self.state.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    pub fn seconds(&self, now: Instant) -> f64 {
+        now.saturating_duration_since(self.epoch).as_secs_f64()
+    }
+
+    /// Applies a command; values were validated by the caller.
+    pub fn apply(&self, cmd: &SimCommand) -> SimStatus {
+        let mut s = self.lock();
+        match *cmd {
+            SimCommand::Pour { grams } => s.world.object.mass_kg += grams / 1000.0,
+            SimCommand::SetObject { mass_g, friction } => {
+                s.world.object.mass_kg = mass_g / 1000.0;
+                s.world.object.friction = friction;
+            }
+            SimCommand::SetFaults(f) => s.faults = f,
+        }
+        drop(s);
+        self.status()
+    }
+
+    pub fn status(&self) -> SimStatus {
+        let s = self.lock();
+        SimStatus {
+            object_mass_g: (s.world.object.mass_kg * 1000.0 * 10.0).round() / 10.0,
+            friction: s.world.object.friction,
+            faults: s.faults,
+        }
+    }
+}

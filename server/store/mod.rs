@@ -1,0 +1,442 @@
+//! Persistence: SQLite through sqlx, schema in `migrations/`. Queries are checked at run time, so
+//! building needs no database.
+
+pub mod recorder;
+
+use crate::control::grasp::EventKind;
+use crate::control::settings::GraspSettings;
+use crate::control::Record;
+use crate::units::unix_ms_now;
+use serde::{Deserialize, Serialize};
+use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous};
+use std::path::Path;
+use std::time::Duration;
+
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("{0}")]
+    NotFound(String),
+    #[error("{0}")]
+    Conflict(String),
+    #[error("{field}: {message}")]
+    Invalid { field: &'static str, message: String },
+    #[error("database error: {0}")]
+    Db(#[from] sqlx::Error),
+    #[error("database migration failed: {0}")]
+    Migrate(#[from] sqlx::migrate::MigrateError),
+}
+
+pub type Result<T> = std::result::Result<T, StoreError>;
+
+#[derive(Debug, Clone, Serialize, sqlx::FromRow)]
+pub struct Patient {
+    pub id: i64,
+    pub code: String,
+    pub notes: String,
+    pub created_at_ms: i64,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NewPatient {
+    pub code: String,
+    #[serde(default)]
+    pub notes: String,
+}
+
+#[derive(Debug, Clone, Serialize, sqlx::FromRow)]
+pub struct Object {
+    pub id: i64,
+    pub name: String,
+    pub mass_g: Option<f64>,
+    pub notes: String,
+    pub created_at_ms: i64,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NewObject {
+    pub name: String,
+    #[serde(default)]
+    pub mass_g: Option<f64>,
+    #[serde(default)]
+    pub notes: String,
+}
+
+#[derive(Debug, Clone, Serialize, sqlx::FromRow)]
+pub struct Grasp {
+    pub id: i64,
+    pub object_id: Option<i64>,
+    pub patient_id: Option<i64>,
+    pub started_at_ms: i64,
+    pub ended_at_ms: Option<i64>,
+    /// `released`, `no_contact`, `contact_lost`, `estop`, `fault`, `aborted`; null while running.
+    pub end_reason: Option<String>,
+    pub peak_current_ma: Option<i64>,
+    pub slip_count: Option<i64>,
+    pub trial_id: Option<i64>,
+}
+
+#[derive(Debug, Clone, Serialize, sqlx::FromRow)]
+pub struct GraspEvent {
+    pub at_ms: i64,
+    pub kind: String,
+    pub message: String,
+    pub current_ma: Option<i64>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Outcome {
+    Success,
+    Failure,
+}
+
+impl Outcome {
+    fn as_str(self) -> &'static str {
+        match self {
+            Outcome::Success => "success",
+            Outcome::Failure => "failure",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NewTrial {
+    /// The grasp judged; absent means the latest finished grasp without a trial.
+    #[serde(default)]
+    pub grasp_id: Option<i64>,
+    /// Absent means the object the grasp was started with.
+    #[serde(default)]
+    pub object_id: Option<i64>,
+    #[serde(default)]
+    pub patient_id: Option<i64>,
+    pub outcome: Outcome,
+    #[serde(default)]
+    pub notes: String,
+}
+
+#[derive(Debug, Clone, Serialize, sqlx::FromRow)]
+pub struct Trial {
+    pub id: i64,
+    pub grasp_id: i64,
+    pub object_id: i64,
+    pub object_name: String,
+    pub patient_id: Option<i64>,
+    pub patient_code: Option<String>,
+    pub outcome: String,
+    pub notes: String,
+    pub started_at_ms: i64,
+    pub ended_at_ms: i64,
+    pub duration_ms: i64,
+    pub end_reason: String,
+    pub peak_current_ma: i64,
+    pub slip_count: i64,
+    pub created_at_ms: i64,
+}
+
+#[derive(Debug, Clone, Serialize, sqlx::FromRow)]
+pub struct ObjectStats {
+    pub object_id: i64,
+    pub name: String,
+    pub attempts: i64,
+    pub successes: i64,
+    pub failures: i64,
+    /// successes / attempts; null before the first trial.
+    pub success_rate: Option<f64>,
+}
+
+const TRIAL_SELECT: &str = "SELECT t.id, t.grasp_id, t.object_id, o.name AS object_name, t.patient_id, p.code AS patient_code, \
+     t.outcome, t.notes, g.started_at_ms, g.ended_at_ms, g.ended_at_ms - g.started_at_ms AS duration_ms, g.end_reason, \
+     g.peak_current_ma, g.slip_count, t.created_at_ms \
+     FROM trials t JOIN grasps g ON g.id = t.grasp_id JOIN objects o ON o.id = t.object_id \
+     LEFT JOIN patients p ON p.id = t.patient_id";
+
+#[derive(Clone)]
+pub struct Store {
+    pool: SqlitePool,
+}
+
+impl Store {
+    /// Opens (creating if needed) the database at `path` and brings its schema up to date.
+    /// Grasps left unfinished by a crash are marked `aborted`.
+    pub async fn open(path: &Path) -> Result<Store> {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(|e| {
+                StoreError::Db(sqlx::Error::Configuration(
+                    format!("cannot create the data folder {}: {e}", dir.display()).into(),
+                ))
+            })?;
+        }
+        let options = SqliteConnectOptions::new()
+            .filename(path)
+            .create_if_missing(true)
+            .journal_mode(SqliteJournalMode::Wal)
+            .synchronous(SqliteSynchronous::Normal)
+            .foreign_keys(true)
+            .busy_timeout(Duration::from_secs(5));
+        let pool = SqlitePoolOptions::new().max_connections(4).connect_with(options).await?;
+        sqlx::migrate!("./migrations").run(&pool).await?;
+        let store = Store { pool };
+        let aborted = store.abort_unfinished().await?;
+        if aborted > 0 {
+            tracing::warn!("{aborted} grasp(s) were still running when the service last stopped; marked aborted");
+        }
+        Ok(store)
+    }
+
+    pub async fn close(&self) {
+        self.pool.close().await;
+    }
+
+    async fn abort_unfinished(&self) -> Result<u64> {
+        let r = sqlx::query(
+            "UPDATE grasps SET ended_at_ms = started_at_ms, end_reason = 'aborted' WHERE ended_at_ms IS NULL",
+        )
+        .execute(&self.pool)
+        .await?;
+        Ok(r.rows_affected())
+    }
+
+    /// One past the largest grasp id.
+    pub async fn next_grasp_id(&self) -> Result<i64> {
+        let (max,): (Option<i64>,) = sqlx::query_as("SELECT MAX(id) FROM grasps").fetch_one(&self.pool).await?;
+        Ok(max.unwrap_or(0) + 1)
+    }
+
+    pub async fn load_settings(&self) -> Result<Option<GraspSettings>> {
+        let row: Option<(String,)> = sqlx::query_as("SELECT json FROM settings WHERE id = 1").fetch_optional(&self.pool).await?;
+        Ok(row.and_then(|(json,)| match serde_json::from_str(&json) {
+            Ok(s) => Some(s),
+            Err(e) => {
+                tracing::warn!("stored settings are unreadable ({e}); using the config's");
+                None
+            }
+        }))
+    }
+
+    pub async fn save_settings(&self, s: &GraspSettings) -> Result<()> {
+        let json = serde_json::to_string(s).expect("settings serialise");
+        sqlx::query("INSERT INTO settings (id, json, updated_at_ms) VALUES (1, ?, ?) ON CONFLICT(id) DO UPDATE SET json = excluded.json, updated_at_ms = excluded.updated_at_ms")
+            .bind(json)
+            .bind(unix_ms_now())
+            .execute(&self.pool)
+            .await?;
+        Ok(())
+    }
+
+    pub async fn patients(&self) -> Result<Vec<Patient>> {
+        Ok(sqlx::query_as("SELECT id, code, notes, created_at_ms FROM patients ORDER BY code").fetch_all(&self.pool).await?)
+    }
+
+    pub async fn add_patient(&self, p: &NewPatient) -> Result<Patient> {
+        let code = required("code", &p.code, 64)?;
+        let r = sqlx::query_as("INSERT INTO patients (code, notes, created_at_ms) VALUES (?, ?, ?) RETURNING id, code, notes, created_at_ms")
+            .bind(code)
+            .bind(&p.notes)
+            .bind(unix_ms_now())
+            .fetch_one(&self.pool)
+            .await;
+        unique(r, || format!("a patient with code `{code}` already exists"))
+    }
+
+    pub async fn objects(&self) -> Result<Vec<Object>> {
+        Ok(sqlx::query_as("SELECT id, name, mass_g, notes, created_at_ms FROM objects ORDER BY name").fetch_all(&self.pool).await?)
+    }
+
+    pub async fn add_object(&self, o: &NewObject) -> Result<Object> {
+        let name = required("name", &o.name, 100)?;
+        if let Some(m) = o.mass_g {
+            if !(m > 0.0 && m <= 10_000.0) {
+                return Err(StoreError::Invalid { field: "mass_g", message: format!("must be between 0 and 10000 g, got {m}") });
+            }
+        }
+        let r = sqlx::query_as("INSERT INTO objects (name, mass_g, notes, created_at_ms) VALUES (?, ?, ?, ?) RETURNING id, name, mass_g, notes, created_at_ms")
+            .bind(name)
+            .bind(o.mass_g)
+            .bind(&o.notes)
+            .bind(unix_ms_now())
+            .fetch_one(&self.pool)
+            .await;
+        unique(r, || format!("an object named `{name}` already exists"))
+    }
+
+    pub async fn grasps(&self, limit: i64) -> Result<Vec<Grasp>> {
+        Ok(sqlx::query_as(
+            "SELECT g.id, g.object_id, g.patient_id, g.started_at_ms, g.ended_at_ms, g.end_reason, g.peak_current_ma, g.slip_count, t.id AS trial_id \
+             FROM grasps g LEFT JOIN trials t ON t.grasp_id = g.id ORDER BY g.id DESC LIMIT ?",
+        )
+        .bind(limit)
+        .fetch_all(&self.pool)
+        .await?)
+    }
+
+    pub async fn grasp(&self, id: i64) -> Result<Grasp> {
+        sqlx::query_as(
+            "SELECT g.id, g.object_id, g.patient_id, g.started_at_ms, g.ended_at_ms, g.end_reason, g.peak_current_ma, g.slip_count, t.id AS trial_id \
+             FROM grasps g LEFT JOIN trials t ON t.grasp_id = g.id WHERE g.id = ?",
+        )
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await?
+        .ok_or_else(|| StoreError::NotFound(format!("no grasp #{id}")))
+    }
+
+    pub async fn grasp_events(&self, id: i64) -> Result<Vec<GraspEvent>> {
+        self.grasp(id).await?;
+        Ok(sqlx::query_as("SELECT at_ms, kind, message, current_ma FROM grasp_events WHERE grasp_id = ? ORDER BY id")
+            .bind(id)
+            .fetch_all(&self.pool)
+            .await?)
+    }
+
+    /// Persists one record from the control thread.
+    pub async fn apply(&self, record: &Record) -> Result<()> {
+        match record {
+            Record::GraspStarted { id, at_ms, object_id, patient_id, settings } => {
+                sqlx::query("INSERT INTO grasps (id, object_id, patient_id, started_at_ms, settings_json) VALUES (?, ?, ?, ?, ?)")
+                    .bind(id)
+                    .bind(object_id)
+                    .bind(patient_id)
+                    .bind(at_ms)
+                    .bind(serde_json::to_string(settings).expect("settings serialise"))
+                    .execute(&self.pool)
+                    .await?;
+            }
+            Record::Event { grasp_id, at_ms, kind, message, current } => {
+                sqlx::query("INSERT INTO grasp_events (grasp_id, at_ms, kind, message, current_ma) VALUES (?, ?, ?, ?, ?)")
+                    .bind(grasp_id)
+                    .bind(at_ms)
+                    .bind(event_kind(*kind))
+                    .bind(message)
+                    .bind(current.map(|c| c.0))
+                    .execute(&self.pool)
+                    .await?;
+            }
+            Record::GraspEnded { id, at_ms, reason, peak_current, slip_count } => {
+                sqlx::query("UPDATE grasps SET ended_at_ms = ?, end_reason = ?, peak_current_ma = ?, slip_count = ? WHERE id = ?")
+                    .bind(at_ms)
+                    .bind(reason.as_str())
+                    .bind(peak_current.0)
+                    .bind(*slip_count as i64)
+                    .bind(id)
+                    .execute(&self.pool)
+                    .await?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Logs the therapist's outcome for a finished grasp, filling timing, peak current and slip
+    /// count from the grasp itself.
+    pub async fn add_trial(&self, t: &NewTrial) -> Result<Trial> {
+        let grasp = match t.grasp_id {
+            Some(id) => self.grasp(id).await?,
+            None => {
+                let id: Option<(i64,)> = sqlx::query_as(
+                    "SELECT g.id FROM grasps g LEFT JOIN trials t ON t.grasp_id = g.id \
+                     WHERE g.ended_at_ms IS NOT NULL AND t.id IS NULL ORDER BY g.id DESC LIMIT 1",
+                )
+                .fetch_optional(&self.pool)
+                .await?;
+                let (id,) = id.ok_or_else(|| {
+                    StoreError::Conflict("no finished grasp is waiting for an outcome: run and release a grasp first, or name grasp_id".into())
+                })?;
+                self.grasp(id).await?
+            }
+        };
+        if grasp.ended_at_ms.is_none() {
+            return Err(StoreError::Conflict(format!("grasp #{} is still running: release it before logging its outcome", grasp.id)));
+        }
+        if let Some(trial) = grasp.trial_id {
+            return Err(StoreError::Conflict(format!("grasp #{} already has trial #{trial}", grasp.id)));
+        }
+        let object_id = t.object_id.or(grasp.object_id).ok_or(StoreError::Invalid {
+            field: "object_id",
+            message: format!("grasp #{} was started without an object: name the object", grasp.id),
+        })?;
+        let objects: Option<(i64,)> = sqlx::query_as("SELECT id FROM objects WHERE id = ?").bind(object_id).fetch_optional(&self.pool).await?;
+        if objects.is_none() {
+            return Err(StoreError::Invalid { field: "object_id", message: format!("no object #{object_id}") });
+        }
+        let patient_id = t.patient_id.or(grasp.patient_id);
+        if let Some(pid) = patient_id {
+            let p: Option<(i64,)> = sqlx::query_as("SELECT id FROM patients WHERE id = ?").bind(pid).fetch_optional(&self.pool).await?;
+            if p.is_none() {
+                return Err(StoreError::Invalid { field: "patient_id", message: format!("no patient #{pid}") });
+            }
+        }
+        let r = sqlx::query_as::<_, (i64,)>(
+            "INSERT INTO trials (grasp_id, object_id, patient_id, outcome, notes, created_at_ms) VALUES (?, ?, ?, ?, ?, ?) RETURNING id",
+        )
+        .bind(grasp.id)
+        .bind(object_id)
+        .bind(patient_id)
+        .bind(t.outcome.as_str())
+        .bind(&t.notes)
+        .bind(unix_ms_now())
+        .fetch_one(&self.pool)
+        .await;
+        let (id,) = unique(r, || format!("grasp #{} already has a trial", grasp.id))?;
+        self.trial(id).await
+    }
+
+    pub async fn trial(&self, id: i64) -> Result<Trial> {
+        let sql = format!("{TRIAL_SELECT} WHERE t.id = ?");
+        sqlx::query_as(sqlx::AssertSqlSafe(sql))
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await?
+            .ok_or_else(|| StoreError::NotFound(format!("no trial #{id}")))
+    }
+
+    /// The newest trials first.
+    pub async fn trials(&self, limit: i64) -> Result<Vec<Trial>> {
+        let sql = format!("{TRIAL_SELECT} ORDER BY t.id DESC LIMIT ?");
+        Ok(sqlx::query_as(sqlx::AssertSqlSafe(sql)).bind(limit).fetch_all(&self.pool).await?)
+    }
+
+    /// Attempts and successes per object, objects without trials included.
+    pub async fn object_stats(&self) -> Result<Vec<ObjectStats>> {
+        Ok(sqlx::query_as(
+            "SELECT o.id AS object_id, o.name, COUNT(t.id) AS attempts, \
+             COALESCE(SUM(t.outcome = 'success'), 0) AS successes, COALESCE(SUM(t.outcome = 'failure'), 0) AS failures, \
+             CASE WHEN COUNT(t.id) = 0 THEN NULL ELSE CAST(SUM(t.outcome = 'success') AS REAL) / COUNT(t.id) END AS success_rate \
+             FROM objects o LEFT JOIN trials t ON t.object_id = o.id GROUP BY o.id ORDER BY o.name",
+        )
+        .fetch_all(&self.pool)
+        .await?)
+    }
+}
+
+fn event_kind(kind: EventKind) -> &'static str {
+    match kind {
+        EventKind::State => "state",
+        EventKind::Touch => "touch",
+        EventKind::Slip => "slip",
+        EventKind::ForceStep => "force_step",
+        EventKind::Fault => "fault",
+        EventKind::GraspSaved => "grasp_saved",
+        EventKind::Info => "info",
+    }
+}
+
+fn required<'a>(field: &'static str, value: &'a str, max: usize) -> Result<&'a str> {
+    let v = value.trim();
+    if v.is_empty() {
+        return Err(StoreError::Invalid { field, message: "must not be empty".into() });
+    }
+    if v.chars().count() > max {
+        return Err(StoreError::Invalid { field, message: format!("must be at most {max} characters") });
+    }
+    Ok(v)
+}
+
+/// Turns a UNIQUE violation into a conflict with a message for the user.
+fn unique<T>(r: std::result::Result<T, sqlx::Error>, message: impl FnOnce() -> String) -> Result<T> {
+    match r {
+        Err(sqlx::Error::Database(e)) if e.is_unique_violation() => Err(StoreError::Conflict(message())),
+        other => Ok(other?),
+    }
+}
