@@ -63,13 +63,18 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
     let control = control::spawn(ControlSetup {
         hardware: build_hardware(&config),
         perception: Perception::baseline(),
-        settings,
+        settings: settings.clone(),
         config: config.control.clone(),
         next_grasp_id: store.next_grasp_id().await?,
         records: records_tx,
     })
     .context("cannot start the control thread")?;
     let handle = control.handle.clone();
+    // Ready means the sensor delivers: a script's first start must not race the first frame.
+    let mut frames = handle.frames.clone();
+    if tokio::time::timeout(Duration::from_secs(3), frames.wait_for(|f| f.is_some())).await.is_err() {
+        tracing::warn!("no tactile frame within 3 s of start-up; grasps are refused until frames arrive");
+    }
     let recorder = tokio::spawn(recorder::run(store.clone(), records_rx, handle.events.clone(), handle.epoch));
     let (stop_viewers, viewers_stop) = watch::channel(false);
     let state = AppState {
@@ -79,7 +84,7 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         hard_max_current: hard_max,
         telemetry_hz: config.stream.telemetry_hz,
         simulated: matches!(config.hardware.servo, ServoKind::Sim) || matches!(config.hardware.sensor, SensorKind::Sim),
-        settings_lock: Arc::new(tokio::sync::Mutex::new(())),
+        settings: Arc::new(tokio::sync::Mutex::new(settings)),
         shutdown: viewers_stop,
     };
     let router = api::app(state, config.server.static_dir.clone());

@@ -35,8 +35,9 @@ pub struct AppState {
     pub hard_max_current: Milliamps,
     pub telemetry_hz: u32,
     pub simulated: bool,
-    /// Serialises settings changes so two concurrent edits cannot interleave.
-    pub settings_lock: Arc<tokio::sync::Mutex<()>>,
+    /// The grasp settings in force; the lock also serialises changes so two edits cannot
+    /// interleave.
+    pub settings: Arc<tokio::sync::Mutex<GraspSettings>>,
     /// Turns true when the service stops, so open streams close.
     pub shutdown: tokio::sync::watch::Receiver<bool>,
 }
@@ -128,7 +129,7 @@ async fn estop(State(s): State<AppState>) -> ApiResult<Json<serde_json::Value>> 
 }
 
 async fn get_settings(State(s): State<AppState>) -> Json<GraspSettings> {
-    Json(s.control.telemetry.borrow().settings.clone())
+    Json(s.settings.lock().await.clone())
 }
 
 async fn put_settings(
@@ -136,13 +137,14 @@ async fn put_settings(
     ApiJson(body): ApiJson<serde_json::Map<String, serde_json::Value>>,
 ) -> ApiResult<Json<GraspSettings>> {
     let patch = SettingsPatch::from_json(&body)?;
-    let _guard = s.settings_lock.lock().await;
-    let settings = s.control.telemetry.borrow().settings.patched(&patch);
+    let mut current = s.settings.lock().await;
+    let settings = current.patched(&patch);
     settings.validate(s.hard_max_current)?;
     // Saved first: a setting the thread runs with must survive a restart.
     s.store.save_settings(&settings).await?;
     let update = settings.clone();
     s.control.request(|reply| Command::UpdateSettings { settings: update, reply }).await?;
+    *current = settings.clone();
     Ok(Json(settings))
 }
 

@@ -493,6 +493,7 @@ mod tests {
         let mut r = Rig::new();
         r.m.start(r.now).unwrap();
         r.obs.in_contact = true;
+        r.obs.closure = Closure(0.6);
         r.run(300);
         assert_eq!(r.m.state(), GraspState::Holding);
         r.obs.in_contact = false;

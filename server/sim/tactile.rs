@@ -1,21 +1,55 @@
-//! The simulated tactile sensor: renders the simulator's contact at the configured frame rate.
+//! The simulated tactile sensor. Like a real camera it captures on its own thread at a fixed
+//! frame rate and hands frames over through a short queue, so rendering never runs on the control
+//! thread; `poll_frame` only takes the newest frame waiting.
 
 use super::gel::GelRenderer;
 use super::Sim;
 use crate::sensor::{Frame, SensorError, TactileSource, FRAME_HEIGHT, FRAME_WIDTH};
+use std::sync::mpsc::{sync_channel, Receiver, TryRecvError, TrySendError};
 use std::time::{Duration, Instant};
 
 pub struct SimTactile {
     sim: Sim,
-    renderer: GelRenderer,
-    period: Duration,
-    next_due: Option<Instant>,
-    seq: u64,
+    frames: Receiver<Frame>,
 }
 
 impl SimTactile {
+    /// Starts the simulated camera thread; it ends when this source is dropped.
     pub fn new(sim: Sim, fps: f64, seed: u64) -> SimTactile {
-        SimTactile { sim, renderer: GelRenderer::new(seed), period: Duration::from_secs_f64(1.0 / fps), next_due: None, seq: 0 }
+        let (tx, frames) = sync_channel::<Frame>(2);
+        let camera = sim.clone();
+        let period = Duration::from_secs_f64(1.0 / fps);
+        std::thread::Builder::new()
+            .name("sim-camera".into())
+            .spawn(move || {
+                let mut renderer = GelRenderer::new(seed);
+                let mut next = Instant::now();
+                for seq in 0.. {
+                    let now = Instant::now();
+                    if next > now {
+                        std::thread::sleep(next - now);
+                    }
+                    let captured = Instant::now();
+                    next = (next + period).max(captured);
+                    let (contact, unplugged) = {
+                        let s = camera.at(captured);
+                        (s.world.contact(), s.faults.sensor_disconnected)
+                    };
+                    if unplugged {
+                        continue;
+                    }
+                    let mut rgb = vec![0u8; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
+                    renderer.render(&contact, camera.seconds(captured), &mut rgb);
+                    let frame = Frame { seq, captured, width: FRAME_WIDTH, height: FRAME_HEIGHT, rgb };
+                    match tx.try_send(frame) {
+                        // A full queue means the consumer is behind: like a camera, drop the frame.
+                        Ok(()) | Err(TrySendError::Full(_)) => {}
+                        Err(TrySendError::Disconnected(_)) => break,
+                    }
+                }
+            })
+            .expect("cannot start the simulated camera thread");
+        SimTactile { sim, frames }
     }
 }
 
@@ -25,24 +59,18 @@ impl TactileSource for SimTactile {
     }
 
     fn poll_frame(&mut self, now: Instant) -> Result<Option<Frame>, SensorError> {
-        let due = *self.next_due.get_or_insert(now);
-        if now < due {
-            return Ok(None);
-        }
-        // Frames are due on a fixed grid; after a stall, resume from now rather than burst.
-        let next = due + self.period;
-        self.next_due = Some(if next <= now { now + self.period } else { next });
-        let (contact, faulted) = {
-            let s = self.sim.at(now);
-            (s.world.contact(), s.faults.sensor_disconnected)
-        };
-        if faulted {
+        if self.sim.at(now).faults.sensor_disconnected {
             return Err(SensorError::Lost("simulated GelSight unplugged (injected fault)".into()));
         }
-        let mut rgb = vec![0u8; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
-        self.renderer.render(&contact, self.sim.seconds(now), &mut rgb);
-        let frame = Frame { seq: self.seq, captured: now, width: FRAME_WIDTH, height: FRAME_HEIGHT, rgb };
-        self.seq += 1;
-        Ok(Some(frame))
+        let mut newest = None;
+        loop {
+            match self.frames.try_recv() {
+                Ok(f) => newest = Some(f),
+                Err(TryRecvError::Empty) => return Ok(newest),
+                Err(TryRecvError::Disconnected) => {
+                    return Err(SensorError::Lost("the simulated camera thread stopped".into()));
+                }
+            }
+        }
     }
 }

@@ -1,0 +1,88 @@
+//! Every malformed or impossible request gets a 4xx JSON error that says what is wrong and, where
+//! a field is at fault, names it.
+
+mod common;
+
+use serde_json::{json, Value};
+
+fn error_of(body: &Value) -> (&str, Option<&str>) {
+    let e = &body["error"];
+    (e["message"].as_str().expect("error.message"), e["field"].as_str())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn settings_are_validated_field_by_field_and_kept() {
+    let s = common::start().await;
+    let cases = [
+        (json!({"force_step_ma": 0}), "force_step_ma"),
+        (json!({"force_step_ma": "lots"}), "force_step_ma"),
+        (json!({"max_current_ma": 99999}), "max_current_ma"),
+        (json!({"initial_current_ma": 1800}), "initial_current_ma"),
+        (json!({"slip_threshold": 1.5}), "slip_threshold"),
+        (json!({"force_stepp": 10}), "force_stepp"),
+    ];
+    for (body, field) in cases {
+        let (code, answer) = s.put("/api/v1/settings", body.clone()).await;
+        assert_eq!(code, 422, "{body} → {answer}");
+        let (message, named) = error_of(&answer);
+        assert_eq!(named, Some(field), "{body} → {message}");
+    }
+    let (code, answer) = s.put("/api/v1/settings", json!({"force_step_ma": 80, "refractory_ms": 200})).await;
+    assert_eq!(code, 200, "{answer}");
+    assert_eq!(answer["force_step_ma"], 80);
+    let (_, read) = s.get("/api/v1/settings").await;
+    assert_eq!(read, answer, "GET returns what PUT set");
+    assert_eq!(s.state().await["settings"]["force_step_ma"], 80, "the control thread runs with it");
+
+    // Settings survive a restart on the same database.
+    let dir = s.stop().await;
+    let s = common::start_in(dir, |_| {}).await;
+    let (_, read) = s.get("/api/v1/settings").await;
+    assert_eq!(read["force_step_ma"], 80);
+    assert_eq!(read["refractory_ms"], 200);
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn malformed_and_impossible_requests() {
+    let s = common::start().await;
+    let raw = s
+        .http
+        .post(s.url("/api/v1/objects"))
+        .header("content-type", "application/json")
+        .body("{not json")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(raw.status().as_u16(), 400);
+    let body: Value = raw.json().await.unwrap();
+    assert!(body["error"]["message"].is_string(), "{body}");
+
+    let (code, body) = s.post("/api/v1/objects", json!({"name": "  "})).await;
+    assert_eq!((code, error_of(&body).1), (422, Some("name")), "{body}");
+    let (code, _) = s.post("/api/v1/objects", json!({"name": "mug"})).await;
+    assert_eq!(code, 201);
+    let (code, body) = s.post("/api/v1/objects", json!({"name": "mug"})).await;
+    assert_eq!(code, 409, "duplicate name: {body}");
+    let (code, body) = s.post("/api/v1/objects", json!({"name": "brick", "mass_g": -3})).await;
+    assert_eq!((code, error_of(&body).1), (422, Some("mass_g")), "{body}");
+
+    let (code, body) = s.post("/api/v1/grasp/start", json!({"object_id": 999})).await;
+    assert_eq!((code, error_of(&body).1), (422, Some("object_id")), "{body}");
+    let (code, body) = s.post("/api/v1/grasp/start", json!({"objectid": 1})).await;
+    assert_eq!((code, error_of(&body).1), (422, Some("objectid")), "{body}");
+
+    let (code, body) = s.post("/api/v1/trials", json!({"outcome": "success"})).await;
+    assert_eq!(code, 409, "no grasp to log yet: {body}");
+    assert!(error_of(&body).0.contains("run and release a grasp first"));
+    let (code, body) = s.post("/api/v1/trials", json!({"outcome": "maybe"})).await;
+    assert_eq!((code, error_of(&body).1), (422, Some("maybe")), "{body}");
+
+    let (code, body) = s.post("/api/v1/sim/pour", json!({"grams": 1e9})).await;
+    assert_eq!((code, error_of(&body).1), (422, Some("grams")), "{body}");
+    let (code, body) = s.get("/api/v1/nope").await;
+    assert_eq!(code, 404, "{body}");
+    let (code, body) = s.get("/api/v1/grasps/12345").await;
+    assert_eq!(code, 404, "{body}");
+    s.stop().await;
+}

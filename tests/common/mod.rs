@@ -1,0 +1,170 @@
+//! Shared harness of the integration tests: a real server on an ephemeral loopback port with its
+//! database in a fresh temporary folder, an HTTP client and a WebSocket viewer.
+#![allow(dead_code)]
+
+use futures_util::StreamExt;
+use serde_json::Value;
+use sixthfinger::app::Running;
+use sixthfinger::config::Config;
+use std::time::Duration;
+use tokio_tungstenite::tungstenite::Message;
+
+pub struct TestServer {
+    pub running: Running,
+    pub base: String,
+    pub http: reqwest::Client,
+    pub dir: tempfile::TempDir,
+}
+
+/// A server with the default (simulated) configuration, changed by `tweak`.
+pub async fn start_with(tweak: impl FnOnce(&mut Config)) -> TestServer {
+    let dir = tempfile::tempdir().unwrap();
+    start_in(dir, tweak).await
+}
+
+pub async fn start() -> TestServer {
+    start_with(|_| {}).await
+}
+
+/// A server whose data lives in `dir` (to restart on the same database).
+pub async fn start_in(dir: tempfile::TempDir, tweak: impl FnOnce(&mut Config)) -> TestServer {
+    let mut config = Config::default();
+    config.server.bind = "127.0.0.1:0".parse().unwrap();
+    config.server.data_dir = dir.path().to_path_buf();
+    tweak(&mut config);
+    let running = sixthfinger::app::start(config).await.expect("server starts");
+    let base = format!("http://{}", running.addr);
+    TestServer { running, base, http: reqwest::Client::new(), dir }
+}
+
+impl TestServer {
+    pub fn url(&self, path: &str) -> String {
+        format!("{}{path}", self.base)
+    }
+
+    pub async fn get(&self, path: &str) -> (u16, Value) {
+        let r = self.http.get(self.url(path)).send().await.unwrap();
+        let status = r.status().as_u16();
+        (status, r.json().await.unwrap_or(Value::Null))
+    }
+
+    pub async fn send(&self, method: reqwest::Method, path: &str, body: Option<Value>) -> (u16, Value) {
+        let mut req = self.http.request(method, self.url(path));
+        if let Some(b) = body {
+            req = req.json(&b);
+        }
+        let r = req.send().await.unwrap();
+        let status = r.status().as_u16();
+        (status, r.json().await.unwrap_or(Value::Null))
+    }
+
+    pub async fn post(&self, path: &str, body: Value) -> (u16, Value) {
+        self.send(reqwest::Method::POST, path, Some(body)).await
+    }
+
+    pub async fn put(&self, path: &str, body: Value) -> (u16, Value) {
+        self.send(reqwest::Method::PUT, path, Some(body)).await
+    }
+
+    /// A POST without a body.
+    pub async fn press(&self, path: &str) -> (u16, Value) {
+        self.send(reqwest::Method::POST, path, None).await
+    }
+
+    pub async fn state(&self) -> Value {
+        self.get("/api/v1/state").await.1
+    }
+
+    /// Polls `/state` until `pred` holds; panics with the last state after `secs`.
+    pub async fn wait_for(&self, secs: f64, what: &str, pred: impl Fn(&Value) -> bool) -> Value {
+        let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(secs);
+        loop {
+            let s = self.state().await;
+            if pred(&s) {
+                return s;
+            }
+            if tokio::time::Instant::now() > deadline {
+                panic!("timed out waiting for {what}; last state: {s:#}");
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    }
+
+    pub async fn viewer(&self, query: &str) -> Viewer {
+        let url = format!("ws://{}/api/v1/stream{query}", self.running.addr);
+        let (ws, _) = tokio_tungstenite::connect_async(url).await.expect("websocket connects");
+        Viewer { ws, frames: 0, events: Vec::new() }
+    }
+
+    pub async fn stop(self) -> tempfile::TempDir {
+        self.running.stop().await.expect("clean shutdown");
+        self.dir
+    }
+}
+
+pub struct Viewer {
+    pub ws: tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>,
+    /// Binary (JPEG) frames received so far.
+    pub frames: usize,
+    /// Event messages received so far.
+    pub events: Vec<Value>,
+}
+
+impl Viewer {
+    /// Reads messages until a telemetry message satisfies `pred`; returns it.
+    pub async fn until(&mut self, secs: f64, what: &str, pred: impl Fn(&Value) -> bool) -> Value {
+        let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(secs);
+        let mut last = Value::Null;
+        loop {
+            let msg = match tokio::time::timeout_at(deadline, self.ws.next()).await {
+                Ok(Some(Ok(m))) => m,
+                Ok(other) => panic!("stream ended while waiting for {what}: {other:?}"),
+                Err(_) => panic!("timed out waiting for {what}; last telemetry: {last:#}"),
+            };
+            match msg {
+                Message::Binary(b) => {
+                    assert_eq!(&b[..2], &[0xFF, 0xD8], "binary messages are JPEG images");
+                    self.frames += 1;
+                }
+                Message::Text(t) => {
+                    let v: Value = serde_json::from_str(&t).expect("text messages are JSON");
+                    match v["type"].as_str() {
+                        Some("telemetry") => {
+                            if pred(&v) {
+                                return v;
+                            }
+                            last = v;
+                        }
+                        Some("event") => self.events.push(v["event"].clone()),
+                        other => panic!("unknown message type {other:?}"),
+                    }
+                }
+                _ => {}
+            }
+        }
+    }
+
+    /// Reads everything for `secs` seconds.
+    pub async fn drain(&mut self, secs: f64) {
+        let end = tokio::time::Instant::now() + Duration::from_secs_f64(secs);
+        let _ = tokio::time::timeout_at(end, self.until(secs + 1.0, "nothing", |_| false)).await;
+    }
+
+    /// Reads until an event of `kind` has arrived (or had already).
+    pub async fn until_event(&mut self, secs: f64, kind: &str) {
+        let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(secs);
+        while !self.has_event(kind) {
+            let left = deadline.saturating_duration_since(tokio::time::Instant::now()).as_secs_f64();
+            assert!(left > 0.0, "no {kind} event within {secs} s; events: {:?}", self.events);
+            let _ = tokio::time::timeout(Duration::from_millis(50), self.until(left + 1.0, kind, |_| false)).await;
+        }
+    }
+
+    pub fn has_event(&self, kind: &str) -> bool {
+        self.events.iter().any(|e| e["kind"] == kind)
+    }
+}
+
+pub fn state_is(v: &Value, s: &str) -> bool {
+    v["state"] == s
+}
