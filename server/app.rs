@@ -83,6 +83,7 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         store: store.clone(),
         hard_max_current: hard_max,
         telemetry_hz: config.stream.telemetry_hz,
+        viewer_timeout: Duration::from_millis(config.stream.viewer_timeout_ms as u64),
         simulated: matches!(config.hardware.servo, ServoKind::Sim) || matches!(config.hardware.sensor, SensorKind::Sim),
         settings: Arc::new(tokio::sync::Mutex::new(settings)),
         shutdown: viewers_stop,

@@ -141,11 +141,13 @@ pub struct StreamConfig {
     pub jpeg_quality: u8,
     /// Telemetry messages per second sent to each viewer.
     pub telemetry_hz: u32,
+    /// A viewer that takes no data for this long is disconnected.
+    pub viewer_timeout_ms: u32,
 }
 
 impl Default for StreamConfig {
     fn default() -> Self {
-        StreamConfig { jpeg_quality: 80, telemetry_hz: 25 }
+        StreamConfig { jpeg_quality: 80, telemetry_hz: 25, viewer_timeout_ms: 10_000 }
     }
 }
 
@@ -239,6 +241,7 @@ impl Config {
             return Err(invalid("stream.jpeg_quality", self.stream.jpeg_quality, "must be between 1 and 100"));
         }
         range("stream.telemetry_hz", self.stream.telemetry_hz, 1, 100)?;
+        range("stream.viewer_timeout_ms", self.stream.viewer_timeout_ms, 100, 600_000)?;
         Ok(())
     }
 }

@@ -34,6 +34,7 @@ pub struct AppState {
     pub frames: stream::JpegFrames,
     pub hard_max_current: Milliamps,
     pub telemetry_hz: u32,
+    pub viewer_timeout: std::time::Duration,
     pub simulated: bool,
     /// The grasp settings in force; the lock also serialises changes so two edits cannot
     /// interleave.

@@ -4,7 +4,7 @@
 //! Every frame is encoded once, by one encoder task, and the same bytes go to every viewer; no
 //! encoding happens while nobody watches. Each viewer has its own send loop: a slow one skips
 //! frames and lagged events instead of queueing them, and one that stops reading altogether is
-//! dropped after [`SEND_TIMEOUT`]. Nothing here can reach back into the control thread.
+//! dropped after `stream.viewer_timeout_ms`. Nothing here can reach back into the control thread.
 
 use super::AppState;
 use crate::sensor::Frame;
@@ -22,8 +22,6 @@ use tokio::time::{Instant, MissedTickBehavior};
 
 /// Highest frame rate a viewer can ask for.
 pub const MAX_FPS: u32 = 25;
-/// A viewer that cannot take a message for this long is disconnected.
-pub const SEND_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// The latest encoded frame and the number of viewers that want frames.
 #[derive(Clone)]
@@ -168,11 +166,11 @@ async fn viewer(socket: WebSocket, s: AppState, fps: u32) {
                 Message::Binary(bytes)
             }
         };
-        match tokio::time::timeout(SEND_TIMEOUT, sink.send(msg)).await {
+        match tokio::time::timeout(s.viewer_timeout, sink.send(msg)).await {
             Ok(Ok(())) => {}
             Ok(Err(_)) => break,
             Err(_) => {
-                tracing::warn!("dropping a viewer that took no data for {} s", SEND_TIMEOUT.as_secs());
+                tracing::warn!("dropping a viewer that took no data for {} ms", s.viewer_timeout.as_millis());
                 break;
             }
         }

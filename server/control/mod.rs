@@ -287,7 +287,14 @@ impl Controller {
         let new_frame = self.poll_sensor(now);
         let status = self.hw.actuator.read_status(now);
         match status {
-            Ok(s) => self.status = s,
+            Ok(s) => {
+                self.status = s;
+                if let Some(alert) = s.alert {
+                    if self.machine.state() != GraspState::Fault {
+                        self.actuator_fault(now, ActuatorError::Hardware(alert.to_string()));
+                    }
+                }
+            }
             Err(e) => self.actuator_fault(now, e),
         }
         let obs = Observation {

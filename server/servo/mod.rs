@@ -15,6 +15,31 @@ pub struct ActuatorStatus {
     pub closure: Closure,
     pub torque_enabled: bool,
     pub temperature_c: f32,
+    /// The servo's hardware alert (it has shut its torque off); data, not an error, because the
+    /// servo still answers and reports its state.
+    pub alert: Option<HardwareAlert>,
+}
+
+/// The MX-64's hardware error conditions (Hardware Error Status, address 70).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum HardwareAlert {
+    InputVoltage,
+    Overheating,
+    MotorEncoder,
+    ElectricalShock,
+    Overload,
+}
+
+impl std::fmt::Display for HardwareAlert {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            HardwareAlert::InputVoltage => "input voltage out of range: check the power supply",
+            HardwareAlert::Overheating => "overheating: let the servo cool down and lower the grip cap",
+            HardwareAlert::MotorEncoder => "motor encoder error: the servo needs service",
+            HardwareAlert::ElectricalShock => "electrical shock: check the wiring and power supply",
+            HardwareAlert::Overload => "overload: the finger was blocked or the grip cap is too high",
+        })
+    }
 }
 
 /// An actuator failure; the control thread turns it into the Fault state.

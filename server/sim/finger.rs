@@ -2,7 +2,7 @@
 //! with the servo faults the simulator can inject.
 
 use super::Sim;
-use crate::servo::{ActuatorError, ActuatorStatus, FingerActuator};
+use crate::servo::{ActuatorError, ActuatorStatus, FingerActuator, HardwareAlert};
 use crate::units::{Closure, Milliamps};
 use std::time::Instant;
 
@@ -34,7 +34,7 @@ impl FingerActuator for SimFinger {
         self.check()?;
         let mut s = self.sim.at(Instant::now());
         if s.faults.servo_overload {
-            return Err(ActuatorError::Hardware("overload error (injected fault)".into()));
+            return Err(ActuatorError::Hardware(format!("{} (injected fault)", HardwareAlert::Overload)));
         }
         s.world.finger.torque = true;
         Ok(())
@@ -63,9 +63,10 @@ impl FingerActuator for SimFinger {
         if s.faults.servo_silent {
             return Err(ActuatorError::NoResponse("simulated servo ID 1 is silent (injected fault)".into()));
         }
-        if s.faults.servo_overload {
+        // Like the MX-64's shutdown: an alert turns torque off until the servo is rebooted.
+        let alert = s.faults.servo_overload.then_some(HardwareAlert::Overload);
+        if alert.is_some() {
             s.world.finger.torque = false;
-            return Err(ActuatorError::Hardware("overload error (injected fault)".into()));
         }
         // The MX-64 reports current in 3.36 mA steps with a few LSB of noise.
         let lsb = (self.noise.next() % 5) as f64 - 2.0;
@@ -75,6 +76,7 @@ impl FingerActuator for SimFinger {
             closure: Closure(s.world.finger.closure as f32),
             torque_enabled: s.world.finger.torque,
             temperature_c: s.world.finger.temperature_c as f32,
+            alert,
         })
     }
 }

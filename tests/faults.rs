@@ -1,0 +1,102 @@
+//! Fault injection through the simulator: each hardware failure puts the finger in a defined
+//! safe state with a message that says what to do, and the grasp is recorded with how it ended.
+
+mod common;
+
+use common::{state_is, TestServer};
+use serde_json::{json, Value};
+
+async fn holding(s: &TestServer) -> Value {
+    let (code, body) = s.press("/api/v1/grasp/start").await;
+    assert_eq!(code, 200, "{body}");
+    s.wait_for(5.0, "holding", |t| state_is(t, "holding")).await
+}
+
+async fn inject(s: &TestServer, faults: Value) {
+    let (code, body) = s.put("/api/v1/sim/faults", faults).await;
+    assert_eq!(code, 200, "{body}");
+}
+
+async fn reset_to_idle(s: &TestServer) {
+    inject(s, json!({})).await;
+    let (code, _) = s.press("/api/v1/grasp/release").await;
+    assert_eq!(code, 200);
+    s.wait_for(5.0, "idle after reset", |t| state_is(t, "idle")).await;
+}
+
+async fn last_grasp(s: &TestServer) -> Value {
+    // The recorder writes shortly after the control thread reports the end.
+    for _ in 0..100 {
+        let (_, grasps) = s.get("/api/v1/grasps?limit=1").await;
+        if !grasps[0]["end_reason"].is_null() {
+            return grasps[0].clone();
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
+    panic!("the last grasp was never recorded as ended");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sensor_unplugged_mid_grasp_keeps_the_grip() {
+    let s = common::start().await;
+    let held = holding(&s).await;
+    inject(&s, json!({"sensor_disconnected": true})).await;
+    let fault = s.wait_for(1.0, "fault", |t| state_is(t, "fault")).await;
+    let why = fault["fault"].as_str().unwrap();
+    assert!(why.contains("grip kept") && why.contains("sensor cable"), "{why}");
+    assert_eq!(fault["goal_current_ma"], held["goal_current_ma"], "grip unchanged");
+    // Half a second later the finger still squeezes: torque stays on.
+    tokio::time::sleep(std::time::Duration::from_millis(500)).await;
+    let later = s.state().await;
+    assert!(later["present_current_ma"].as_i64().unwrap() > 400, "{later}");
+    let (code, body) = s.press("/api/v1/grasp/start").await;
+    assert_eq!(code, 409, "no new grasp while the sensor is gone: {body}");
+    reset_to_idle(&s).await;
+    assert_eq!(last_grasp(&s).await["end_reason"], "fault");
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn servo_overload_drops_torque() {
+    let s = common::start().await;
+    holding(&s).await;
+    let before = s.state().await["tick"].as_u64().unwrap();
+    inject(&s, json!({"servo_overload": true})).await;
+    let fault = s.wait_for(1.0, "fault", |t| state_is(t, "fault")).await;
+    assert!(fault["tick"].as_u64().unwrap() - before <= 5, "seen within a few ticks");
+    assert!(fault["fault"].as_str().unwrap().contains("hardware error"), "{fault}");
+    // Torque off: the tendon goes slack and the finger opens by itself.
+    s.wait_for(2.0, "finger open", |t| t["closure"].as_f64().unwrap() < 0.05).await;
+    reset_to_idle(&s).await;
+    holding(&s).await;
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn silent_servo_is_a_fault_with_advice() {
+    let s = common::start().await;
+    holding(&s).await;
+    inject(&s, json!({"servo_silent": true})).await;
+    let fault = s.wait_for(1.0, "fault", |t| state_is(t, "fault")).await;
+    let why = fault["fault"].as_str().unwrap();
+    assert!(why.contains("did not answer") && why.contains("power and cable"), "{why}");
+    reset_to_idle(&s).await;
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn estop_turns_torque_off_and_needs_a_reset() {
+    let s = common::start().await;
+    holding(&s).await;
+    let (code, _) = s.press("/api/v1/estop").await;
+    assert_eq!(code, 200);
+    let t = s.state().await;
+    assert!(state_is(&t, "fault") && t["fault"].as_str().unwrap().contains("e-stop"), "{t}");
+    s.wait_for(2.0, "finger open", |t| t["closure"].as_f64().unwrap() < 0.05).await;
+    let (code, body) = s.press("/api/v1/grasp/start").await;
+    assert_eq!(code, 409, "{body}");
+    assert!(body["error"]["message"].as_str().unwrap().contains("Release to reset"), "{body}");
+    assert_eq!(last_grasp(&s).await["end_reason"], "estop");
+    reset_to_idle(&s).await;
+    s.stop().await;
+}

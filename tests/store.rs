@@ -1,0 +1,44 @@
+//! The database on disk: migrations create it, grasps cut short by a crash or a shutdown are
+//! recorded as aborted, and nothing that was committed is lost across restarts.
+
+mod common;
+
+use common::state_is;
+use sixthfinger::control::settings::GraspSettings;
+use sixthfinger::control::Record;
+use sixthfinger::store::{NewObject, Store};
+
+#[tokio::test]
+async fn a_grasp_running_at_a_crash_is_marked_aborted_at_the_next_start() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("nested/folder/sixthfinger.db");
+    {
+        let store = Store::open(&path).await.unwrap();
+        store.add_object(&NewObject { name: "mug".into(), mass_g: Some(300.0), notes: String::new() }).await.unwrap();
+        let started = Record::GraspStarted { id: 7, at_ms: 1000, object_id: Some(1), patient_id: None, settings: GraspSettings::default() };
+        store.apply(&started).await.unwrap();
+        assert_eq!(store.grasp(7).await.unwrap().end_reason, None, "running");
+        // No end recorded, no clean close: as if the process died here.
+    }
+    assert!(path.is_file(), "the database is a real file on disk");
+    let store = Store::open(&path).await.unwrap();
+    let g = store.grasp(7).await.unwrap();
+    assert_eq!(g.end_reason.as_deref(), Some("aborted"));
+    assert_eq!(store.objects().await.unwrap().len(), 1, "committed rows survive");
+    assert_eq!(store.next_grasp_id().await.unwrap(), 8);
+    store.close().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn stopping_the_service_mid_grasp_records_it_as_aborted() {
+    let s = common::start().await;
+    let (code, _) = s.press("/api/v1/grasp/start").await;
+    assert_eq!(code, 200);
+    s.wait_for(5.0, "holding", |t| state_is(t, "holding")).await;
+    let dir = s.stop().await;
+    let store = Store::open(&dir.path().join("sixthfinger.db")).await.unwrap();
+    let g = &store.grasps(1).await.unwrap()[0];
+    assert_eq!(g.end_reason.as_deref(), Some("aborted"));
+    assert!(g.ended_at_ms.unwrap() > g.started_at_ms, "the real end time was recorded, not a crash guess");
+    store.close().await;
+}
