@@ -1,0 +1,164 @@
+//! The dashboard in a real headless Chromium, driven over WebDriver (Debian's `chromedriver`):
+//! it loads, frames stream in, Start moves the finger through its states, Release ends the
+//! grasp and the therapist logs the trial from the form.
+//!
+//! Outside CI the test is skipped with a message when chromedriver is not installed; in CI
+//! (`CI` set) a missing driver fails it.
+
+mod common;
+
+use base64::Engine;
+use serde_json::{json, Value};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const ELEMENT: &str = "element-6066-11e4-a52e-4f735466cecf";
+
+/// A minimal W3C WebDriver client: just the calls this test needs.
+struct Browser {
+    http: reqwest::Client,
+    session: String,
+    driver: Child,
+    _profile: tempfile::TempDir,
+}
+
+impl Browser {
+    async fn launch() -> Option<Browser> {
+        let driver_path = ["/usr/bin/chromedriver", "/usr/lib/chromium/chromedriver"].into_iter().find(|p| std::path::Path::new(p).exists());
+        let Some(driver_path) = driver_path else {
+            assert!(std::env::var_os("CI").is_none(), "chromedriver is missing in CI: .ci/run must install chromium-driver");
+            eprintln!("SKIPPED: no chromedriver (apt-get install chromium chromium-driver)");
+            return None;
+        };
+        let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        let driver = Command::new(driver_path)
+            .arg(format!("--port={port}"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("chromedriver starts");
+        let http = reqwest::Client::new();
+        let base = format!("http://127.0.0.1:{port}");
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while http.get(format!("{base}/status")).send().await.is_err() {
+            assert!(Instant::now() < deadline, "chromedriver did not come up");
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        let profile = tempfile::tempdir().unwrap();
+        let caps = json!({"capabilities": {"alwaysMatch": {
+            "browserName": "chrome",
+            "goog:chromeOptions": {
+                "binary": "/usr/bin/chromium",
+                "args": ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                         "--disable-quic", "--no-first-run", "--disable-background-networking",
+                         "--disable-component-update", "--disable-sync", "--window-size=1400,1000",
+                         format!("--user-data-dir={}", profile.path().display())]
+            }
+        }}});
+        let r: Value = http.post(format!("{base}/session")).json(&caps).send().await.unwrap().json().await.unwrap();
+        let session = r["value"]["sessionId"].as_str().unwrap_or_else(|| panic!("no session: {r}")).to_string();
+        Some(Browser { http, session: format!("{base}/session/{session}"), driver, _profile: profile })
+    }
+
+    async fn call(&self, method: reqwest::Method, path: &str, body: Value) -> Value {
+        let mut req = self.http.request(method, format!("{}{path}", self.session));
+        if !body.is_null() {
+            req = req.json(&body);
+        }
+        let r: Value = req.send().await.unwrap().json().await.unwrap();
+        if r["value"].get("error").is_some() {
+            panic!("webdriver {path}: {r}");
+        }
+        r["value"].clone()
+    }
+
+    async fn goto(&self, url: &str) {
+        self.call(reqwest::Method::POST, "/url", json!({"url": url})).await;
+    }
+
+    async fn js(&self, script: &str) -> Value {
+        self.call(reqwest::Method::POST, "/execute/sync", json!({"script": script, "args": []})).await
+    }
+
+    async fn click(&self, css: &str) {
+        let e = self.call(reqwest::Method::POST, "/element", json!({"using": "css selector", "value": css})).await;
+        let id = e[ELEMENT].as_str().unwrap().to_string();
+        // As a person would: bring it to the middle of the window (clear of the sticky footer).
+        let script = "arguments[0].scrollIntoView({block: 'center'})";
+        self.call(reqwest::Method::POST, "/execute/sync", json!({"script": script, "args": [e]})).await;
+        self.call(reqwest::Method::POST, &format!("/element/{id}/click"), json!({})).await;
+    }
+
+    /// Evaluates `script` until it returns true.
+    async fn until(&self, secs: f64, what: &str, script: &str) {
+        let deadline = Instant::now() + Duration::from_secs_f64(secs);
+        loop {
+            if self.js(script).await == Value::Bool(true) {
+                return;
+            }
+            if Instant::now() > deadline {
+                let state = self.js("return document.querySelector('#state')?.textContent").await;
+                panic!("timed out waiting for {what} (state shown: {state})");
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
+
+    async fn screenshot(&self, path: &std::path::Path) {
+        let b64 = self.call(reqwest::Method::GET, "/screenshot", Value::Null).await;
+        let png = base64::engine::general_purpose::STANDARD.decode(b64.as_str().unwrap()).unwrap();
+        std::fs::write(path, png).unwrap();
+    }
+}
+
+impl Drop for Browser {
+    fn drop(&mut self) {
+        let _ = self.driver.kill();
+        let _ = self.driver.wait();
+    }
+}
+
+fn state_is(s: &str) -> String {
+    format!("return document.querySelector('#state').textContent.trim() === '{s}'")
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dashboard_streams_and_runs_a_grasp() {
+    let s = common::start().await;
+    let (code, _) = s.post("/api/v1/objects", json!({"name": "water bottle", "mass_g": 200})).await;
+    assert_eq!(code, 201);
+    let Some(b) = Browser::launch().await else { return };
+    b.goto(&s.url("/")).await;
+    b.until(10.0, "idle shown", &state_is("idle")).await;
+    b.until(10.0, "first frames", "return window.sixthfinger.framesReceived > 5").await;
+
+    // Frame rate reaching the browser, over three seconds.
+    let f0 = b.js("return window.sixthfinger.framesReceived").await.as_f64().unwrap();
+    let t0 = Instant::now();
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    let f1 = b.js("return window.sixthfinger.framesReceived").await.as_f64().unwrap();
+    let fps = (f1 - f0) / t0.elapsed().as_secs_f64();
+    eprintln!("frames per second reaching the browser: {fps:.1}");
+    assert!(fps > 15.0, "the dashboard gets a live image: {fps:.1} fps");
+    let width = b.js("const i = document.querySelector('#tactile'); return i.complete ? i.naturalWidth : 0").await;
+    assert_eq!(width, 320, "the tactile image is a decoded 320×240 frame");
+
+    b.js("const o = document.querySelector('#object'); o.value = [...o.options].find(x => x.textContent.includes('water bottle')).value; o.dispatchEvent(new Event('change'));").await;
+    b.click("#start").await;
+    b.until(5.0, "holding shown", &state_is("holding")).await;
+    let shot = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("dashboard-holding.png");
+    b.screenshot(&shot).await;
+    eprintln!("screenshot: {}", shot.display());
+    let t = s.state().await;
+    assert_eq!(t["state"], "holding");
+    assert!(t["object_id"].is_i64(), "the grasp was started for the selected object: {t}");
+
+    b.click("#release").await;
+    b.until(5.0, "idle after release", &state_is("idle")).await;
+    b.until(5.0, "trial form offered", "return document.querySelector('#trial-title').textContent.includes('#')").await;
+    b.click("#trial-form input[value=success]").await;
+    b.click("#trial-form button[type=submit]").await;
+    b.until(5.0, "trial listed", "return document.querySelector('#trials').textContent.includes('water bottle')").await;
+    let (_, stats) = s.get("/api/v1/stats/objects").await;
+    assert_eq!(stats[0]["successes"], 1, "{stats}");
+}
