@@ -1,1 +1,84 @@
-fn main(){}
+//! Control-loop timing under load: tick period median/p99 and frames per second per viewer with
+//! 0, 1 and 10 WebSocket viewers watching the live stream at 25 fps.
+//!
+//! Run: `cargo bench --bench stream` (release build). Each configuration runs for 10 s, the
+//! length of the control thread's statistics window, after 1 s of warm-up.
+
+use futures_util::StreamExt;
+use sixthfinger::config::Config;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+use tokio_tungstenite::tungstenite::Message;
+
+const WINDOW: Duration = Duration::from_secs(10);
+
+#[tokio::main(flavor = "multi_thread", worker_threads = 2)]
+async fn main() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = Config::default();
+    config.server.bind = "127.0.0.1:0".parse().unwrap();
+    config.server.data_dir = dir.path().to_path_buf();
+    let running = sixthfinger::app::start(config).await.expect("server starts");
+    let addr = running.addr;
+    let http = reqwest::Client::new();
+    let state_url = format!("http://{addr}/api/v1/state");
+    // Hold an object, so perception works on contact frames as in use.
+    http.post(format!("http://{addr}/api/v1/grasp/start"))
+        .send()
+        .await
+        .unwrap();
+
+    println!("viewers | tick period median | tick period p99 | busy median | busy p99 | overruns | fps per viewer (min / median)");
+    for viewers in [0usize, 1, 10] {
+        let frames: Vec<Arc<AtomicUsize>> = (0..viewers).map(|_| Arc::new(AtomicUsize::new(0))).collect();
+        let mut tasks = Vec::new();
+        for counter in &frames {
+            let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/api/v1/stream?fps=25"))
+                .await
+                .unwrap();
+            let counter = counter.clone();
+            tasks.push(tokio::spawn(async move {
+                while let Some(Ok(msg)) = ws.next().await {
+                    if matches!(msg, Message::Binary(_)) {
+                        counter.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+            }));
+        }
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        let before: Vec<usize> = frames.iter().map(|c| c.load(Ordering::Relaxed)).collect();
+        let overruns_before = overruns(&http, &state_url).await;
+        tokio::time::sleep(WINDOW).await;
+        let t: serde_json::Value = http.get(&state_url).send().await.unwrap().json().await.unwrap();
+        let mut fps: Vec<f64> = frames
+            .iter()
+            .zip(before)
+            .map(|(c, b)| (c.load(Ordering::Relaxed) - b) as f64 / WINDOW.as_secs_f64())
+            .collect();
+        fps.sort_by(f64::total_cmp);
+        let ts = &t["tick_stats"];
+        let fps_text = if fps.is_empty() {
+            "—".to_string()
+        } else {
+            format!("{:.1} / {:.1}", fps[0], fps[fps.len() / 2])
+        };
+        println!(
+            "{viewers:7} | {:14.3} ms | {:12.3} ms | {:8.3} ms | {:5.3} ms | {:8} | {fps_text}",
+            ts["period_ms_median"].as_f64().unwrap(),
+            ts["period_ms_p99"].as_f64().unwrap(),
+            ts["busy_ms_median"].as_f64().unwrap(),
+            ts["busy_ms_p99"].as_f64().unwrap(),
+            ts["overruns"].as_u64().unwrap() - overruns_before,
+        );
+        for task in tasks {
+            task.abort();
+        }
+    }
+    running.stop().await.unwrap();
+}
+
+async fn overruns(http: &reqwest::Client, url: &str) -> u64 {
+    let t: serde_json::Value = http.get(url).send().await.unwrap().json().await.unwrap();
+    t["tick_stats"]["overruns"].as_u64().unwrap()
+}

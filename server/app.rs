@@ -38,7 +38,11 @@ fn build_hardware(config: &Config) -> Hardware {
     let actuator = match config.hardware.servo {
         ServoKind::Sim => Box::new(SimFinger::new(sim.clone(), config.sim.seed)),
     };
-    Hardware { source, actuator, sim: Some(sim) }
+    Hardware {
+        source,
+        actuator,
+        sim: Some(sim),
+    }
 }
 
 /// Validates `config` and starts everything; returns once the server listens.
@@ -53,7 +57,9 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         Some(saved) => match saved.validate(hard_max) {
             Ok(()) => saved,
             Err(e) => {
-                tracing::warn!("saved grasp settings no longer fit this config ({e}); using the config's [grasp] values");
+                tracing::warn!(
+                    "saved grasp settings no longer fit this config ({e}); using the config's [grasp] values"
+                );
                 config.grasp.clone()
             }
         },
@@ -72,10 +78,18 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
     let handle = control.handle.clone();
     // Ready means the sensor delivers: a script's first start must not race the first frame.
     let mut frames = handle.frames.clone();
-    if tokio::time::timeout(Duration::from_secs(3), frames.wait_for(|f| f.is_some())).await.is_err() {
+    if tokio::time::timeout(Duration::from_secs(3), frames.wait_for(|f| f.is_some()))
+        .await
+        .is_err()
+    {
         tracing::warn!("no tactile frame within 3 s of start-up; grasps are refused until frames arrive");
     }
-    let recorder = tokio::spawn(recorder::run(store.clone(), records_rx, handle.events.clone(), handle.epoch));
+    let recorder = tokio::spawn(recorder::run(
+        store.clone(),
+        records_rx,
+        handle.events.clone(),
+        handle.epoch,
+    ));
     let (stop_viewers, viewers_stop) = watch::channel(false);
     let state = AppState {
         frames: stream::spawn_encoder(handle.frames.clone(), config.stream.jpeg_quality),
@@ -117,7 +131,9 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         let _ = server_stop_tx.send(());
         // Open WebSockets were told to close; do not wait on a client that ignores it.
         match tokio::time::timeout(Duration::from_secs(5), server).await {
-            Ok(r) => r.context("the HTTP server task panicked")?.context("the HTTP server failed")?,
+            Ok(r) => r
+                .context("the HTTP server task panicked")?
+                .context("the HTTP server failed")?,
             Err(_) => tracing::warn!("some connections did not close within 5 s; stopping anyway"),
         }
         tokio::task::spawn_blocking(move || control.stop()).await?;

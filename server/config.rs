@@ -111,7 +111,9 @@ pub struct SafetyConfig {
 
 impl Default for SafetyConfig {
     fn default() -> Self {
-        SafetyConfig { hard_max_current_ma: Milliamps(2000) }
+        SafetyConfig {
+            hard_max_current_ma: Milliamps(2000),
+        }
     }
 }
 
@@ -130,7 +132,12 @@ pub struct SimConfig {
 
 impl Default for SimConfig {
     fn default() -> Self {
-        SimConfig { object_mass_g: 200.0, friction: 0.6, seed: 1, fps: 25.0 }
+        SimConfig {
+            object_mass_g: 200.0,
+            friction: 0.6,
+            seed: 1,
+            fps: 25.0,
+        }
     }
 }
 
@@ -147,7 +154,11 @@ pub struct StreamConfig {
 
 impl Default for StreamConfig {
     fn default() -> Self {
-        StreamConfig { jpeg_quality: 80, telemetry_hz: 25, viewer_timeout_ms: 10_000 }
+        StreamConfig {
+            jpeg_quality: 80,
+            telemetry_hz: 25,
+            viewer_timeout_ms: 10_000,
+        }
     }
 }
 
@@ -163,15 +174,24 @@ pub enum ConfigError {
 }
 
 fn invalid(key: &str, value: impl std::fmt::Display, reason: impl Into<String>) -> ConfigError {
-    ConfigError::Invalid { key: key.to_string(), value: value.to_string(), reason: reason.into() }
+    ConfigError::Invalid {
+        key: key.to_string(),
+        value: value.to_string(),
+        reason: reason.into(),
+    }
 }
 
 impl Config {
     /// Reads `path` (TOML). Nothing is validated yet: flags may still override values.
     pub fn from_file(path: &Path) -> Result<Config, ConfigError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
-        Config::from_toml(&text).map_err(|message| ConfigError::Parse { path: path.to_path_buf(), message })
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Config::from_toml(&text).map_err(|message| ConfigError::Parse {
+            path: path.to_path_buf(),
+            message,
+        })
     }
 
     /// Parses TOML text; the error message names the line and key.
@@ -196,7 +216,11 @@ impl Config {
             ));
         }
         if s.data_dir.as_os_str().is_empty() {
-            return Err(invalid("server.data_dir", "\"\"", "must name a folder (it is created if missing)"));
+            return Err(invalid(
+                "server.data_dir",
+                "\"\"",
+                "must name a folder (it is created if missing)",
+            ));
         }
         if !s.static_dir.join("app.js").is_file() {
             return Err(invalid(
@@ -222,14 +246,26 @@ impl Config {
         let hard = self.safety.hard_max_current_ma;
         // 6.5 A is the MX-64's own current limit (1941 × 3.36 mA).
         if hard.0 <= 0 || hard.0 > 6_500 {
-            return Err(invalid("safety.hard_max_current_ma", hard.0, "must be between 1 and 6500 mA"));
+            return Err(invalid(
+                "safety.hard_max_current_ma",
+                hard.0,
+                "must be between 1 and 6500 mA",
+            ));
         }
-        self.grasp
-            .validate(hard)
-            .map_err(|e| invalid(&format!("grasp.{}", e.field), field_value(&self.grasp, &e.field), e.reason))?;
+        self.grasp.validate(hard).map_err(|e| {
+            invalid(
+                &format!("grasp.{}", e.field),
+                field_value(&self.grasp, &e.field),
+                e.reason,
+            )
+        })?;
         let sim = &self.sim;
         if !(sim.object_mass_g > 0.0 && sim.object_mass_g <= 5_000.0) {
-            return Err(invalid("sim.object_mass_g", sim.object_mass_g, "must be between 0 and 5000 g"));
+            return Err(invalid(
+                "sim.object_mass_g",
+                sim.object_mass_g,
+                "must be between 0 and 5000 g",
+            ));
         }
         if !(sim.friction > 0.05 && sim.friction <= 2.0) {
             return Err(invalid("sim.friction", sim.friction, "must be between 0.05 and 2"));
@@ -238,7 +274,11 @@ impl Config {
             return Err(invalid("sim.fps", sim.fps, "must be between 1 and 120"));
         }
         if !(1..=100).contains(&self.stream.jpeg_quality) {
-            return Err(invalid("stream.jpeg_quality", self.stream.jpeg_quality, "must be between 1 and 100"));
+            return Err(invalid(
+                "stream.jpeg_quality",
+                self.stream.jpeg_quality,
+                "must be between 1 and 100",
+            ));
         }
         range("stream.telemetry_hz", self.stream.telemetry_hz, 1, 100)?;
         range("stream.viewer_timeout_ms", self.stream.viewer_timeout_ms, 100, 600_000)?;
@@ -288,6 +328,17 @@ mod tests {
         assert!(c.validate().unwrap_err().to_string().contains("server.bind"));
         let c = Config::from_toml("[server]\nbind = \"0.0.0.0:8080\"\nallow_unauthenticated_lan = true\n").unwrap();
         c.validate().unwrap();
+    }
+
+    #[test]
+    fn the_example_config_is_valid_and_says_the_defaults() {
+        let path = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/sixthfinger.example.toml"));
+        let c = Config::from_file(path).unwrap();
+        c.validate().unwrap();
+        assert_eq!(
+            toml::to_string(&c).unwrap(),
+            toml::to_string(&Config::default()).unwrap()
+        );
     }
 
     #[test]

@@ -1,9 +1,10 @@
-//! The dashboard in a real headless Chromium, driven over WebDriver (Debian's `chromedriver`):
-//! it loads, frames stream in, Start moves the finger through its states, Release ends the
-//! grasp and the therapist logs the trial from the form.
+//! The dashboard in real headless browsers, Chromium (Debian's `chromedriver`) and Firefox
+//! (`geckodriver` from crates.io), driven over W3C WebDriver: it loads, frames stream in, Start
+//! moves the finger through its states, Release ends the grasp and the therapist logs the trial
+//! from the form.
 //!
-//! Outside CI the test is skipped with a message when chromedriver is not installed; in CI
-//! (`CI` set) a missing driver fails it.
+//! Outside CI a browser whose driver is not installed is skipped with a message; in CI (`CI`
+//! set) a missing driver fails the test.
 
 mod common;
 
@@ -22,42 +23,103 @@ struct Browser {
     _profile: tempfile::TempDir,
 }
 
+#[derive(Clone, Copy, Debug)]
+enum Kind {
+    Chromium,
+    Firefox,
+}
+
+/// The first of `names` found as given or on the PATH (cargo installs into ~/.cargo/bin).
+fn find(names: &[&str]) -> Option<std::path::PathBuf> {
+    let mut dirs: Vec<std::path::PathBuf> =
+        std::env::split_paths(&std::env::var_os("PATH").unwrap_or_default()).collect();
+    if let Some(home) = std::env::var_os("HOME") {
+        dirs.push(std::path::Path::new(&home).join(".cargo/bin"));
+    }
+    names.iter().find_map(|n| {
+        let p = std::path::Path::new(n);
+        if p.is_absolute() {
+            return p.exists().then(|| p.to_path_buf());
+        }
+        dirs.iter().map(|d| d.join(n)).find(|c| c.exists())
+    })
+}
+
 impl Browser {
-    async fn launch() -> Option<Browser> {
-        let driver_path = ["/usr/bin/chromedriver", "/usr/lib/chromium/chromedriver"].into_iter().find(|p| std::path::Path::new(p).exists());
-        let Some(driver_path) = driver_path else {
-            assert!(std::env::var_os("CI").is_none(), "chromedriver is missing in CI: .ci/run must install chromium-driver");
-            eprintln!("SKIPPED: no chromedriver (apt-get install chromium chromium-driver)");
+    async fn launch(kind: Kind) -> Option<Browser> {
+        let (driver_names, browser_names, install): (&[&str], &[&str], &str) = match kind {
+            Kind::Chromium => (
+                &["chromedriver", "/usr/lib/chromium/chromedriver"],
+                &["chromium"],
+                "apt-get install chromium chromium-driver",
+            ),
+            Kind::Firefox => (
+                &["geckodriver"],
+                &["firefox-esr", "firefox"],
+                "apt-get install firefox-esr; cargo install geckodriver",
+            ),
+        };
+        let (Some(driver_path), Some(browser_path)) = (find(driver_names), find(browser_names)) else {
+            assert!(
+                std::env::var_os("CI").is_none(),
+                "{kind:?} or its WebDriver is missing in CI: .ci/run must install them ({install})"
+            );
+            eprintln!("SKIPPED: {kind:?} or its WebDriver is not installed ({install})");
             return None;
         };
-        let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
         let driver = Command::new(driver_path)
             .arg(format!("--port={port}"))
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()
-            .expect("chromedriver starts");
+            .expect("the WebDriver starts");
         let http = reqwest::Client::new();
         let base = format!("http://127.0.0.1:{port}");
         let deadline = Instant::now() + Duration::from_secs(10);
         while http.get(format!("{base}/status")).send().await.is_err() {
-            assert!(Instant::now() < deadline, "chromedriver did not come up");
+            assert!(Instant::now() < deadline, "the WebDriver did not come up");
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
         let profile = tempfile::tempdir().unwrap();
-        let caps = json!({"capabilities": {"alwaysMatch": {
-            "browserName": "chrome",
-            "goog:chromeOptions": {
-                "binary": "/usr/bin/chromium",
+        let caps = match kind {
+            Kind::Chromium => json!({"browserName": "chrome", "goog:chromeOptions": {
+                "binary": browser_path,
                 "args": ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
                          "--disable-quic", "--no-first-run", "--disable-background-networking",
                          "--disable-component-update", "--disable-sync", "--window-size=1400,1000",
                          format!("--user-data-dir={}", profile.path().display())]
-            }
-        }}});
-        let r: Value = http.post(format!("{base}/session")).json(&caps).send().await.unwrap().json().await.unwrap();
-        let session = r["value"]["sessionId"].as_str().unwrap_or_else(|| panic!("no session: {r}")).to_string();
-        Some(Browser { http, session: format!("{base}/session/{session}"), driver, _profile: profile })
+            }}),
+            Kind::Firefox => json!({"browserName": "firefox", "moz:firefoxOptions": {
+                "binary": browser_path,
+                "args": ["-headless", "--width=1400", "--height=1000"],
+                "prefs": {"app.update.auto": false, "datareporting.policy.dataSubmissionEnabled": false,
+                          "network.captive-portal-service.enabled": false, "browser.shell.checkDefaultBrowser": false}
+            }}),
+        };
+        let r: Value = http
+            .post(format!("{base}/session"))
+            .json(&json!({"capabilities": {"alwaysMatch": caps}}))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        let session = r["value"]["sessionId"]
+            .as_str()
+            .unwrap_or_else(|| panic!("no {kind:?} session: {r}"))
+            .to_string();
+        Some(Browser {
+            http,
+            session: format!("{base}/session/{session}"),
+            driver,
+            _profile: profile,
+        })
     }
 
     async fn call(&self, method: reqwest::Method, path: &str, body: Value) -> Value {
@@ -77,16 +139,33 @@ impl Browser {
     }
 
     async fn js(&self, script: &str) -> Value {
-        self.call(reqwest::Method::POST, "/execute/sync", json!({"script": script, "args": []})).await
+        self.call(
+            reqwest::Method::POST,
+            "/execute/sync",
+            json!({"script": script, "args": []}),
+        )
+        .await
     }
 
     async fn click(&self, css: &str) {
-        let e = self.call(reqwest::Method::POST, "/element", json!({"using": "css selector", "value": css})).await;
+        let e = self
+            .call(
+                reqwest::Method::POST,
+                "/element",
+                json!({"using": "css selector", "value": css}),
+            )
+            .await;
         let id = e[ELEMENT].as_str().unwrap().to_string();
         // As a person would: bring it to the middle of the window (clear of the sticky footer).
         let script = "arguments[0].scrollIntoView({block: 'center'})";
-        self.call(reqwest::Method::POST, "/execute/sync", json!({"script": script, "args": [e]})).await;
-        self.call(reqwest::Method::POST, &format!("/element/{id}/click"), json!({})).await;
+        self.call(
+            reqwest::Method::POST,
+            "/execute/sync",
+            json!({"script": script, "args": [e]}),
+        )
+        .await;
+        self.call(reqwest::Method::POST, &format!("/element/{id}/click"), json!({}))
+            .await;
     }
 
     /// Evaluates `script` until it returns true.
@@ -106,13 +185,25 @@ impl Browser {
 
     async fn screenshot(&self, path: &std::path::Path) {
         let b64 = self.call(reqwest::Method::GET, "/screenshot", Value::Null).await;
-        let png = base64::engine::general_purpose::STANDARD.decode(b64.as_str().unwrap()).unwrap();
+        let png = base64::engine::general_purpose::STANDARD
+            .decode(b64.as_str().unwrap())
+            .unwrap();
         std::fs::write(path, png).unwrap();
     }
 }
 
 impl Drop for Browser {
     fn drop(&mut self) {
+        // Close the browser through its driver, then stop the driver.
+        let url = self.session.clone();
+        let _ = std::thread::spawn(move || {
+            let rt = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()
+                .unwrap();
+            rt.block_on(async { reqwest::Client::new().delete(url).send().await.ok() });
+        })
+        .join();
         let _ = self.driver.kill();
         let _ = self.driver.wait();
     }
@@ -122,15 +213,31 @@ fn state_is(s: &str) -> String {
     format!("return document.querySelector('#state').textContent.trim() === '{s}'")
 }
 
+/// One browser at a time: two at once on a small CI machine would measure each other.
+static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn dashboard_streams_and_runs_a_grasp() {
+async fn dashboard_streams_and_runs_a_grasp_in_chromium() {
+    dashboard_streams_and_runs_a_grasp(Kind::Chromium).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dashboard_streams_and_runs_a_grasp_in_firefox() {
+    dashboard_streams_and_runs_a_grasp(Kind::Firefox).await;
+}
+
+async fn dashboard_streams_and_runs_a_grasp(kind: Kind) {
+    let _one = ONE_AT_A_TIME.lock().await;
     let s = common::start().await;
-    let (code, _) = s.post("/api/v1/objects", json!({"name": "water bottle", "mass_g": 200})).await;
+    let (code, _) = s
+        .post("/api/v1/objects", json!({"name": "water bottle", "mass_g": 200}))
+        .await;
     assert_eq!(code, 201);
-    let Some(b) = Browser::launch().await else { return };
+    let Some(b) = Browser::launch(kind).await else { return };
     b.goto(&s.url("/")).await;
     b.until(10.0, "idle shown", &state_is("idle")).await;
-    b.until(10.0, "first frames", "return window.sixthfinger.framesReceived > 5").await;
+    b.until(10.0, "first frames", "return window.sixthfinger.framesReceived > 5")
+        .await;
 
     // Frame rate reaching the browser, over three seconds.
     let f0 = b.js("return window.sixthfinger.framesReceived").await.as_f64().unwrap();
@@ -138,27 +245,42 @@ async fn dashboard_streams_and_runs_a_grasp() {
     tokio::time::sleep(Duration::from_secs(3)).await;
     let f1 = b.js("return window.sixthfinger.framesReceived").await.as_f64().unwrap();
     let fps = (f1 - f0) / t0.elapsed().as_secs_f64();
-    eprintln!("frames per second reaching the browser: {fps:.1}");
+    eprintln!("frames per second reaching {kind:?}: {fps:.1}");
     assert!(fps > 15.0, "the dashboard gets a live image: {fps:.1} fps");
-    let width = b.js("const i = document.querySelector('#tactile'); return i.complete ? i.naturalWidth : 0").await;
+    let width = b
+        .js("const i = document.querySelector('#tactile'); return i.complete ? i.naturalWidth : 0")
+        .await;
     assert_eq!(width, 320, "the tactile image is a decoded 320×240 frame");
 
     b.js("const o = document.querySelector('#object'); o.value = [...o.options].find(x => x.textContent.includes('water bottle')).value; o.dispatchEvent(new Event('change'));").await;
     b.click("#start").await;
     b.until(5.0, "holding shown", &state_is("holding")).await;
-    let shot = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("dashboard-holding.png");
+    let shot = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("dashboard-holding-{kind:?}.png"));
     b.screenshot(&shot).await;
     eprintln!("screenshot: {}", shot.display());
     let t = s.state().await;
     assert_eq!(t["state"], "holding");
-    assert!(t["object_id"].is_i64(), "the grasp was started for the selected object: {t}");
+    assert!(
+        t["object_id"].is_i64(),
+        "the grasp was started for the selected object: {t}"
+    );
 
     b.click("#release").await;
     b.until(5.0, "idle after release", &state_is("idle")).await;
-    b.until(5.0, "trial form offered", "return document.querySelector('#trial-title').textContent.includes('#')").await;
+    b.until(
+        5.0,
+        "trial form offered",
+        "return document.querySelector('#trial-title').textContent.includes('#')",
+    )
+    .await;
     b.click("#trial-form input[value=success]").await;
     b.click("#trial-form button[type=submit]").await;
-    b.until(5.0, "trial listed", "return document.querySelector('#trials').textContent.includes('water bottle')").await;
+    b.until(
+        5.0,
+        "trial listed",
+        "return document.querySelector('#trials').textContent.includes('water bottle')",
+    )
+    .await;
     let (_, stats) = s.get("/api/v1/stats/objects").await;
     assert_eq!(stats[0]["successes"], 1, "{stats}");
 }

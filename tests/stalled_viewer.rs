@@ -37,7 +37,8 @@ async fn measure(s: &common::TestServer, healthy: &mut common::Viewer, secs: f64
     let after = s.state().await;
     let elapsed = t0.elapsed().as_secs_f64();
     let ticks = after["tick"].as_u64().unwrap() - before["tick"].as_u64().unwrap();
-    let overruns = after["tick_stats"]["overruns"].as_u64().unwrap() - before["tick_stats"]["overruns"].as_u64().unwrap();
+    let overruns =
+        after["tick_stats"]["overruns"].as_u64().unwrap() - before["tick_stats"]["overruns"].as_u64().unwrap();
     (ticks as f64 / elapsed, overruns, healthy.frames - frames_before)
 }
 
@@ -61,9 +62,18 @@ async fn a_stalled_viewer_does_not_delay_a_tick() {
     );
 
     assert!(base_rate > 80.0, "the control loop runs near 100 Hz: {base_rate:.1}");
-    assert!(stall_rate >= 0.95 * base_rate, "a stalled viewer slowed the loop: {base_rate:.1} → {stall_rate:.1} ticks/s");
-    assert!(stall_overruns <= base_overruns * 2 + 3, "overruns grew: {base_overruns} → {stall_overruns}");
-    assert!(stall_frames as f64 >= 0.8 * 2.0 * base_frames as f64, "the healthy viewer kept its frames: {base_frames} → {stall_frames}");
+    assert!(
+        stall_rate >= 0.95 * base_rate,
+        "a stalled viewer slowed the loop: {base_rate:.1} → {stall_rate:.1} ticks/s"
+    );
+    assert!(
+        stall_overruns <= base_overruns * 2 + 3,
+        "overruns grew: {base_overruns} → {stall_overruns}"
+    );
+    assert!(
+        stall_frames as f64 >= 0.8 * 2.0 * base_frames as f64,
+        "the healthy viewer kept its frames: {base_frames} → {stall_frames}"
+    );
     let p99 = s.state().await["tick_stats"]["period_ms_p99"].as_f64().unwrap();
     assert!(p99 < 20.0, "tick period p99 {p99:.2} ms");
 
@@ -78,6 +88,9 @@ async fn a_stalled_viewer_does_not_delay_a_tick() {
             Err(_) => panic!("the stalled viewer was never dropped ({queued} bytes were queued)"),
         }
     }
-    assert!(queued > 100_000, "the stalled viewer really had data waiting: {queued} bytes");
+    assert!(
+        queued > 100_000,
+        "the stalled viewer really had data waiting: {queued} bytes"
+    );
     s.stop().await;
 }

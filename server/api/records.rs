@@ -17,7 +17,10 @@ impl Limit {
         match self.limit {
             None => Ok(100),
             Some(n) if (1..=10_000).contains(&n) => Ok(n),
-            Some(n) => Err(AppError::invalid("limit", format!("limit must be between 1 and 10000, got {n}"))),
+            Some(n) => Err(AppError::invalid(
+                "limit",
+                format!("limit must be between 1 and 10000, got {n}"),
+            )),
         }
     }
 }
@@ -26,7 +29,10 @@ pub async fn objects(State(s): State<AppState>) -> ApiResult<Json<Vec<Object>>> 
     Ok(Json(s.store.objects().await?))
 }
 
-pub async fn add_object(State(s): State<AppState>, ApiJson(o): ApiJson<NewObject>) -> ApiResult<(StatusCode, Json<Object>)> {
+pub async fn add_object(
+    State(s): State<AppState>,
+    ApiJson(o): ApiJson<NewObject>,
+) -> ApiResult<(StatusCode, Json<Object>)> {
     Ok((StatusCode::CREATED, Json(s.store.add_object(&o).await?)))
 }
 
@@ -34,7 +40,10 @@ pub async fn patients(State(s): State<AppState>) -> ApiResult<Json<Vec<Patient>>
     Ok(Json(s.store.patients().await?))
 }
 
-pub async fn add_patient(State(s): State<AppState>, ApiJson(p): ApiJson<NewPatient>) -> ApiResult<(StatusCode, Json<Patient>)> {
+pub async fn add_patient(
+    State(s): State<AppState>,
+    ApiJson(p): ApiJson<NewPatient>,
+) -> ApiResult<(StatusCode, Json<Patient>)> {
     Ok((StatusCode::CREATED, Json(s.store.add_patient(&p).await?)))
 }
 
@@ -42,7 +51,10 @@ pub async fn trials(State(s): State<AppState>, Query(l): Query<Limit>) -> ApiRes
     Ok(Json(s.store.trials(l.get()?).await?))
 }
 
-pub async fn add_trial(State(s): State<AppState>, ApiJson(t): ApiJson<NewTrial>) -> ApiResult<(StatusCode, Json<Trial>)> {
+pub async fn add_trial(
+    State(s): State<AppState>,
+    ApiJson(t): ApiJson<NewTrial>,
+) -> ApiResult<(StatusCode, Json<Trial>)> {
     Ok((StatusCode::CREATED, Json(s.store.add_trial(&t).await?)))
 }
 

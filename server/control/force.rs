@@ -42,7 +42,11 @@ mod tests {
     use proptest::prelude::*;
 
     fn policy() -> ForcePolicy {
-        ForcePolicy { step: Milliamps(100), cap: Milliamps(450), refractory: Duration::from_millis(150) }
+        ForcePolicy {
+            step: Milliamps(100),
+            cap: Milliamps(450),
+            refractory: Duration::from_millis(150),
+        }
     }
 
     #[test]
@@ -52,7 +56,11 @@ mod tests {
         let mut i = Milliamps(200);
         let mut seen = vec![];
         for k in 0..6 {
-            if let Some(n) = p.on_slip(i, (k > 0).then(|| t0 + Duration::from_millis(150 * (k - 1))), t0 + Duration::from_millis(150 * k)) {
+            if let Some(n) = p.on_slip(
+                i,
+                (k > 0).then(|| t0 + Duration::from_millis(150 * (k - 1))),
+                t0 + Duration::from_millis(150 * k),
+            ) {
                 i = n;
                 seen.push(i.0);
             }
@@ -64,8 +72,14 @@ mod tests {
     fn refractory_interval_blocks_a_second_raise() {
         let p = policy();
         let t0 = Instant::now();
-        assert_eq!(p.on_slip(Milliamps(200), Some(t0), t0 + Duration::from_millis(149)), None);
-        assert_eq!(p.on_slip(Milliamps(200), Some(t0), t0 + Duration::from_millis(150)), Some(Milliamps(300)));
+        assert_eq!(
+            p.on_slip(Milliamps(200), Some(t0), t0 + Duration::from_millis(149)),
+            None
+        );
+        assert_eq!(
+            p.on_slip(Milliamps(200), Some(t0), t0 + Duration::from_millis(150)),
+            Some(Milliamps(300))
+        );
     }
 
     proptest! {

@@ -39,7 +39,10 @@ impl GraspState {
 
     /// The finger is on or moving towards an object.
     pub fn is_grasping(self) -> bool {
-        matches!(self, GraspState::Closing | GraspState::Touching | GraspState::Holding | GraspState::Regrip)
+        matches!(
+            self,
+            GraspState::Closing | GraspState::Touching | GraspState::Holding | GraspState::Regrip
+        )
     }
 }
 
@@ -173,7 +176,11 @@ impl GraspMachine {
         GraspMachine {
             state: GraspState::Idle,
             entered: now,
-            goal: ActuatorGoal { torque: true, position: Closure::OPEN, current: settings.approach_current_ma },
+            goal: ActuatorGoal {
+                torque: true,
+                position: Closure::OPEN,
+                current: settings.approach_current_ma,
+            },
             policy: ForcePolicy::from_settings(&settings),
             settings,
             timing,
@@ -235,7 +242,11 @@ impl GraspMachine {
         }
         self.state = state;
         self.entered = now;
-        let msg = if why.is_empty() { format!("→ {}", state.as_str()) } else { format!("→ {}: {why}", state.as_str()) };
+        let msg = if why.is_empty() {
+            format!("→ {}", state.as_str())
+        } else {
+            format!("→ {}: {why}", state.as_str())
+        };
         self.emit(EventKind::State, msg);
     }
 
@@ -262,7 +273,11 @@ impl GraspMachine {
         self.active = true;
         self.end = None;
         self.ended = None;
-        self.goal = ActuatorGoal { torque: true, position: Closure::CLOSED, current: self.settings.approach_current_ma };
+        self.goal = ActuatorGoal {
+            torque: true,
+            position: Closure::CLOSED,
+            current: self.settings.approach_current_ma,
+        };
         self.enter(GraspState::Closing, now, "start pressed");
         Ok(())
     }
@@ -273,7 +288,11 @@ impl GraspMachine {
             GraspState::Idle | GraspState::Releasing => {}
             GraspState::Fault => {
                 self.fault = None;
-                self.goal = ActuatorGoal { torque: true, position: Closure::OPEN, current: self.settings.approach_current_ma };
+                self.goal = ActuatorGoal {
+                    torque: true,
+                    position: Closure::OPEN,
+                    current: self.settings.approach_current_ma,
+                };
                 self.enter(GraspState::Releasing, now, "reset: opening the finger");
             }
             _ => self.open(now, EndReason::Released, "release pressed"),
@@ -317,7 +336,10 @@ impl GraspMachine {
         self.policy = ForcePolicy::from_settings(&settings);
         if self.goal.current > settings.max_current_ma {
             self.goal.current = settings.max_current_ma;
-            self.emit(EventKind::ForceStep, format!("grip current lowered to the new cap {}", settings.max_current_ma));
+            self.emit(
+                EventKind::ForceStep,
+                format!("grip current lowered to the new cap {}", settings.max_current_ma),
+            );
         }
         self.settings = settings;
     }
@@ -386,7 +408,10 @@ impl GraspMachine {
                 self.emit(EventKind::ForceStep, format!("grip raised to {next}"));
             } else if self.goal.current >= self.policy.cap && !self.at_cap_reported {
                 self.at_cap_reported = true;
-                self.emit(EventKind::Info, format!("slipping at the force cap {}: consider releasing", self.policy.cap));
+                self.emit(
+                    EventKind::Info,
+                    format!("slipping at the force cap {}: consider releasing", self.policy.cap),
+                );
             }
         } else if self.state == GraspState::Regrip && self.policy.ready(self.last_raise, now) {
             self.enter(GraspState::Holding, now, "slip stopped");
@@ -402,7 +427,12 @@ mod tests {
     const MS: Duration = Duration::from_millis(1);
 
     fn timing() -> Timing {
-        Timing { closing_timeout: 4000 * MS, settle: 200 * MS, release_timeout: 3000 * MS, contact_lost: 300 * MS }
+        Timing {
+            closing_timeout: 4000 * MS,
+            settle: 200 * MS,
+            release_timeout: 3000 * MS,
+            contact_lost: 300 * MS,
+        }
     }
 
     struct Rig {
@@ -422,7 +452,11 @@ mod tests {
                 closure: Closure(0.0),
                 present_current: Milliamps(0),
             };
-            Rig { m: GraspMachine::new(GraspSettings::default(), timing(), now), now, obs }
+            Rig {
+                m: GraspMachine::new(GraspSettings::default(), timing(), now),
+                now,
+                obs,
+            }
         }
         fn run(&mut self, ms: u64) {
             for _ in 0..ms / 10 {
@@ -456,7 +490,11 @@ mod tests {
         assert_eq!(r.m.state(), GraspState::Regrip);
         assert_eq!(r.m.goal().current, Milliamps(600));
         r.run(100);
-        assert_eq!(r.m.goal().current, Milliamps(600), "refractory: no second step within 150 ms");
+        assert_eq!(
+            r.m.goal().current,
+            Milliamps(600),
+            "refractory: no second step within 150 ms"
+        );
         r.run(60);
         assert_eq!(r.m.goal().current, Milliamps(700));
         r.obs.slipping = false;
@@ -548,7 +586,11 @@ mod tests {
         r.m.start(r.now).unwrap();
         r.obs.in_contact = true;
         r.run(300);
-        let s = GraspSettings { max_current_ma: Milliamps(400), initial_current_ma: Milliamps(300), ..GraspSettings::default() };
+        let s = GraspSettings {
+            max_current_ma: Milliamps(400),
+            initial_current_ma: Milliamps(300),
+            ..GraspSettings::default()
+        };
         r.m.apply_settings(s);
         assert_eq!(r.m.goal().current, Milliamps(400));
     }

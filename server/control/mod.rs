@@ -70,9 +70,27 @@ pub struct Event {
 /// What the control thread asks the store to persist, in order.
 #[derive(Clone, Debug)]
 pub enum Record {
-    GraspStarted { id: i64, at_ms: i64, object_id: Option<i64>, patient_id: Option<i64>, settings: GraspSettings },
-    Event { grasp_id: i64, at_ms: i64, kind: EventKind, message: String, current: Option<Milliamps> },
-    GraspEnded { id: i64, at_ms: i64, reason: EndReason, peak_current: Milliamps, slip_count: u32 },
+    GraspStarted {
+        id: i64,
+        at_ms: i64,
+        object_id: Option<i64>,
+        patient_id: Option<i64>,
+        settings: GraspSettings,
+    },
+    Event {
+        grasp_id: i64,
+        at_ms: i64,
+        kind: EventKind,
+        message: String,
+        current: Option<Milliamps>,
+    },
+    GraspEnded {
+        id: i64,
+        at_ms: i64,
+        reason: EndReason,
+        peak_current: Milliamps,
+        slip_count: u32,
+    },
 }
 
 /// Why the control thread did not do what was asked.
@@ -96,12 +114,26 @@ type Reply<T> = oneshot::Sender<Result<T, ControlError>>;
 
 /// Requests to the control thread; each carries where to send its answer.
 pub enum Command {
-    StartGrasp { object_id: Option<i64>, patient_id: Option<i64>, reply: Reply<i64> },
-    Release { reply: Reply<()> },
-    EStop { reply: Reply<()> },
+    StartGrasp {
+        object_id: Option<i64>,
+        patient_id: Option<i64>,
+        reply: Reply<i64>,
+    },
+    Release {
+        reply: Reply<()>,
+    },
+    EStop {
+        reply: Reply<()>,
+    },
     /// Already validated by the caller.
-    UpdateSettings { settings: GraspSettings, reply: Reply<()> },
-    Sim { command: Option<SimCommand>, reply: Reply<SimStatus> },
+    UpdateSettings {
+        settings: GraspSettings,
+        reply: Reply<()>,
+    },
+    Sim {
+        command: Option<SimCommand>,
+        reply: Reply<SimStatus>,
+    },
     Shutdown,
 }
 
@@ -180,8 +212,16 @@ pub fn spawn(setup: ControlSetup) -> std::io::Result<ControlThread> {
     let (frames_tx, frames_rx) = watch::channel(None);
     let controller = Controller::new(setup, epoch, cmd_rx, events.clone(), frames_tx);
     let (telemetry_tx, telemetry_rx) = watch::channel(controller.telemetry());
-    let join = std::thread::Builder::new().name("control".into()).spawn(move || controller.run(telemetry_tx))?;
-    let handle = ControlHandle { commands: cmd_tx, telemetry: telemetry_rx, events, frames: frames_rx, epoch };
+    let join = std::thread::Builder::new()
+        .name("control".into())
+        .spawn(move || controller.run(telemetry_tx))?;
+    let handle = ControlHandle {
+        commands: cmd_tx,
+        telemetry: telemetry_rx,
+        events,
+        frames: frames_rx,
+        epoch,
+    };
     Ok(ControlThread { handle, join })
 }
 
@@ -242,7 +282,11 @@ impl Controller {
     }
 
     fn run(mut self, telemetry: watch::Sender<Telemetry>) {
-        tracing::info!(sensor = self.hw.source.name(), servo = self.hw.actuator.name(), "control thread started");
+        tracing::info!(
+            sensor = self.hw.source.name(),
+            servo = self.hw.actuator.name(),
+            "control thread started"
+        );
         let period = Duration::from_millis(self.config.tick_ms as u64);
         let mut next = Instant::now();
         let mut previous: Option<Instant> = None;
@@ -319,7 +363,10 @@ impl Controller {
             Ok(Some(frame)) => {
                 if self.sensor_lost {
                     self.sensor_lost = false;
-                    self.info(now, format!("tactile sensor {} is delivering frames again", self.hw.source.name()));
+                    self.info(
+                        now,
+                        format!("tactile sensor {} is delivering frames again", self.hw.source.name()),
+                    );
                 }
                 let s = self.machine.settings();
                 let (touch, slip) = (s.touch_threshold, s.slip_threshold);
@@ -351,7 +398,14 @@ impl Controller {
         self.percept = Percept::default();
         if self.machine.is_active() {
             // Keep the present grip: opening or squeezing blind are both worse.
-            self.machine.fault(now, format!("{why}: grip kept at {}; check the sensor cable, then press Reset", self.machine.goal().current), false);
+            self.machine.fault(
+                now,
+                format!(
+                    "{why}: grip kept at {}; check the sensor cable, then press Reset",
+                    self.machine.goal().current
+                ),
+                false,
+            );
         } else {
             self.info(now, format!("{why}: grasps cannot start until frames return"));
         }
@@ -370,7 +424,11 @@ impl Controller {
 
     fn handle(&mut self, cmd: Command, now: Instant) {
         match cmd {
-            Command::StartGrasp { object_id, patient_id, reply } => {
+            Command::StartGrasp {
+                object_id,
+                patient_id,
+                reply,
+            } => {
                 let _ = reply.send(self.start(now, object_id, patient_id));
             }
             Command::Release { reply } => {
@@ -413,7 +471,13 @@ impl Controller {
         self.next_grasp_id += 1;
         self.grasp = Some((id, object_id, patient_id));
         let settings = self.machine.settings().clone();
-        let _ = self.records.send(Record::GraspStarted { id, at_ms: unix_ms_now(), object_id, patient_id, settings });
+        let _ = self.records.send(Record::GraspStarted {
+            id,
+            at_ms: unix_ms_now(),
+            object_id,
+            patient_id,
+            settings,
+        });
         Ok(id)
     }
 
@@ -454,7 +518,13 @@ impl Controller {
     fn info(&mut self, now: Instant, message: String) {
         tracing::warn!("{message}");
         let grasp_id = self.grasp.map(|g| g.0);
-        let _ = self.events.send(Event { t_ms: self.t_ms(now), grasp_id, kind: EventKind::Info, message, current_ma: None });
+        let _ = self.events.send(Event {
+            t_ms: self.t_ms(now),
+            grasp_id,
+            kind: EventKind::Info,
+            message,
+            current_ma: None,
+        });
     }
 
     /// Publishes the machine's events and records a grasp that ended.
@@ -477,7 +547,13 @@ impl Controller {
                     current: e.current,
                 });
             }
-            let _ = self.events.send(Event { t_ms, grasp_id, kind: e.kind, message: e.message, current_ma: e.current });
+            let _ = self.events.send(Event {
+                t_ms,
+                grasp_id,
+                kind: e.kind,
+                message: e.message,
+                current_ma: e.current,
+            });
         }
         if let Some(reason) = self.machine.take_ended() {
             if let Some((id, _, _)) = self.grasp.take() {
@@ -514,7 +590,10 @@ impl Controller {
             slip_count: self.machine.slip_count(),
             peak_current_ma: self.machine.peak_current(),
             frame_seq: self.last_frame.as_ref().map(|f| f.seq),
-            frame_age_ms: self.last_frame.as_ref().map(|f| now.saturating_duration_since(f.captured).as_secs_f64() * 1e3),
+            frame_age_ms: self
+                .last_frame
+                .as_ref()
+                .map(|f| now.saturating_duration_since(f.captured).as_secs_f64() * 1e3),
             tick_stats: self.tick_stats,
             sensor: self.hw.source.name().to_string(),
             servo: self.hw.actuator.name().to_string(),
@@ -523,7 +602,6 @@ impl Controller {
             settings: self.machine.settings().clone(),
         }
     }
-
 }
 
 impl Drop for Controller {

@@ -13,13 +13,18 @@ pub struct SimFinger {
 
 impl SimFinger {
     pub fn new(sim: Sim, seed: u64) -> SimFinger {
-        SimFinger { sim, noise: super::gel::Noise::new(seed ^ 0x5E5E) }
+        SimFinger {
+            sim,
+            noise: super::gel::Noise::new(seed ^ 0x5E5E),
+        }
     }
 
     fn check(&self) -> Result<(), ActuatorError> {
         let s = self.sim.at(Instant::now());
         if s.faults.servo_silent {
-            return Err(ActuatorError::NoResponse("simulated servo ID 1 is silent (injected fault)".into()));
+            return Err(ActuatorError::NoResponse(
+                "simulated servo ID 1 is silent (injected fault)".into(),
+            ));
         }
         Ok(())
     }
@@ -34,7 +39,10 @@ impl FingerActuator for SimFinger {
         self.check()?;
         let mut s = self.sim.at(Instant::now());
         if s.faults.servo_overload {
-            return Err(ActuatorError::Hardware(format!("{} (injected fault)", HardwareAlert::Overload)));
+            return Err(ActuatorError::Hardware(format!(
+                "{} (injected fault)",
+                HardwareAlert::Overload
+            )));
         }
         s.world.finger.torque = true;
         Ok(())
@@ -61,7 +69,9 @@ impl FingerActuator for SimFinger {
     fn read_status(&mut self, now: Instant) -> Result<ActuatorStatus, ActuatorError> {
         let mut s = self.sim.at(now);
         if s.faults.servo_silent {
-            return Err(ActuatorError::NoResponse("simulated servo ID 1 is silent (injected fault)".into()));
+            return Err(ActuatorError::NoResponse(
+                "simulated servo ID 1 is silent (injected fault)".into(),
+            ));
         }
         // Like the MX-64's shutdown: an alert turns torque off until the servo is rebooted.
         let alert = s.faults.servo_overload.then_some(HardwareAlert::Overload);
@@ -69,7 +79,7 @@ impl FingerActuator for SimFinger {
             s.world.finger.torque = false;
         }
         // The MX-64 reports current in 3.36 mA steps with a few LSB of noise.
-        let lsb = (self.noise.next() % 5) as f64 - 2.0;
+        let lsb = (self.noise.next_u64() % 5) as f64 - 2.0;
         let ma = s.world.present_current() * 1000.0 + lsb * 3.36;
         Ok(ActuatorStatus {
             present_current: Milliamps(ma.round() as i32),

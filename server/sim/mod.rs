@@ -31,9 +31,14 @@ pub struct SimFaults {
 #[derive(Clone, Debug, PartialEq)]
 pub enum SimCommand {
     /// Adds mass to the object (water poured into the held cup).
-    Pour { grams: f64 },
+    Pour {
+        grams: f64,
+    },
     /// Replaces the object's mass and friction.
-    SetObject { mass_g: f64, friction: f64 },
+    SetObject {
+        mass_g: f64,
+        friction: f64,
+    },
     SetFaults(SimFaults),
 }
 
@@ -62,13 +67,20 @@ pub struct Sim {
 impl Sim {
     pub fn new(config: &SimConfig, epoch: Instant) -> Sim {
         let world = physics::World::new(config.object_mass_g / 1000.0, config.friction);
-        Sim { state: Arc::new(Mutex::new(SimState { world, faults: SimFaults::default() })), epoch }
+        Sim {
+            state: Arc::new(Mutex::new(SimState {
+                world,
+                faults: SimFaults::default(),
+            })),
+            epoch,
+        }
     }
 
     /// Locks the state after advancing the physics to `now`.
     pub fn at(&self, now: Instant) -> MutexGuard<'_, SimState> {
         let mut s = self.lock();
-        s.world.advance_to(now.saturating_duration_since(self.epoch).as_secs_f64());
+        s.world
+            .advance_to(now.saturating_duration_since(self.epoch).as_secs_f64());
         s
     }
 

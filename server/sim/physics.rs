@@ -112,7 +112,10 @@ impl World {
     pub fn new(mass_kg: f64, friction: f64) -> World {
         World {
             params: PhysicsParams::default(),
-            finger: Finger { temperature_c: 30.0, ..Finger::default() },
+            finger: Finger {
+                temperature_c: 30.0,
+                ..Finger::default()
+            },
             object: Object {
                 mass_kg,
                 friction,
@@ -180,7 +183,13 @@ impl World {
         } else {
             (load, (1.0 - (load / (o.friction * n)).min(1.0)).cbrt())
         };
-        ContactState { normal_n: n, shear_n: shear, stick_ratio: stick, slipping: o.slipping, slip_disp_m: o.slip_disp_m }
+        ContactState {
+            normal_n: n,
+            shear_n: shear,
+            stick_ratio: stick,
+            slipping: o.slipping,
+            slip_disp_m: o.slip_disp_m,
+        }
     }
 
     fn step(&mut self) {
