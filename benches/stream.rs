@@ -24,19 +24,15 @@ async fn main() {
     let http = reqwest::Client::new();
     let state_url = format!("http://{addr}/api/v1/state");
     // Hold an object, so perception works on contact frames as in use.
-    http.post(format!("http://{addr}/api/v1/grasp/start"))
-        .send()
-        .await
-        .unwrap();
+    http.post(format!("http://{addr}/api/v1/grasp/start")).send().await.unwrap();
 
     println!("viewers | tick period median | tick period p99 | busy median | busy p99 | overruns | fps per viewer (min / median)");
     for viewers in [0usize, 1, 10] {
         let frames: Vec<Arc<AtomicUsize>> = (0..viewers).map(|_| Arc::new(AtomicUsize::new(0))).collect();
         let mut tasks = Vec::new();
         for counter in &frames {
-            let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/api/v1/stream?fps=25"))
-                .await
-                .unwrap();
+            let (mut ws, _) =
+                tokio_tungstenite::connect_async(format!("ws://{addr}/api/v1/stream?fps=25")).await.unwrap();
             let counter = counter.clone();
             tasks.push(tokio::spawn(async move {
                 while let Some(Ok(msg)) = ws.next().await {
@@ -58,11 +54,8 @@ async fn main() {
             .collect();
         fps.sort_by(f64::total_cmp);
         let ts = &t["tick_stats"];
-        let fps_text = if fps.is_empty() {
-            "—".to_string()
-        } else {
-            format!("{:.1} / {:.1}", fps[0], fps[fps.len() / 2])
-        };
+        let fps_text =
+            if fps.is_empty() { "—".to_string() } else { format!("{:.1} / {:.1}", fps[0], fps[fps.len() / 2]) };
         println!(
             "{viewers:7} | {:14.3} ms | {:12.3} ms | {:8.3} ms | {:5.3} ms | {:8} | {fps_text}",
             ts["period_ms_median"].as_f64().unwrap(),

@@ -5,7 +5,10 @@ use crate::api::{self, stream, AppState};
 use crate::config::{Config, SensorKind, ServoKind};
 use crate::control::{self, ControlSetup, Hardware};
 use crate::perception::Perception;
-use crate::sim::{finger::SimFinger, tactile::SimTactile, Sim};
+use crate::servo::bus::{Bus, SerialPort};
+use crate::servo::finger::Mx64Finger;
+use crate::servo::FingerActuator;
+use crate::sim::{mx64::VirtualMx64, pty::PtyServo, tactile::SimTactile, Sim};
 use crate::store::{recorder, Store};
 use anyhow::Context;
 use std::net::SocketAddr;
@@ -30,28 +33,65 @@ impl Running {
     }
 }
 
-fn build_hardware(config: &Config) -> Hardware {
+/// USB latency of a serial port: the FTDI latency timer from sysfs where there is one (the
+/// U2D2), else none (a pty). Warns with the fix when the timer is not 1 ms.
+fn port_latency(port: &str) -> Duration {
+    let tty = std::path::Path::new(port).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let sysfs = format!("/sys/bus/usb-serial/devices/{tty}/latency_timer");
+    match std::fs::read_to_string(&sysfs).ok().and_then(|s| s.trim().parse::<u64>().ok()) {
+        Some(ms) => {
+            if ms != 1 {
+                tracing::warn!(
+                    "the FTDI latency timer of {port} is {ms} ms, which delays every servo answer: \
+                     `echo 1 | sudo tee {sysfs}`, or install deploy/99-u2d2.rules to make it permanent"
+                );
+            }
+            Duration::from_millis(ms)
+        }
+        None => Duration::ZERO,
+    }
+}
+
+fn open_servo(config: &Config, path: &str, baud: u32, allowance: Duration) -> anyhow::Result<Box<dyn FingerActuator>> {
+    let port = SerialPort::open(path, baud)?;
+    let bus = Bus::new(port, port_latency(path)).with_allowance(allowance);
+    let s = &config.servo;
+    let finger = Mx64Finger::init(bus, s.id, s.range(), config.safety.hard_max_current_ma)
+        .with_context(|| format!("cannot set up the MX-64 (ID {}) on {path}", s.id))?;
+    Ok(Box::new(finger))
+}
+
+/// Time the virtual MX-64 may take to answer.
+const VIRTUAL_SERVO_ALLOWANCE: Duration = Duration::from_millis(25);
+
+fn build_hardware(config: &Config) -> anyhow::Result<Hardware> {
     let sim = Sim::new(&config.sim, Instant::now());
     let source = match config.hardware.sensor {
         SensorKind::Sim => Box::new(SimTactile::new(sim.clone(), config.sim.fps, config.sim.seed)),
     };
-    let actuator = match config.hardware.servo {
-        ServoKind::Sim => Box::new(SimFinger::new(sim.clone(), config.sim.seed)),
+    let (actuator, virtual_servo) = match config.hardware.servo {
+        // The simulated mode runs the real driver against a virtual MX-64 on a pty.
+        ServoKind::Sim => {
+            let device = VirtualMx64::new(sim.clone(), config.servo.id, config.servo.range());
+            let servo = PtyServo::spawn(device, sim.clone()).context("cannot start the virtual MX-64")?;
+            let path = servo.path().to_string_lossy().into_owned();
+            // The virtual servo is a thread of this process: give it the time a busy host may
+            // take to schedule it, rather than fault on a late answer.
+            (open_servo(config, &path, 1_000_000, VIRTUAL_SERVO_ALLOWANCE)?, Some(servo))
+        }
+        ServoKind::Mx64 => {
+            (open_servo(config, &config.servo.port, config.servo.baud, Bus::<SerialPort>::SERVO_ALLOWANCE)?, None)
+        }
     };
-    Hardware {
-        source,
-        actuator,
-        sim: Some(sim),
-    }
+    Ok(Hardware { source, actuator, sim: Some(sim), virtual_servo })
 }
 
 /// Validates `config` and starts everything; returns once the server listens.
 pub async fn start(config: Config) -> anyhow::Result<Running> {
     config.validate()?;
     let db_path = config.database_path();
-    let store = Store::open(&db_path)
-        .await
-        .with_context(|| format!("cannot open the database {}", db_path.display()))?;
+    let store =
+        Store::open(&db_path).await.with_context(|| format!("cannot open the database {}", db_path.display()))?;
     let hard_max = config.safety.hard_max_current_ma;
     let settings = match store.load_settings().await? {
         Some(saved) => match saved.validate(hard_max) {
@@ -67,7 +107,7 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
     };
     let (records_tx, records_rx) = tokio::sync::mpsc::unbounded_channel();
     let control = control::spawn(ControlSetup {
-        hardware: build_hardware(&config),
+        hardware: build_hardware(&config)?,
         perception: Perception::baseline(),
         settings: settings.clone(),
         config: config.control.clone(),
@@ -78,18 +118,10 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
     let handle = control.handle.clone();
     // Ready means the sensor delivers: a script's first start must not race the first frame.
     let mut frames = handle.frames.clone();
-    if tokio::time::timeout(Duration::from_secs(3), frames.wait_for(|f| f.is_some()))
-        .await
-        .is_err()
-    {
+    if tokio::time::timeout(Duration::from_secs(3), frames.wait_for(|f| f.is_some())).await.is_err() {
         tracing::warn!("no tactile frame within 3 s of start-up; grasps are refused until frames arrive");
     }
-    let recorder = tokio::spawn(recorder::run(
-        store.clone(),
-        records_rx,
-        handle.events.clone(),
-        handle.epoch,
-    ));
+    let recorder = tokio::spawn(recorder::run(store.clone(), records_rx, handle.events.clone(), handle.epoch));
     let (stop_viewers, viewers_stop) = watch::channel(false);
     let state = AppState {
         frames: stream::spawn_encoder(handle.frames.clone(), config.stream.jpeg_quality),
@@ -131,9 +163,7 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         let _ = server_stop_tx.send(());
         // Open WebSockets were told to close; do not wait on a client that ignores it.
         match tokio::time::timeout(Duration::from_secs(5), server).await {
-            Ok(r) => r
-                .context("the HTTP server task panicked")?
-                .context("the HTTP server failed")?,
+            Ok(r) => r.context("the HTTP server task panicked")?.context("the HTTP server failed")?,
             Err(_) => tracing::warn!("some connections did not close within 5 s; stopping anyway"),
         }
         tokio::task::spawn_blocking(move || control.stop()).await?;

@@ -14,6 +14,7 @@ use std::path::{Path, PathBuf};
 pub struct Config {
     pub server: ServerConfig,
     pub hardware: HardwareConfig,
+    pub servo: ServoConfig,
     pub control: ControlConfig,
     /// Start-up values of the therapist's grasp settings (later changes are kept in the database).
     pub grasp: GraspSettings,
@@ -60,9 +61,45 @@ pub enum SensorKind {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ServoKind {
-    /// The simulated finger actuator sharing the simulator's physics.
+    /// A virtual MX-64 on a pseudo-terminal, on the simulator's physics, driven by the real driver.
     #[default]
     Sim,
+    /// A Dynamixel MX-64(2.0) on the serial port named in `[servo]`.
+    Mx64,
+}
+
+/// The servo on the bus and the finger's tendon range.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServoConfig {
+    /// Serial port of the U2D2 (ignored by the simulator, which makes its own).
+    pub port: String,
+    /// Must match the servo's Baud Rate register (57600 from the factory).
+    pub baud: u32,
+    pub id: u8,
+    /// Goal/Present Position of the open finger, ticks.
+    pub open_position: i64,
+    /// Goal/Present Position of the fully closed finger (end of tendon travel), ticks.
+    pub closed_position: i64,
+}
+
+impl Default for ServoConfig {
+    fn default() -> Self {
+        let range = crate::servo::mx64::TendonRange::default();
+        ServoConfig {
+            port: "/dev/ttyUSB0".into(),
+            baud: 1_000_000,
+            id: 1,
+            open_position: range.open,
+            closed_position: range.closed,
+        }
+    }
+}
+
+impl ServoConfig {
+    pub fn range(&self) -> crate::servo::mx64::TendonRange {
+        crate::servo::mx64::TendonRange { open: self.open_position, closed: self.closed_position }
+    }
 }
 
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
@@ -111,9 +148,7 @@ pub struct SafetyConfig {
 
 impl Default for SafetyConfig {
     fn default() -> Self {
-        SafetyConfig {
-            hard_max_current_ma: Milliamps(2000),
-        }
+        SafetyConfig { hard_max_current_ma: Milliamps(2000) }
     }
 }
 
@@ -132,12 +167,7 @@ pub struct SimConfig {
 
 impl Default for SimConfig {
     fn default() -> Self {
-        SimConfig {
-            object_mass_g: 200.0,
-            friction: 0.6,
-            seed: 1,
-            fps: 25.0,
-        }
+        SimConfig { object_mass_g: 200.0, friction: 0.6, seed: 1, fps: 25.0 }
     }
 }
 
@@ -154,11 +184,7 @@ pub struct StreamConfig {
 
 impl Default for StreamConfig {
     fn default() -> Self {
-        StreamConfig {
-            jpeg_quality: 80,
-            telemetry_hz: 25,
-            viewer_timeout_ms: 10_000,
-        }
+        StreamConfig { jpeg_quality: 80, telemetry_hz: 25, viewer_timeout_ms: 10_000 }
     }
 }
 
@@ -174,24 +200,15 @@ pub enum ConfigError {
 }
 
 fn invalid(key: &str, value: impl std::fmt::Display, reason: impl Into<String>) -> ConfigError {
-    ConfigError::Invalid {
-        key: key.to_string(),
-        value: value.to_string(),
-        reason: reason.into(),
-    }
+    ConfigError::Invalid { key: key.to_string(), value: value.to_string(), reason: reason.into() }
 }
 
 impl Config {
     /// Reads `path` (TOML). Nothing is validated yet: flags may still override values.
     pub fn from_file(path: &Path) -> Result<Config, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        Config::from_toml(&text).map_err(|message| ConfigError::Parse {
-            path: path.to_path_buf(),
-            message,
-        })
+        let text =
+            std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+        Config::from_toml(&text).map_err(|message| ConfigError::Parse { path: path.to_path_buf(), message })
     }
 
     /// Parses TOML text; the error message names the line and key.
@@ -216,17 +233,39 @@ impl Config {
             ));
         }
         if s.data_dir.as_os_str().is_empty() {
-            return Err(invalid(
-                "server.data_dir",
-                "\"\"",
-                "must name a folder (it is created if missing)",
-            ));
+            return Err(invalid("server.data_dir", "\"\"", "must name a folder (it is created if missing)"));
         }
         if !s.static_dir.join("app.js").is_file() {
             return Err(invalid(
                 "server.static_dir",
                 s.static_dir.display(),
                 "does not hold the dashboard's app.js; point it at the repository's web/static folder",
+            ));
+        }
+        let sv = &self.servo;
+        if sv.id > 252 {
+            return Err(invalid("servo.id", sv.id, "must be between 0 and 252"));
+        }
+        if crate::servo::mx64::BAUD_RATES.iter().all(|b| *b != sv.baud) {
+            return Err(invalid(
+                "servo.baud",
+                sv.baud,
+                format!("must be one the MX-64 supports: {:?}", crate::servo::mx64::BAUD_RATES),
+            ));
+        }
+        let span = sv.closed_position - sv.open_position;
+        if span.abs() < 256 || sv.open_position.abs() > 1_048_575 || sv.closed_position.abs() > 1_048_575 {
+            return Err(invalid(
+                "servo.closed_position",
+                sv.closed_position,
+                "open and closed positions must lie within ±1048575 ticks and at least 256 ticks apart",
+            ));
+        }
+        if self.hardware.servo == ServoKind::Mx64 && sv.port.trim().is_empty() {
+            return Err(invalid(
+                "servo.port",
+                "\"\"",
+                "name the U2D2's serial port, e.g. /dev/ttyUSB0 (see `sixthfinger devices`)",
             ));
         }
         let c = &self.control;
@@ -246,26 +285,14 @@ impl Config {
         let hard = self.safety.hard_max_current_ma;
         // 6.5 A is the MX-64's own current limit (1941 × 3.36 mA).
         if hard.0 <= 0 || hard.0 > 6_500 {
-            return Err(invalid(
-                "safety.hard_max_current_ma",
-                hard.0,
-                "must be between 1 and 6500 mA",
-            ));
+            return Err(invalid("safety.hard_max_current_ma", hard.0, "must be between 1 and 6500 mA"));
         }
-        self.grasp.validate(hard).map_err(|e| {
-            invalid(
-                &format!("grasp.{}", e.field),
-                field_value(&self.grasp, &e.field),
-                e.reason,
-            )
-        })?;
+        self.grasp
+            .validate(hard)
+            .map_err(|e| invalid(&format!("grasp.{}", e.field), field_value(&self.grasp, &e.field), e.reason))?;
         let sim = &self.sim;
         if !(sim.object_mass_g > 0.0 && sim.object_mass_g <= 5_000.0) {
-            return Err(invalid(
-                "sim.object_mass_g",
-                sim.object_mass_g,
-                "must be between 0 and 5000 g",
-            ));
+            return Err(invalid("sim.object_mass_g", sim.object_mass_g, "must be between 0 and 5000 g"));
         }
         if !(sim.friction > 0.05 && sim.friction <= 2.0) {
             return Err(invalid("sim.friction", sim.friction, "must be between 0.05 and 2"));
@@ -274,11 +301,7 @@ impl Config {
             return Err(invalid("sim.fps", sim.fps, "must be between 1 and 120"));
         }
         if !(1..=100).contains(&self.stream.jpeg_quality) {
-            return Err(invalid(
-                "stream.jpeg_quality",
-                self.stream.jpeg_quality,
-                "must be between 1 and 100",
-            ));
+            return Err(invalid("stream.jpeg_quality", self.stream.jpeg_quality, "must be between 1 and 100"));
         }
         range("stream.telemetry_hz", self.stream.telemetry_hz, 1, 100)?;
         range("stream.viewer_timeout_ms", self.stream.viewer_timeout_ms, 100, 600_000)?;
@@ -287,10 +310,7 @@ impl Config {
 }
 
 fn field_value(settings: &GraspSettings, field: &str) -> String {
-    serde_json::to_value(settings)
-        .ok()
-        .and_then(|v| v.get(field).map(|x| x.to_string()))
-        .unwrap_or_default()
+    serde_json::to_value(settings).ok().and_then(|v| v.get(field).map(|x| x.to_string())).unwrap_or_default()
 }
 
 #[cfg(test)]
@@ -335,10 +355,7 @@ mod tests {
         let path = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/sixthfinger.example.toml"));
         let c = Config::from_file(path).unwrap();
         c.validate().unwrap();
-        assert_eq!(
-            toml::to_string(&c).unwrap(),
-            toml::to_string(&Config::default()).unwrap()
-        );
+        assert_eq!(toml::to_string(&c).unwrap(), toml::to_string(&Config::default()).unwrap());
     }
 
     #[test]

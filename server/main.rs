@@ -23,6 +23,34 @@ struct Cli {
 enum Command {
     /// Run the control loop and the web dashboard/API (the default).
     Serve(ServeArgs),
+    /// List serial ports (with USB ids and the FTDI latency timer), scan them for Dynamixel
+    /// servos at the common baud rates, and list cameras.
+    Devices {
+        /// Scan only this port (e.g. /dev/ttyUSB0, or a virtual servo's /dev/pts/N).
+        #[arg(long)]
+        port: Option<String>,
+        /// Scan only this baud rate.
+        #[arg(long)]
+        baud: Option<u32>,
+        /// List ports without scanning them for servos.
+        #[arg(long)]
+        no_scan: bool,
+    },
+    /// Run one of the simulators on its own, for your own tools and scripts.
+    #[command(subcommand)]
+    Sim(SimCommand),
+}
+
+#[derive(Subcommand)]
+enum SimCommand {
+    /// A virtual MX-64(2.0) on a pseudo-terminal. Prints the device path (e.g. /dev/pts/3) on the
+    /// first line of stdout and serves Protocol 2.0 until killed; point ROBOTIS's SDK or
+    /// DYNAMIXEL Wizard at that path (any baud rate).
+    Servo {
+        /// The servo's ID.
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(0..=252))]
+        id: u8,
+    },
 }
 
 #[derive(Args, Clone, Default)]
@@ -46,11 +74,13 @@ fn main() -> std::process::ExitCode {
         )
         .init();
     let cli = Cli::parse();
-    let args = match cli.command {
-        Some(Command::Serve(a)) => a,
-        None => cli.serve,
+    let result = match cli.command {
+        Some(Command::Serve(a)) => run(a),
+        Some(Command::Sim(SimCommand::Servo { id })) => sim_servo(id),
+        Some(Command::Devices { port, baud, no_scan }) => devices(port, baud, no_scan),
+        None => run(cli.serve),
     };
-    match run(args) {
+    match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
@@ -70,19 +100,74 @@ fn run(args: ServeArgs) -> anyhow::Result<()> {
     if let Some(dir) = args.data_dir {
         config.server.data_dir = dir;
     }
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .context("cannot start the async runtime")?;
+    let runtime =
+        tokio::runtime::Builder::new_multi_thread().enable_all().build().context("cannot start the async runtime")?;
     runtime.block_on(async {
         let running = sixthfinger::app::start(config).await?;
-        println!(
-            "sixthfinger is running: open http://{}/ (Ctrl-C stops it)",
-            running.addr
-        );
+        println!("sixthfinger is running: open http://{}/ (Ctrl-C stops it)", running.addr);
         wait_for_signal().await;
         running.stop().await
     })
+}
+
+fn devices(only_port: Option<String>, baud: Option<u32>, no_scan: bool) -> anyhow::Result<()> {
+    use sixthfinger::servo::discovery;
+    use std::io::Write;
+    let ports = discovery::serial_ports_in(std::path::Path::new("/sys"));
+    println!("Serial ports:");
+    if ports.is_empty() {
+        println!("  none found under /sys/class/tty: is the U2D2 plugged in? (`--port` scans another path)");
+    }
+    for p in &ports {
+        println!("  {}", p.describe());
+    }
+    let bauds: Vec<u32> = match baud {
+        Some(b) if sixthfinger::servo::mx64::BAUD_RATES.contains(&b) => vec![b],
+        Some(b) => {
+            anyhow::bail!("--baud {b} is not a rate the MX-64 supports: {:?}", sixthfinger::servo::mx64::BAUD_RATES)
+        }
+        None => discovery::SCAN_BAUDS.to_vec(),
+    };
+    let targets: Vec<(String, Option<u64>)> = match only_port {
+        Some(p) => vec![(p, None)],
+        None => ports.iter().map(|p| (p.path.clone(), p.latency_timer_ms)).collect(),
+    };
+    if !no_scan {
+        for (path, latency) in targets {
+            println!("Servos on {path}:");
+            let latency = std::time::Duration::from_millis(latency.unwrap_or(0));
+            let found = discovery::scan(&path, &bauds, latency, |b, id| {
+                eprint!("\r  scanning {b} baud: ID {id:3}/252");
+                let _ = std::io::stderr().flush();
+            });
+            eprint!("\r{:40}\r", "");
+            match found {
+                Ok(f) if f.is_empty() => println!("  none answered (check the servo's power; try DYNAMIXEL Wizard 2.0 for other bauds or Protocol 1.0)"),
+                Ok(f) => f.iter().for_each(|s| println!("  {}", s.describe())),
+                Err(e) => println!("  {e}"),
+            }
+        }
+    }
+    println!("Cameras:");
+    println!(
+        "  none found (GelSight Mini capture is not built yet; the simulator stands in: hardware.sensor = \"sim\")"
+    );
+    Ok(())
+}
+
+fn sim_servo(id: u8) -> anyhow::Result<()> {
+    use sixthfinger::servo::mx64::TendonRange;
+    use sixthfinger::sim::{mx64::VirtualMx64, pty::PtyServo, Sim};
+    use std::io::Write;
+    let sim = Sim::new(&sixthfinger::config::SimConfig::default(), std::time::Instant::now());
+    let servo = PtyServo::spawn(VirtualMx64::new(sim.clone(), id, TendonRange::default()), sim)
+        .context("cannot open a pseudo-terminal for the virtual servo")?;
+    println!("{}", servo.path().display());
+    std::io::stdout().flush()?;
+    eprintln!("virtual MX-64(2.0), model 311, ID {id}, on {} (Ctrl-C stops it)", servo.path().display());
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    runtime.block_on(wait_for_signal());
+    Ok(())
 }
 
 /// SIGINT (Ctrl-C) or SIGTERM (systemd stop).

@@ -27,18 +27,12 @@ async fn settings_are_validated_field_by_field_and_kept() {
         let (message, named) = error_of(&answer);
         assert_eq!(named, Some(field), "{body} → {message}");
     }
-    let (code, answer) = s
-        .put("/api/v1/settings", json!({"force_step_ma": 80, "refractory_ms": 200}))
-        .await;
+    let (code, answer) = s.put("/api/v1/settings", json!({"force_step_ma": 80, "refractory_ms": 200})).await;
     assert_eq!(code, 200, "{answer}");
     assert_eq!(answer["force_step_ma"], 80);
     let (_, read) = s.get("/api/v1/settings").await;
     assert_eq!(read, answer, "GET returns what PUT set");
-    assert_eq!(
-        s.state().await["settings"]["force_step_ma"],
-        80,
-        "the control thread runs with it"
-    );
+    assert_eq!(s.state().await["settings"]["force_step_ma"], 80, "the control thread runs with it");
 
     // Settings survive a restart on the same database.
     let dir = s.stop().await;

@@ -67,11 +67,7 @@ impl Browser {
             eprintln!("SKIPPED: {kind:?} or its WebDriver is not installed ({install})");
             return None;
         };
-        let port = std::net::TcpListener::bind("127.0.0.1:0")
-            .unwrap()
-            .local_addr()
-            .unwrap()
-            .port();
+        let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
         let driver = Command::new(driver_path)
             .arg(format!("--port={port}"))
             .stdout(Stdio::null())
@@ -110,16 +106,9 @@ impl Browser {
             .json()
             .await
             .unwrap();
-        let session = r["value"]["sessionId"]
-            .as_str()
-            .unwrap_or_else(|| panic!("no {kind:?} session: {r}"))
-            .to_string();
-        Some(Browser {
-            http,
-            session: format!("{base}/session/{session}"),
-            driver,
-            _profile: profile,
-        })
+        let session =
+            r["value"]["sessionId"].as_str().unwrap_or_else(|| panic!("no {kind:?} session: {r}")).to_string();
+        Some(Browser { http, session: format!("{base}/session/{session}"), driver, _profile: profile })
     }
 
     async fn call(&self, method: reqwest::Method, path: &str, body: Value) -> Value {
@@ -139,33 +128,16 @@ impl Browser {
     }
 
     async fn js(&self, script: &str) -> Value {
-        self.call(
-            reqwest::Method::POST,
-            "/execute/sync",
-            json!({"script": script, "args": []}),
-        )
-        .await
+        self.call(reqwest::Method::POST, "/execute/sync", json!({"script": script, "args": []})).await
     }
 
     async fn click(&self, css: &str) {
-        let e = self
-            .call(
-                reqwest::Method::POST,
-                "/element",
-                json!({"using": "css selector", "value": css}),
-            )
-            .await;
+        let e = self.call(reqwest::Method::POST, "/element", json!({"using": "css selector", "value": css})).await;
         let id = e[ELEMENT].as_str().unwrap().to_string();
         // As a person would: bring it to the middle of the window (clear of the sticky footer).
         let script = "arguments[0].scrollIntoView({block: 'center'})";
-        self.call(
-            reqwest::Method::POST,
-            "/execute/sync",
-            json!({"script": script, "args": [e]}),
-        )
-        .await;
-        self.call(reqwest::Method::POST, &format!("/element/{id}/click"), json!({}))
-            .await;
+        self.call(reqwest::Method::POST, "/execute/sync", json!({"script": script, "args": [e]})).await;
+        self.call(reqwest::Method::POST, &format!("/element/{id}/click"), json!({})).await;
     }
 
     /// Evaluates `script` until it returns true.
@@ -177,7 +149,8 @@ impl Browser {
             }
             if Instant::now() > deadline {
                 let state = self.js("return document.querySelector('#state')?.textContent").await;
-                panic!("timed out waiting for {what} (state shown: {state})");
+                let fault = self.js("return document.querySelector('#fault')?.textContent").await;
+                panic!("timed out waiting for {what} (state shown: {state}, fault: {fault})");
             }
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
@@ -185,9 +158,7 @@ impl Browser {
 
     async fn screenshot(&self, path: &std::path::Path) {
         let b64 = self.call(reqwest::Method::GET, "/screenshot", Value::Null).await;
-        let png = base64::engine::general_purpose::STANDARD
-            .decode(b64.as_str().unwrap())
-            .unwrap();
+        let png = base64::engine::general_purpose::STANDARD.decode(b64.as_str().unwrap()).unwrap();
         std::fs::write(path, png).unwrap();
     }
 }
@@ -197,10 +168,7 @@ impl Drop for Browser {
         // Close the browser through its driver, then stop the driver.
         let url = self.session.clone();
         let _ = std::thread::spawn(move || {
-            let rt = tokio::runtime::Builder::new_current_thread()
-                .enable_all()
-                .build()
-                .unwrap();
+            let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
             rt.block_on(async { reqwest::Client::new().delete(url).send().await.ok() });
         })
         .join();
@@ -229,15 +197,12 @@ async fn dashboard_streams_and_runs_a_grasp_in_firefox() {
 async fn dashboard_streams_and_runs_a_grasp(kind: Kind) {
     let _one = ONE_AT_A_TIME.lock().await;
     let s = common::start().await;
-    let (code, _) = s
-        .post("/api/v1/objects", json!({"name": "water bottle", "mass_g": 200}))
-        .await;
+    let (code, _) = s.post("/api/v1/objects", json!({"name": "water bottle", "mass_g": 200})).await;
     assert_eq!(code, 201);
     let Some(b) = Browser::launch(kind).await else { return };
     b.goto(&s.url("/")).await;
     b.until(10.0, "idle shown", &state_is("idle")).await;
-    b.until(10.0, "first frames", "return window.sixthfinger.framesReceived > 5")
-        .await;
+    b.until(10.0, "first frames", "return window.sixthfinger.framesReceived > 5").await;
 
     // Frame rate reaching the browser, over three seconds.
     let f0 = b.js("return window.sixthfinger.framesReceived").await.as_f64().unwrap();
@@ -247,9 +212,7 @@ async fn dashboard_streams_and_runs_a_grasp(kind: Kind) {
     let fps = (f1 - f0) / t0.elapsed().as_secs_f64();
     eprintln!("frames per second reaching {kind:?}: {fps:.1}");
     assert!(fps > 15.0, "the dashboard gets a live image: {fps:.1} fps");
-    let width = b
-        .js("const i = document.querySelector('#tactile'); return i.complete ? i.naturalWidth : 0")
-        .await;
+    let width = b.js("const i = document.querySelector('#tactile'); return i.complete ? i.naturalWidth : 0").await;
     assert_eq!(width, 320, "the tactile image is a decoded 320×240 frame");
 
     b.js("const o = document.querySelector('#object'); o.value = [...o.options].find(x => x.textContent.includes('water bottle')).value; o.dispatchEvent(new Event('change'));").await;
@@ -260,27 +223,14 @@ async fn dashboard_streams_and_runs_a_grasp(kind: Kind) {
     eprintln!("screenshot: {}", shot.display());
     let t = s.state().await;
     assert_eq!(t["state"], "holding");
-    assert!(
-        t["object_id"].is_i64(),
-        "the grasp was started for the selected object: {t}"
-    );
+    assert!(t["object_id"].is_i64(), "the grasp was started for the selected object: {t}");
 
     b.click("#release").await;
     b.until(5.0, "idle after release", &state_is("idle")).await;
-    b.until(
-        5.0,
-        "trial form offered",
-        "return document.querySelector('#trial-title').textContent.includes('#')",
-    )
-    .await;
+    b.until(5.0, "trial form offered", "return document.querySelector('#trial-title').textContent.includes('#')").await;
     b.click("#trial-form input[value=success]").await;
     b.click("#trial-form button[type=submit]").await;
-    b.until(
-        5.0,
-        "trial listed",
-        "return document.querySelector('#trials').textContent.includes('water bottle')",
-    )
-    .await;
+    b.until(5.0, "trial listed", "return document.querySelector('#trials').textContent.includes('water bottle')").await;
     let (_, stats) = s.get("/api/v1/stats/objects").await;
     assert_eq!(stats[0]["successes"], 1, "{stats}");
 }

@@ -66,8 +66,7 @@ async fn servo_overload_drops_torque() {
     assert!(fault["tick"].as_u64().unwrap() - before <= 5, "seen within a few ticks");
     assert!(fault["fault"].as_str().unwrap().contains("hardware error"), "{fault}");
     // Torque off: the tendon goes slack and the finger opens by itself.
-    s.wait_for(2.0, "finger open", |t| t["closure"].as_f64().unwrap() < 0.05)
-        .await;
+    s.wait_for(2.0, "finger open", |t| t["closure"].as_f64().unwrap() < 0.05).await;
     reset_to_idle(&s).await;
     holding(&s).await;
     s.stop().await;
@@ -80,10 +79,7 @@ async fn silent_servo_is_a_fault_with_advice() {
     inject(&s, json!({"servo_silent": true})).await;
     let fault = s.wait_for(1.0, "fault", |t| state_is(t, "fault")).await;
     let why = fault["fault"].as_str().unwrap();
-    assert!(
-        why.contains("did not answer") && why.contains("power and cable"),
-        "{why}"
-    );
+    assert!(why.contains("did not answer") && why.contains("power and cable"), "{why}");
     reset_to_idle(&s).await;
     s.stop().await;
 }
@@ -95,18 +91,11 @@ async fn estop_turns_torque_off_and_needs_a_reset() {
     let (code, _) = s.press("/api/v1/estop").await;
     assert_eq!(code, 200);
     let t = s.state().await;
-    assert!(
-        state_is(&t, "fault") && t["fault"].as_str().unwrap().contains("e-stop"),
-        "{t}"
-    );
-    s.wait_for(2.0, "finger open", |t| t["closure"].as_f64().unwrap() < 0.05)
-        .await;
+    assert!(state_is(&t, "fault") && t["fault"].as_str().unwrap().contains("e-stop"), "{t}");
+    s.wait_for(2.0, "finger open", |t| t["closure"].as_f64().unwrap() < 0.05).await;
     let (code, body) = s.press("/api/v1/grasp/start").await;
     assert_eq!(code, 409, "{body}");
-    assert!(
-        body["error"]["message"].as_str().unwrap().contains("Release to reset"),
-        "{body}"
-    );
+    assert!(body["error"]["message"].as_str().unwrap().contains("Release to reset"), "{body}");
     assert_eq!(last_grasp(&s).await["end_reason"], "estop");
     reset_to_idle(&s).await;
     s.stop().await;

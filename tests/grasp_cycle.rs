@@ -10,21 +10,15 @@ use serde_json::json;
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn pouring_into_a_held_cup_raises_the_grip_until_it_holds() {
     let s = common::start().await;
-    let (code, cup) = s
-        .post("/api/v1/objects", json!({"name": "paper cup", "mass_g": 200}))
-        .await;
+    let (code, cup) = s.post("/api/v1/objects", json!({"name": "paper cup", "mass_g": 200})).await;
     assert_eq!(code, 201, "{cup}");
     let (code, patient) = s.post("/api/v1/patients", json!({"code": "P-001"})).await;
     assert_eq!(code, 201, "{patient}");
     let mut viewer = s.viewer("").await;
     viewer.until(5.0, "idle telemetry", |t| state_is(t, "idle")).await;
 
-    let (code, started) = s
-        .post(
-            "/api/v1/grasp/start",
-            json!({"object_id": cup["id"], "patient_id": patient["id"]}),
-        )
-        .await;
+    let (code, started) =
+        s.post("/api/v1/grasp/start", json!({"object_id": cup["id"], "patient_id": patient["id"]})).await;
     assert_eq!(code, 200, "{started}");
     let grasp_id = started["grasp_id"].as_i64().unwrap();
     let held = viewer.until(5.0, "holding", |t| state_is(t, "holding")).await;
@@ -39,26 +33,29 @@ async fn pouring_into_a_held_cup_raises_the_grip_until_it_holds() {
     let (code, sim) = s.post("/api/v1/sim/pour", json!({"grams": 250})).await;
     assert_eq!(code, 200, "{sim}");
     assert_eq!(sim["object_mass_g"], 450.0);
-    let regrip = viewer
-        .until(5.0, "a raised grip", |t| {
-            t["goal_current_ma"].as_i64().unwrap() > initial
-        })
-        .await;
+    let regrip = viewer.until(5.0, "a raised grip", |t| t["goal_current_ma"].as_i64().unwrap() > initial).await;
     viewer.until_event(1.0, "slip").await;
     viewer.until_event(1.0, "force_step").await;
     let cap = regrip["settings"]["max_current_ma"].as_i64().unwrap();
-    let holding = viewer
-        .until(5.0, "holding again", |t| {
-            state_is(t, "holding") && t["goal_current_ma"].as_i64().unwrap() > initial
-        })
-        .await;
+    // Settled: holding, and the grip no longer changes for a second.
+    let mut holding;
+    let mut tries = 0;
+    loop {
+        holding = viewer
+            .until(5.0, "holding again", |t| state_is(t, "holding") && t["goal_current_ma"].as_i64().unwrap() > initial)
+            .await;
+        viewer.drain(1.0).await;
+        let later = s.state().await;
+        if state_is(&later, "holding") && later["goal_current_ma"] == holding["goal_current_ma"] {
+            break;
+        }
+        tries += 1;
+        assert!(tries < 5, "the grip never settled: {later}");
+    }
     let final_current = holding["goal_current_ma"].as_i64().unwrap();
     assert!(final_current <= cap);
     // 450 g at μ 0.6 needs about 1150 mA to stop sliding in the simulator.
-    assert!(
-        (1000..=1400).contains(&final_current),
-        "grip settled at {final_current} mA"
-    );
+    assert!((1000..=1400).contains(&final_current), "grip settled at {final_current} mA");
     assert!(holding["in_contact"].as_bool().unwrap(), "the cup is still held");
     assert!(viewer.frames > 10, "frames arrive over the stream: {}", viewer.frames);
 
@@ -68,38 +65,20 @@ async fn pouring_into_a_held_cup_raises_the_grip_until_it_holds() {
     // The grasp is committed before the UI is told so: wait for that word.
     viewer.until_event(5.0, "grasp_saved").await;
 
-    let (code, trial) = s
-        .post(
-            "/api/v1/trials",
-            json!({"outcome": "success", "notes": "held after pouring"}),
-        )
-        .await;
+    let (code, trial) = s.post("/api/v1/trials", json!({"outcome": "success", "notes": "held after pouring"})).await;
     assert_eq!(code, 201, "{trial}");
-    assert_eq!(
-        trial["grasp_id"], grasp_id,
-        "the latest finished grasp is the one logged"
-    );
+    assert_eq!(trial["grasp_id"], grasp_id, "the latest finished grasp is the one logged");
     assert_eq!(trial["object_name"], "paper cup", "object taken from the grasp");
     assert_eq!(trial["patient_code"], "P-001");
     assert_eq!(trial["end_reason"], "released");
     assert!(trial["slip_count"].as_i64().unwrap() >= 1, "{trial}");
-    assert!(
-        trial["peak_current_ma"].as_i64().unwrap() >= final_current - 20,
-        "{trial}"
-    );
+    assert!(trial["peak_current_ma"].as_i64().unwrap() >= final_current - 20, "{trial}");
     assert!(trial["duration_ms"].as_i64().unwrap() > 1000, "{trial}");
-    let (code, again) = s
-        .post("/api/v1/trials", json!({"grasp_id": grasp_id, "outcome": "failure"}))
-        .await;
+    let (code, again) = s.post("/api/v1/trials", json!({"grasp_id": grasp_id, "outcome": "failure"})).await;
     assert_eq!(code, 409, "one trial per grasp: {again}");
 
     let (_, detail) = s.get(&format!("/api/v1/grasps/{grasp_id}")).await;
-    let kinds: Vec<&str> = detail["events"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|e| e["kind"].as_str().unwrap())
-        .collect();
+    let kinds: Vec<&str> = detail["events"].as_array().unwrap().iter().map(|e| e["kind"].as_str().unwrap()).collect();
     for k in ["touch", "slip", "force_step", "state"] {
         assert!(kinds.contains(&k), "stored event log has {k}: {kinds:?}");
     }
@@ -110,10 +89,7 @@ async fn pouring_into_a_held_cup_raises_the_grip_until_it_holds() {
         json!([{"object_id": cup["id"], "name": "paper cup", "attempts": 1, "successes": 1, "failures": 0, "success_rate": 1.0}])
     );
     let page = reqwest::get(s.url("/stats")).await.unwrap().text().await.unwrap();
-    assert!(
-        page.contains("paper cup") && page.contains("100 %"),
-        "stats page lists the rate"
-    );
+    assert!(page.contains("paper cup") && page.contains("100 %"), "stats page lists the rate");
     s.stop().await;
 }
 
@@ -125,9 +101,6 @@ async fn a_second_start_while_holding_is_refused_with_a_reason() {
     assert_eq!(code, 200);
     let (code, body) = s.press("/api/v1/grasp/start").await;
     assert_eq!(code, 409);
-    assert!(
-        body["error"]["message"].as_str().unwrap().contains("release it first"),
-        "{body}"
-    );
+    assert!(body["error"]["message"].as_str().unwrap().contains("release it first"), "{body}");
     s.stop().await;
 }

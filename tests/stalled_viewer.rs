@@ -66,10 +66,7 @@ async fn a_stalled_viewer_does_not_delay_a_tick() {
         stall_rate >= 0.95 * base_rate,
         "a stalled viewer slowed the loop: {base_rate:.1} → {stall_rate:.1} ticks/s"
     );
-    assert!(
-        stall_overruns <= base_overruns * 2 + 3,
-        "overruns grew: {base_overruns} → {stall_overruns}"
-    );
+    assert!(stall_overruns <= base_overruns * 2 + 3, "overruns grew: {base_overruns} → {stall_overruns}");
     assert!(
         stall_frames as f64 >= 0.8 * 2.0 * base_frames as f64,
         "the healthy viewer kept its frames: {base_frames} → {stall_frames}"
@@ -88,9 +85,6 @@ async fn a_stalled_viewer_does_not_delay_a_tick() {
             Err(_) => panic!("the stalled viewer was never dropped ({queued} bytes were queued)"),
         }
     }
-    assert!(
-        queued > 100_000,
-        "the stalled viewer really had data waiting: {queued} bytes"
-    );
+    assert!(queued > 100_000, "the stalled viewer really had data waiting: {queued} bytes");
     s.stop().await;
 }

@@ -14,14 +14,7 @@ async fn a_grasp_running_at_a_crash_is_marked_aborted_at_the_next_start() {
     let path = dir.path().join("nested/folder/sixthfinger.db");
     {
         let store = Store::open(&path).await.unwrap();
-        store
-            .add_object(&NewObject {
-                name: "mug".into(),
-                mass_g: Some(300.0),
-                notes: String::new(),
-            })
-            .await
-            .unwrap();
+        store.add_object(&NewObject { name: "mug".into(), mass_g: Some(300.0), notes: String::new() }).await.unwrap();
         let started = Record::GraspStarted {
             id: 7,
             at_ms: 1000,
@@ -52,9 +45,6 @@ async fn stopping_the_service_mid_grasp_records_it_as_aborted() {
     let store = Store::open(&dir.path().join("sixthfinger.db")).await.unwrap();
     let g = &store.grasps(1).await.unwrap()[0];
     assert_eq!(g.end_reason.as_deref(), Some("aborted"));
-    assert!(
-        g.ended_at_ms.unwrap() > g.started_at_ms,
-        "the real end time was recorded, not a crash guess"
-    );
+    assert!(g.ended_at_ms.unwrap() > g.started_at_ms, "the real end time was recorded, not a crash guess");
     store.close().await;
 }

@@ -19,12 +19,7 @@ pub struct AppError {
 
 impl AppError {
     pub fn new(status: StatusCode, code: &'static str, message: impl Into<String>) -> AppError {
-        AppError {
-            status,
-            code,
-            message: message.into(),
-            field: None,
-        }
+        AppError { status, code, message: message.into(), field: None }
     }
 
     pub fn invalid(field: impl Into<String>, message: impl Into<String>) -> AppError {
@@ -97,12 +92,7 @@ impl From<JsonRejection> for AppError {
         let message = r.body_text();
         // serde names the offending field in its message as `field`: pass it on.
         let field = message.split('`').nth(1).map(str::to_string);
-        AppError {
-            status,
-            code: "bad_request",
-            message,
-            field,
-        }
+        AppError { status, code: "bad_request", message, field }
     }
 }
 

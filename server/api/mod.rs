@@ -70,10 +70,7 @@ pub fn app(state: AppState, static_dir: PathBuf) -> Router {
         .nest_service(
             "/static",
             tower::ServiceBuilder::new()
-                .layer(SetResponseHeaderLayer::overriding(
-                    header::CACHE_CONTROL,
-                    HeaderValue::from_static("no-cache"),
-                ))
+                .layer(SetResponseHeaderLayer::overriding(header::CACHE_CONTROL, HeaderValue::from_static("no-cache")))
                 .service(ServeDir::new(static_dir)),
         )
         .layer(TraceLayer::new_for_http())
@@ -101,12 +98,7 @@ fn optional_body<T: serde::de::DeserializeOwned + Default>(body: &Bytes) -> ApiR
     serde_json::from_slice(body).map_err(|e| {
         let message = e.to_string();
         let field = message.split('`').nth(1).map(str::to_string);
-        AppError {
-            status: StatusCode::UNPROCESSABLE_ENTITY,
-            code: "bad_request",
-            message,
-            field,
-        }
+        AppError { status: StatusCode::UNPROCESSABLE_ENTITY, code: "bad_request", message, field }
     })
 }
 
@@ -129,14 +121,7 @@ async fn start_grasp(State(s): State<AppState>, body: Bytes) -> ApiResult<Json<s
         }
     }
     let (object_id, patient_id) = (b.object_id, b.patient_id);
-    let id = s
-        .control
-        .request(|reply| Command::StartGrasp {
-            object_id,
-            patient_id,
-            reply,
-        })
-        .await?;
+    let id = s.control.request(|reply| Command::StartGrasp { object_id, patient_id, reply }).await?;
     Ok(Json(serde_json::json!({"grasp_id": id})))
 }
 
@@ -165,12 +150,7 @@ async fn put_settings(
     // Saved first: a setting the thread runs with must survive a restart.
     s.store.save_settings(&settings).await?;
     let update = settings.clone();
-    s.control
-        .request(|reply| Command::UpdateSettings {
-            settings: update,
-            reply,
-        })
-        .await?;
+    s.control.request(|reply| Command::UpdateSettings { settings: update, reply }).await?;
     *current = settings.clone();
     Ok(Json(settings))
 }
@@ -192,17 +172,11 @@ struct PourBody {
 /// Adds mass to the simulated object, as water poured into a held cup.
 async fn sim_pour(State(s): State<AppState>, ApiJson(b): ApiJson<PourBody>) -> ApiResult<Json<SimStatus>> {
     if !(b.grams.is_finite() && b.grams.abs() <= 2000.0) {
-        return Err(AppError::invalid(
-            "grams",
-            format!("grams must be between -2000 and 2000, got {}", b.grams),
-        ));
+        return Err(AppError::invalid("grams", format!("grams must be between -2000 and 2000, got {}", b.grams)));
     }
     let mass = sim(&s, None).await?.0.object_mass_g;
     if mass + b.grams < 1.0 {
-        return Err(AppError::invalid(
-            "grams",
-            format!("the object weighs {mass} g: cannot remove {} g", -b.grams),
-        ));
+        return Err(AppError::invalid("grams", format!("the object weighs {mass} g: cannot remove {} g", -b.grams)));
     }
     sim(&s, Some(SimCommand::Pour { grams: b.grams })).await
 }
@@ -216,25 +190,12 @@ struct ObjectBody {
 
 async fn sim_object(State(s): State<AppState>, ApiJson(b): ApiJson<ObjectBody>) -> ApiResult<Json<SimStatus>> {
     if !(b.mass_g > 0.0 && b.mass_g <= 5000.0) {
-        return Err(AppError::invalid(
-            "mass_g",
-            format!("mass_g must be between 0 and 5000, got {}", b.mass_g),
-        ));
+        return Err(AppError::invalid("mass_g", format!("mass_g must be between 0 and 5000, got {}", b.mass_g)));
     }
     if !(b.friction > 0.05 && b.friction <= 2.0) {
-        return Err(AppError::invalid(
-            "friction",
-            format!("friction must be between 0.05 and 2, got {}", b.friction),
-        ));
+        return Err(AppError::invalid("friction", format!("friction must be between 0.05 and 2, got {}", b.friction)));
     }
-    sim(
-        &s,
-        Some(SimCommand::SetObject {
-            mass_g: b.mass_g,
-            friction: b.friction,
-        }),
-    )
-    .await
+    sim(&s, Some(SimCommand::SetObject { mass_g: b.mass_g, friction: b.friction })).await
 }
 
 async fn sim_faults(State(s): State<AppState>, ApiJson(f): ApiJson<SimFaults>) -> ApiResult<Json<SimStatus>> {

@@ -31,10 +31,7 @@ pub struct StatsPage {
 }
 
 pub async fn dashboard(State(s): State<AppState>) -> Dashboard {
-    Dashboard {
-        version: VERSION,
-        sim: s.simulated,
-    }
+    Dashboard { version: VERSION, sim: s.simulated }
 }
 
 pub async fn stats(State(s): State<AppState>) -> Result<StatsPage, AppError> {
@@ -44,19 +41,12 @@ pub async fn stats(State(s): State<AppState>) -> Result<StatsPage, AppError> {
         .await?
         .into_iter()
         .map(|o| StatRow {
-            rate: o
-                .success_rate
-                .map(|r| format!("{:.0} %", r * 100.0))
-                .unwrap_or_else(|| "—".into()),
+            rate: o.success_rate.map(|r| format!("{:.0} %", r * 100.0)).unwrap_or_else(|| "—".into()),
             name: o.name,
             attempts: o.attempts,
             successes: o.successes,
             failures: o.failures,
         })
         .collect();
-    Ok(StatsPage {
-        version: VERSION,
-        sim: s.simulated,
-        rows,
-    })
+    Ok(StatsPage { version: VERSION, sim: s.simulated, rows })
 }

@@ -17,10 +17,7 @@ impl Limit {
         match self.limit {
             None => Ok(100),
             Some(n) if (1..=10_000).contains(&n) => Ok(n),
-            Some(n) => Err(AppError::invalid(
-                "limit",
-                format!("limit must be between 1 and 10000, got {n}"),
-            )),
+            Some(n) => Err(AppError::invalid("limit", format!("limit must be between 1 and 10000, got {n}"))),
         }
     }
 }

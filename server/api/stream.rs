@@ -59,12 +59,7 @@ pub fn spawn_encoder(mut frames: watch::Receiver<Option<Arc<Frame>>>, quality: u
 pub fn encode_jpeg(frame: &Frame, quality: u8) -> Result<Bytes, jpeg_encoder::EncodingError> {
     let mut out = Vec::with_capacity(24 * 1024);
     let encoder = jpeg_encoder::Encoder::new(&mut out, quality);
-    encoder.encode(
-        &frame.rgb,
-        frame.width as u16,
-        frame.height as u16,
-        jpeg_encoder::ColorType::Rgb,
-    )?;
+    encoder.encode(&frame.rgb, frame.width as u16, frame.height as u16, jpeg_encoder::ColorType::Rgb)?;
     Ok(Bytes::from(out))
 }
 
@@ -177,10 +172,7 @@ async fn viewer(socket: WebSocket, s: AppState, fps: u32) {
             Ok(Ok(())) => {}
             Ok(Err(_)) => break,
             Err(_) => {
-                tracing::warn!(
-                    "dropping a viewer that took no data for {} ms",
-                    s.viewer_timeout.as_millis()
-                );
+                tracing::warn!("dropping a viewer that took no data for {} ms", s.viewer_timeout.as_millis());
                 break;
             }
         }

@@ -42,11 +42,7 @@ mod tests {
     use proptest::prelude::*;
 
     fn policy() -> ForcePolicy {
-        ForcePolicy {
-            step: Milliamps(100),
-            cap: Milliamps(450),
-            refractory: Duration::from_millis(150),
-        }
+        ForcePolicy { step: Milliamps(100), cap: Milliamps(450), refractory: Duration::from_millis(150) }
     }
 
     #[test]
@@ -72,14 +68,8 @@ mod tests {
     fn refractory_interval_blocks_a_second_raise() {
         let p = policy();
         let t0 = Instant::now();
-        assert_eq!(
-            p.on_slip(Milliamps(200), Some(t0), t0 + Duration::from_millis(149)),
-            None
-        );
-        assert_eq!(
-            p.on_slip(Milliamps(200), Some(t0), t0 + Duration::from_millis(150)),
-            Some(Milliamps(300))
-        );
+        assert_eq!(p.on_slip(Milliamps(200), Some(t0), t0 + Duration::from_millis(149)), None);
+        assert_eq!(p.on_slip(Milliamps(200), Some(t0), t0 + Duration::from_millis(150)), Some(Milliamps(300)));
     }
 
     proptest! {

@@ -12,9 +12,10 @@ use crate::units::{Closure, Milliamps};
 use serde::Serialize;
 use std::time::{Duration, Instant};
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum GraspState {
+    #[default]
     Idle,
     Closing,
     Touching,
@@ -39,10 +40,7 @@ impl GraspState {
 
     /// The finger is on or moving towards an object.
     pub fn is_grasping(self) -> bool {
-        matches!(
-            self,
-            GraspState::Closing | GraspState::Touching | GraspState::Holding | GraspState::Regrip
-        )
+        matches!(self, GraspState::Closing | GraspState::Touching | GraspState::Holding | GraspState::Regrip)
     }
 }
 
@@ -176,11 +174,7 @@ impl GraspMachine {
         GraspMachine {
             state: GraspState::Idle,
             entered: now,
-            goal: ActuatorGoal {
-                torque: true,
-                position: Closure::OPEN,
-                current: settings.approach_current_ma,
-            },
+            goal: ActuatorGoal { torque: true, position: Closure::OPEN, current: settings.approach_current_ma },
             policy: ForcePolicy::from_settings(&settings),
             settings,
             timing,
@@ -242,11 +236,8 @@ impl GraspMachine {
         }
         self.state = state;
         self.entered = now;
-        let msg = if why.is_empty() {
-            format!("→ {}", state.as_str())
-        } else {
-            format!("→ {}: {why}", state.as_str())
-        };
+        let msg =
+            if why.is_empty() { format!("→ {}", state.as_str()) } else { format!("→ {}: {why}", state.as_str()) };
         self.emit(EventKind::State, msg);
     }
 
@@ -273,11 +264,8 @@ impl GraspMachine {
         self.active = true;
         self.end = None;
         self.ended = None;
-        self.goal = ActuatorGoal {
-            torque: true,
-            position: Closure::CLOSED,
-            current: self.settings.approach_current_ma,
-        };
+        self.goal =
+            ActuatorGoal { torque: true, position: Closure::CLOSED, current: self.settings.approach_current_ma };
         self.enter(GraspState::Closing, now, "start pressed");
         Ok(())
     }
@@ -288,11 +276,8 @@ impl GraspMachine {
             GraspState::Idle | GraspState::Releasing => {}
             GraspState::Fault => {
                 self.fault = None;
-                self.goal = ActuatorGoal {
-                    torque: true,
-                    position: Closure::OPEN,
-                    current: self.settings.approach_current_ma,
-                };
+                self.goal =
+                    ActuatorGoal { torque: true, position: Closure::OPEN, current: self.settings.approach_current_ma };
                 self.enter(GraspState::Releasing, now, "reset: opening the finger");
             }
             _ => self.open(now, EndReason::Released, "release pressed"),
@@ -336,10 +321,7 @@ impl GraspMachine {
         self.policy = ForcePolicy::from_settings(&settings);
         if self.goal.current > settings.max_current_ma {
             self.goal.current = settings.max_current_ma;
-            self.emit(
-                EventKind::ForceStep,
-                format!("grip current lowered to the new cap {}", settings.max_current_ma),
-            );
+            self.emit(EventKind::ForceStep, format!("grip current lowered to the new cap {}", settings.max_current_ma));
         }
         self.settings = settings;
     }
@@ -427,12 +409,7 @@ mod tests {
     const MS: Duration = Duration::from_millis(1);
 
     fn timing() -> Timing {
-        Timing {
-            closing_timeout: 4000 * MS,
-            settle: 200 * MS,
-            release_timeout: 3000 * MS,
-            contact_lost: 300 * MS,
-        }
+        Timing { closing_timeout: 4000 * MS, settle: 200 * MS, release_timeout: 3000 * MS, contact_lost: 300 * MS }
     }
 
     struct Rig {
@@ -452,11 +429,7 @@ mod tests {
                 closure: Closure(0.0),
                 present_current: Milliamps(0),
             };
-            Rig {
-                m: GraspMachine::new(GraspSettings::default(), timing(), now),
-                now,
-                obs,
-            }
+            Rig { m: GraspMachine::new(GraspSettings::default(), timing(), now), now, obs }
         }
         fn run(&mut self, ms: u64) {
             for _ in 0..ms / 10 {
@@ -490,11 +463,7 @@ mod tests {
         assert_eq!(r.m.state(), GraspState::Regrip);
         assert_eq!(r.m.goal().current, Milliamps(600));
         r.run(100);
-        assert_eq!(
-            r.m.goal().current,
-            Milliamps(600),
-            "refractory: no second step within 150 ms"
-        );
+        assert_eq!(r.m.goal().current, Milliamps(600), "refractory: no second step within 150 ms");
         r.run(60);
         assert_eq!(r.m.goal().current, Milliamps(700));
         r.obs.slipping = false;

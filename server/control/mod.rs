@@ -28,7 +28,7 @@ use std::time::{Duration, Instant};
 use tokio::sync::{broadcast, oneshot, watch};
 
 /// The latest state of the finger, published every tick.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Default, Serialize)]
 pub struct Telemetry {
     pub tick: u64,
     /// Milliseconds since the service started.
@@ -70,27 +70,9 @@ pub struct Event {
 /// What the control thread asks the store to persist, in order.
 #[derive(Clone, Debug)]
 pub enum Record {
-    GraspStarted {
-        id: i64,
-        at_ms: i64,
-        object_id: Option<i64>,
-        patient_id: Option<i64>,
-        settings: GraspSettings,
-    },
-    Event {
-        grasp_id: i64,
-        at_ms: i64,
-        kind: EventKind,
-        message: String,
-        current: Option<Milliamps>,
-    },
-    GraspEnded {
-        id: i64,
-        at_ms: i64,
-        reason: EndReason,
-        peak_current: Milliamps,
-        slip_count: u32,
-    },
+    GraspStarted { id: i64, at_ms: i64, object_id: Option<i64>, patient_id: Option<i64>, settings: GraspSettings },
+    Event { grasp_id: i64, at_ms: i64, kind: EventKind, message: String, current: Option<Milliamps> },
+    GraspEnded { id: i64, at_ms: i64, reason: EndReason, peak_current: Milliamps, slip_count: u32 },
 }
 
 /// Why the control thread did not do what was asked.
@@ -143,6 +125,8 @@ pub struct Hardware {
     pub actuator: Box<dyn FingerActuator>,
     /// Present when the devices are simulated, for the simulator's test hooks.
     pub sim: Option<Sim>,
+    /// The virtual MX-64 the simulated mode's driver talks to; it lives as long as the devices.
+    pub virtual_servo: Option<crate::sim::pty::PtyServo>,
 }
 
 /// The web side's view of the control thread.
@@ -210,18 +194,11 @@ pub fn spawn(setup: ControlSetup) -> std::io::Result<ControlThread> {
     let (cmd_tx, cmd_rx) = mpsc::sync_channel(64);
     let (events, _) = broadcast::channel(256);
     let (frames_tx, frames_rx) = watch::channel(None);
-    let controller = Controller::new(setup, epoch, cmd_rx, events.clone(), frames_tx);
-    let (telemetry_tx, telemetry_rx) = watch::channel(controller.telemetry());
-    let join = std::thread::Builder::new()
-        .name("control".into())
-        .spawn(move || controller.run(telemetry_tx))?;
-    let handle = ControlHandle {
-        commands: cmd_tx,
-        telemetry: telemetry_rx,
-        events,
-        frames: frames_rx,
-        epoch,
-    };
+    let (telemetry_tx, telemetry_rx) = watch::channel(Telemetry::default());
+    let controller = Controller::new(setup, epoch, cmd_rx, events.clone(), frames_tx, telemetry_tx);
+    controller.publish();
+    let join = std::thread::Builder::new().name("control".into()).spawn(move || controller.run())?;
+    let handle = ControlHandle { commands: cmd_tx, telemetry: telemetry_rx, events, frames: frames_rx, epoch };
     Ok(ControlThread { handle, join })
 }
 
@@ -234,6 +211,7 @@ struct Controller {
     commands: Receiver<Command>,
     events: broadcast::Sender<Event>,
     frames: watch::Sender<Option<Arc<Frame>>>,
+    telemetry: watch::Sender<Telemetry>,
     records: tokio::sync::mpsc::UnboundedSender<Record>,
     tick: u64,
     stats: TickRecorder,
@@ -246,6 +224,8 @@ struct Controller {
     status: ActuatorStatus,
     applied: Option<ActuatorGoal>,
     sensor_lost: bool,
+    /// Consecutive failed status reads.
+    failed_reads: u32,
 }
 
 impl Controller {
@@ -255,6 +235,7 @@ impl Controller {
         commands: Receiver<Command>,
         events: broadcast::Sender<Event>,
         frames: watch::Sender<Option<Arc<Frame>>>,
+        telemetry: watch::Sender<Telemetry>,
     ) -> Controller {
         let timing = Timing::from(&setup.config);
         Controller {
@@ -266,6 +247,7 @@ impl Controller {
             commands,
             events,
             frames,
+            telemetry,
             records: setup.records,
             tick: 0,
             stats: TickRecorder::default(),
@@ -278,15 +260,12 @@ impl Controller {
             status: ActuatorStatus::default(),
             applied: None,
             sensor_lost: false,
+            failed_reads: 0,
         }
     }
 
-    fn run(mut self, telemetry: watch::Sender<Telemetry>) {
-        tracing::info!(
-            sensor = self.hw.source.name(),
-            servo = self.hw.actuator.name(),
-            "control thread started"
-        );
+    fn run(mut self) {
+        tracing::info!(sensor = self.hw.source.name(), servo = self.hw.actuator.name(), "control thread started");
         let period = Duration::from_millis(self.config.tick_ms as u64);
         let mut next = Instant::now();
         let mut previous: Option<Instant> = None;
@@ -301,7 +280,7 @@ impl Controller {
             if self.tick % 25 == 0 {
                 self.tick_stats = self.stats.stats();
             }
-            telemetry.send_replace(self.telemetry());
+            self.publish();
             if !keep_going {
                 break;
             }
@@ -330,16 +309,27 @@ impl Controller {
         }
         let new_frame = self.poll_sensor(now);
         let status = self.hw.actuator.read_status(now);
+        let read_ok = status.is_ok();
         match status {
             Ok(s) => {
+                // A new alert is a fault; one still latched while a reset reboots the servo is not.
+                if let (Some(alert), None) = (s.alert, self.status.alert) {
+                    self.actuator_fault(now, ActuatorError::Hardware(alert.to_string()));
+                }
                 self.status = s;
-                if let Some(alert) = s.alert {
-                    if self.machine.state() != GraspState::Fault {
-                        self.actuator_fault(now, ActuatorError::Hardware(alert.to_string()));
-                    }
+            }
+            Err(e) => {
+                // One lost answer is line noise; two in a row (within two ticks) is a fault.
+                self.failed_reads += 1;
+                if self.failed_reads >= 2 {
+                    self.actuator_fault(now, e);
+                } else {
+                    tracing::warn!("servo status read failed once: {e}");
                 }
             }
-            Err(e) => self.actuator_fault(now, e),
+        }
+        if read_ok {
+            self.failed_reads = 0;
         }
         let obs = Observation {
             now,
@@ -363,10 +353,7 @@ impl Controller {
             Ok(Some(frame)) => {
                 if self.sensor_lost {
                     self.sensor_lost = false;
-                    self.info(
-                        now,
-                        format!("tactile sensor {} is delivering frames again", self.hw.source.name()),
-                    );
+                    self.info(now, format!("tactile sensor {} is delivering frames again", self.hw.source.name()));
                 }
                 let s = self.machine.settings();
                 let (touch, slip) = (s.touch_threshold, s.slip_threshold);
@@ -424,25 +411,28 @@ impl Controller {
 
     fn handle(&mut self, cmd: Command, now: Instant) {
         match cmd {
-            Command::StartGrasp {
-                object_id,
-                patient_id,
-                reply,
-            } => {
-                let _ = reply.send(self.start(now, object_id, patient_id));
+            // State-changing commands publish before they answer, so a client that reads the
+            // state after the answer sees the change.
+            Command::StartGrasp { object_id, patient_id, reply } => {
+                let result = self.start(now, object_id, patient_id);
+                self.publish();
+                let _ = reply.send(result);
             }
             Command::Release { reply } => {
                 self.machine.release(now);
+                self.publish();
                 let _ = reply.send(Ok(()));
             }
             Command::EStop { reply } => {
                 self.machine.estop(now);
                 // Torque off now, not at the end of the tick.
                 self.apply_goal(now);
+                self.publish();
                 let _ = reply.send(Ok(()));
             }
             Command::UpdateSettings { settings, reply } => {
                 self.machine.apply_settings(settings);
+                self.publish();
                 let _ = reply.send(Ok(()));
             }
             Command::Sim { command, reply } => {
@@ -471,13 +461,7 @@ impl Controller {
         self.next_grasp_id += 1;
         self.grasp = Some((id, object_id, patient_id));
         let settings = self.machine.settings().clone();
-        let _ = self.records.send(Record::GraspStarted {
-            id,
-            at_ms: unix_ms_now(),
-            object_id,
-            patient_id,
-            settings,
-        });
+        let _ = self.records.send(Record::GraspStarted { id, at_ms: unix_ms_now(), object_id, patient_id, settings });
         Ok(id)
     }
 
@@ -547,13 +531,7 @@ impl Controller {
                     current: e.current,
                 });
             }
-            let _ = self.events.send(Event {
-                t_ms,
-                grasp_id,
-                kind: e.kind,
-                message: e.message,
-                current_ma: e.current,
-            });
+            let _ = self.events.send(Event { t_ms, grasp_id, kind: e.kind, message: e.message, current_ma: e.current });
         }
         if let Some(reason) = self.machine.take_ended() {
             if let Some((id, _, _)) = self.grasp.take() {
@@ -566,6 +544,11 @@ impl Controller {
                 });
             }
         }
+    }
+
+    /// Publishes the latest telemetry (never blocks).
+    fn publish(&self) {
+        self.telemetry.send_replace(self.telemetry());
     }
 
     fn telemetry(&self) -> Telemetry {

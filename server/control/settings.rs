@@ -69,10 +69,8 @@ impl SettingsPatch {
                 reason: e.to_string().replace(" at line 1 column 0", ""),
             })?;
         }
-        serde_json::from_value(serde_json::Value::Object(map.clone())).map_err(|e| SettingsError {
-            field: "settings".into(),
-            reason: e.to_string(),
-        })
+        serde_json::from_value(serde_json::Value::Object(map.clone()))
+            .map_err(|e| SettingsError { field: "settings".into(), reason: e.to_string() })
     }
 }
 
@@ -80,12 +78,7 @@ impl GraspSettings {
     /// Checks every field; `hard_max` is the installation's absolute current ceiling
     /// (`safety.hard_max_current_ma` in the config), which no setting may pass.
     pub fn validate(&self, hard_max: Milliamps) -> Result<(), SettingsError> {
-        let err = |field: &str, reason: String| {
-            Err(SettingsError {
-                field: field.to_string(),
-                reason,
-            })
-        };
+        let err = |field: &str, reason: String| Err(SettingsError { field: field.to_string(), reason });
         let positive = |field, v: Milliamps| {
             if v.0 <= 0 {
                 err(field, format!("must be a positive current in mA, got {}", v.0))
@@ -118,36 +111,21 @@ impl GraspSettings {
         if self.approach_current_ma > self.max_current_ma {
             return err(
                 "approach_current_ma",
-                format!(
-                    "{} is above the cap max_current_ma = {}",
-                    self.approach_current_ma, self.max_current_ma
-                ),
+                format!("{} is above the cap max_current_ma = {}", self.approach_current_ma, self.max_current_ma),
             );
         }
         if self.force_step_ma > self.max_current_ma {
             return err(
                 "force_step_ma",
-                format!(
-                    "{} is larger than the cap max_current_ma = {}",
-                    self.force_step_ma, self.max_current_ma
-                ),
+                format!("{} is larger than the cap max_current_ma = {}", self.force_step_ma, self.max_current_ma),
             );
         }
         if !(10..=5000).contains(&self.refractory_ms) {
-            return err(
-                "refractory_ms",
-                format!("must be between 10 and 5000 ms, got {}", self.refractory_ms),
-            );
+            return err("refractory_ms", format!("must be between 10 and 5000 ms, got {}", self.refractory_ms));
         }
-        for (field, v) in [
-            ("touch_threshold", self.touch_threshold),
-            ("slip_threshold", self.slip_threshold),
-        ] {
+        for (field, v) in [("touch_threshold", self.touch_threshold), ("slip_threshold", self.slip_threshold)] {
             if !(v > 0.0 && v < 1.0) {
-                return err(
-                    field,
-                    format!("must be a probability strictly between 0 and 1, got {v}"),
-                );
+                return err(field, format!("must be a probability strictly between 0 and 1, got {v}"));
             }
         }
         Ok(())
@@ -181,48 +159,12 @@ mod tests {
     #[test]
     fn each_bad_field_is_named() {
         let cases: [(SettingsPatch, &str); 6] = [
-            (
-                SettingsPatch {
-                    force_step_ma: Some(Milliamps(0)),
-                    ..Default::default()
-                },
-                "force_step_ma",
-            ),
-            (
-                SettingsPatch {
-                    max_current_ma: Some(Milliamps(2500)),
-                    ..Default::default()
-                },
-                "max_current_ma",
-            ),
-            (
-                SettingsPatch {
-                    initial_current_ma: Some(Milliamps(1600)),
-                    ..Default::default()
-                },
-                "initial_current_ma",
-            ),
-            (
-                SettingsPatch {
-                    refractory_ms: Some(1),
-                    ..Default::default()
-                },
-                "refractory_ms",
-            ),
-            (
-                SettingsPatch {
-                    slip_threshold: Some(1.0),
-                    ..Default::default()
-                },
-                "slip_threshold",
-            ),
-            (
-                SettingsPatch {
-                    touch_threshold: Some(f32::NAN),
-                    ..Default::default()
-                },
-                "touch_threshold",
-            ),
+            (SettingsPatch { force_step_ma: Some(Milliamps(0)), ..Default::default() }, "force_step_ma"),
+            (SettingsPatch { max_current_ma: Some(Milliamps(2500)), ..Default::default() }, "max_current_ma"),
+            (SettingsPatch { initial_current_ma: Some(Milliamps(1600)), ..Default::default() }, "initial_current_ma"),
+            (SettingsPatch { refractory_ms: Some(1), ..Default::default() }, "refractory_ms"),
+            (SettingsPatch { slip_threshold: Some(1.0), ..Default::default() }, "slip_threshold"),
+            (SettingsPatch { touch_threshold: Some(f32::NAN), ..Default::default() }, "touch_threshold"),
         ];
         for (patch, field) in cases {
             let e = GraspSettings::default().patched(&patch).validate(HARD).unwrap_err();
@@ -245,10 +187,7 @@ mod tests {
     #[test]
     fn patch_keeps_absent_fields() {
         let s = GraspSettings::default();
-        let p = s.patched(&SettingsPatch {
-            force_step_ma: Some(Milliamps(40)),
-            ..Default::default()
-        });
+        let p = s.patched(&SettingsPatch { force_step_ma: Some(Milliamps(40)), ..Default::default() });
         assert_eq!(p.force_step_ma, Milliamps(40));
         assert_eq!(p.max_current_ma, s.max_current_ma);
     }

@@ -24,11 +24,7 @@ pub struct DiffTouch {
 
 impl DiffTouch {
     pub fn new() -> DiffTouch {
-        DiffTouch {
-            reference: Vec::new(),
-            width: 0,
-            height: 0,
-        }
+        DiffTouch { reference: Vec::new(), width: 0, height: 0 }
     }
 
     fn samples(frame: &Frame) -> impl Iterator<Item = u8> + '_ {
@@ -108,8 +104,7 @@ impl MarkerFlowSlip {
     fn find_markers(&mut self, frame: &Frame) {
         let (w, h) = (frame.width, frame.height);
         self.mask.clear();
-        self.mask
-            .extend((0..w * h).map(|i| frame.luma(i % w, i / w) < MARKER_LUMA));
+        self.mask.extend((0..w * h).map(|i| frame.luma(i % w, i / w) < MARKER_LUMA));
         self.current.clear();
         for start in 0..(w * h) {
             if !self.mask[start as usize] {
@@ -190,11 +185,7 @@ impl SlipDetector for MarkerFlowSlip {
 
     fn slip_probability(&mut self, frame: &Frame) -> f32 {
         self.find_markers(frame);
-        self.last_score = if self.previous.is_empty() {
-            0.0
-        } else {
-            self.common_motion()
-        };
+        self.last_score = if self.previous.is_empty() { 0.0 } else { self.common_motion() };
         std::mem::swap(&mut self.previous, &mut self.current);
         logistic(self.last_score, 0.35, 0.08)
     }
@@ -217,23 +208,13 @@ mod tests {
             .map(|(i, c)| {
                 let mut rgb = vec![0; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
                 r.render(c, i as f64 / 25.0, &mut rgb);
-                Frame {
-                    seq: i as u64,
-                    captured: t0,
-                    width: FRAME_WIDTH,
-                    height: FRAME_HEIGHT,
-                    rgb,
-                }
+                Frame { seq: i as u64, captured: t0, width: FRAME_WIDTH, height: FRAME_HEIGHT, rgb }
             })
             .collect()
     }
 
     fn pressed(n: f64) -> ContactState {
-        ContactState {
-            normal_n: n,
-            stick_ratio: 1.0,
-            ..Default::default()
-        }
+        ContactState { normal_n: n, stick_ratio: 1.0, ..Default::default() }
     }
 
     #[test]
@@ -246,12 +227,7 @@ mod tests {
 
     #[test]
     fn touch_fires_on_contact_only() {
-        let f = frames(&[
-            ContactState::default(),
-            ContactState::default(),
-            pressed(0.05),
-            pressed(1.2),
-        ]);
+        let f = frames(&[ContactState::default(), ContactState::default(), pressed(0.05), pressed(1.2)]);
         let mut t = DiffTouch::new();
         t.set_reference(&f[0]);
         assert!(t.touch_probability(&f[1]) < 0.1, "noise alone is no touch");
@@ -262,10 +238,7 @@ mod tests {
     fn pressing_harder_is_not_slip() {
         let states: Vec<_> = (0..20).map(|i| pressed(1.0 + i as f64 * 0.5)).collect();
         let mut s = MarkerFlowSlip::new();
-        let worst = frames(&states)
-            .iter()
-            .map(|f| s.slip_probability(f))
-            .fold(0f32, f32::max);
+        let worst = frames(&states).iter().map(|f| s.slip_probability(f)).fold(0f32, f32::max);
         assert!(worst < 0.2, "radial marker motion from pressing rated {worst}");
     }
 

@@ -11,12 +11,7 @@ pub struct Hysteresis {
 
 impl Hysteresis {
     pub fn new(on_frames: u32, off_frames: u32) -> Hysteresis {
-        Hysteresis {
-            on_frames,
-            off_frames,
-            active: false,
-            run: 0,
-        }
+        Hysteresis { on_frames, off_frames, active: false, run: 0 }
     }
 
     pub fn reset(&mut self) {
@@ -58,11 +53,7 @@ mod tests {
         assert_eq!(h.update(true, false), (true, true));
         assert_eq!(h.update(false, true), (true, false));
         assert_eq!(h.update(false, true), (true, false));
-        assert_eq!(
-            h.update(false, false),
-            (true, false),
-            "between thresholds keeps the state"
-        );
+        assert_eq!(h.update(false, false), (true, false), "between thresholds keeps the state");
         assert_eq!(h.update(false, true), (true, false));
         assert_eq!(h.update(false, true), (true, false));
         assert_eq!(h.update(false, true), (false, false));

@@ -51,20 +51,12 @@ pub struct Perception {
 
 impl Perception {
     pub fn new(touch: Box<dyn TouchDetector>, slip: Box<dyn SlipDetector>) -> Perception {
-        Perception {
-            touch,
-            slip,
-            contact_gate: Hysteresis::new(2, 3),
-            slip_gate: Hysteresis::new(2, 3),
-        }
+        Perception { touch, slip, contact_gate: Hysteresis::new(2, 3), slip_gate: Hysteresis::new(2, 3) }
     }
 
     /// The non-learned baselines.
     pub fn baseline() -> Perception {
-        Perception::new(
-            Box::new(baseline::DiffTouch::new()),
-            Box::new(baseline::MarkerFlowSlip::new()),
-        )
+        Perception::new(Box::new(baseline::DiffTouch::new()), Box::new(baseline::MarkerFlowSlip::new()))
     }
 
     /// Names of the detectors in use, for telemetry.
@@ -84,23 +76,14 @@ impl Perception {
     pub fn process(&mut self, frame: &Frame, touch_threshold: f32, slip_threshold: f32) -> Percept {
         let touch = self.touch.touch_probability(frame);
         let slip = self.slip.slip_probability(frame);
-        let (in_contact, _) = self
-            .contact_gate
-            .update(touch >= touch_threshold, touch < 0.7 * touch_threshold);
+        let (in_contact, _) = self.contact_gate.update(touch >= touch_threshold, touch < 0.7 * touch_threshold);
         let (slipping, slip_onset) = if in_contact {
-            self.slip_gate
-                .update(slip >= slip_threshold, slip < 0.6 * slip_threshold)
+            self.slip_gate.update(slip >= slip_threshold, slip < 0.6 * slip_threshold)
         } else {
             self.slip_gate.reset();
             (false, false)
         };
-        Percept {
-            touch,
-            slip,
-            in_contact,
-            slipping,
-            slip_onset,
-        }
+        Percept { touch, slip, in_contact, slipping, slip_onset }
     }
 }
 

@@ -5,6 +5,9 @@
 //! towards a goal position, and the goal current caps its force. Closing on an object with a goal
 //! position beyond it makes the grip force follow the goal current.
 
+pub mod bus;
+pub mod discovery;
+pub mod finger;
 pub mod mx64;
 pub mod protocol;
 

@@ -21,6 +21,31 @@ pub const EEPROM_END: u16 = 63;
 /// Size of the control table.
 pub const TABLE_SIZE: usize = 147;
 
+/// Where the finger's tendon range lies in Goal/Present Position ticks: closure 0 (open) at
+/// `open`, closure 1 (fully closed) at `closed`. Multi-turn, as mode 5 allows.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct TendonRange {
+    pub open: i64,
+    pub closed: i64,
+}
+
+impl Default for TendonRange {
+    /// One and a half turns of the spool from the centre position.
+    fn default() -> Self {
+        TendonRange { open: 2048, closed: 2048 + 3 * TICKS_PER_TURN / 2 }
+    }
+}
+
+impl TendonRange {
+    pub fn ticks_of(&self, closure: crate::units::Closure) -> i64 {
+        self.open + ((self.closed - self.open) as f64 * closure.0.clamp(0.0, 1.0) as f64).round() as i64
+    }
+
+    pub fn closure_of(&self, ticks: i64) -> crate::units::Closure {
+        crate::units::Closure(((ticks - self.open) as f64 / (self.closed - self.open) as f64) as f32)
+    }
+}
+
 /// Operating modes (address 11).
 pub mod mode {
     pub const CURRENT: u8 = 0;
@@ -70,15 +95,7 @@ impl Register {
         max: i64,
         default: i64,
     ) -> Register {
-        Register {
-            name,
-            addr,
-            size,
-            access,
-            min,
-            max,
-            default,
-        }
+        Register { name, addr, size, access, min, max, default }
     }
 
     pub fn is_eeprom(&self) -> bool {
@@ -147,15 +164,8 @@ pub const FEEDFORWARD_2ND_GAIN: Register = Register::new("Feedforward 2nd Gain",
 pub const FEEDFORWARD_1ST_GAIN: Register = Register::new("Feedforward 1st Gain", 90, 2, RW, 0, 16383, 0);
 pub const BUS_WATCHDOG: Register = Register::new("Bus Watchdog", 98, 1, RW, 0, 127, 0);
 pub const GOAL_PWM: Register = Register::new("Goal PWM", 100, 2, RW, -885, 885, 885);
-pub const GOAL_CURRENT: Register = Register::new(
-    "Goal Current",
-    102,
-    2,
-    RW,
-    -CURRENT_LIMIT_MAX,
-    CURRENT_LIMIT_MAX,
-    CURRENT_LIMIT_MAX,
-);
+pub const GOAL_CURRENT: Register =
+    Register::new("Goal Current", 102, 2, RW, -CURRENT_LIMIT_MAX, CURRENT_LIMIT_MAX, CURRENT_LIMIT_MAX);
 pub const GOAL_VELOCITY: Register = Register::new("Goal Velocity", 104, 4, RW, -1023, 1023, 0);
 pub const PROFILE_ACCELERATION: Register = Register::new("Profile Acceleration", 108, 4, RW, 0, 32767, 0);
 pub const PROFILE_VELOCITY: Register = Register::new("Profile Velocity", 112, 4, RW, 0, 32767, 0);
@@ -251,19 +261,12 @@ pub fn current_to_raw(ma: Milliamps) -> i64 {
     (ma.0 as f64 / MA_PER_LSB).trunc() as i64
 }
 
+/// The baud rates of the Baud Rate register, by register value.
+pub const BAUD_RATES: [u32; 8] = [9_600, 57_600, 115_200, 1_000_000, 2_000_000, 3_000_000, 4_000_000, 4_500_000];
+
 /// Baud rate of a Baud Rate register value.
 pub fn baud_of(code: u8) -> Option<u32> {
-    Some(match code {
-        0 => 9_600,
-        1 => 57_600,
-        2 => 115_200,
-        3 => 1_000_000,
-        4 => 2_000_000,
-        5 => 3_000_000,
-        6 => 4_000_000,
-        7 => 4_500_000,
-        _ => return None,
-    })
+    BAUD_RATES.get(code as usize).copied()
 }
 
 #[cfg(test)]
@@ -273,12 +276,7 @@ mod tests {
     #[test]
     fn table_is_ordered_without_overlaps_and_fits() {
         for w in REGISTERS.windows(2) {
-            assert!(
-                w[0].addr + w[0].size as u16 <= w[1].addr,
-                "{} overlaps {}",
-                w[0].name,
-                w[1].name
-            );
+            assert!(w[0].addr + w[0].size as u16 <= w[1].addr, "{} overlaps {}", w[0].name, w[1].name);
         }
         let last = REGISTERS.last().unwrap();
         assert_eq!(last.addr as usize + last.size as usize, TABLE_SIZE);

@@ -111,21 +111,11 @@ pub struct Packet {
 
 impl Packet {
     pub fn instruction(id: u8, instruction: u8, params: Vec<u8>) -> Packet {
-        Packet {
-            id,
-            instruction,
-            error: None,
-            params,
-        }
+        Packet { id, instruction, error: None, params }
     }
 
     pub fn status(id: u8, error: u8, params: Vec<u8>) -> Packet {
-        Packet {
-            id,
-            instruction: inst::STATUS,
-            error: Some(error),
-            params,
-        }
+        Packet { id, instruction: inst::STATUS, error: Some(error), params }
     }
 
     /// Appends the packet's wire bytes to `out`.
@@ -169,8 +159,7 @@ pub fn crc16(data: &[u8]) -> u16 {
         }
         t
     };
-    data.iter()
-        .fold(0u16, |crc, &b| (crc << 8) ^ TABLE[(((crc >> 8) as u8) ^ b) as usize])
+    data.iter().fold(0u16, |crc, &b| (crc << 8) ^ TABLE[(((crc >> 8) as u8) ^ b) as usize])
 }
 
 /// Byte stuffing: `FF FF FD` → `FF FF FD FD`.
@@ -202,8 +191,8 @@ fn unstuff(stuffed: &[u8]) -> Vec<u8> {
 /// Why bytes on the line were not a packet.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 pub enum DecodeError {
-    #[error("invalid checksum: computed {computed:#06x}, packet says {got:#06x}")]
-    InvalidChecksum { computed: u16, got: u16 },
+    #[error("invalid checksum from ID {id}: computed {computed:#06x}, packet says {got:#06x}")]
+    InvalidChecksum { id: u8, computed: u16, got: u16 },
     #[error("invalid length {0}")]
     InvalidLength(usize),
 }
@@ -216,9 +205,7 @@ pub struct Decoder {
 
 impl Decoder {
     pub fn new() -> Decoder {
-        Decoder {
-            buf: Vec::with_capacity(256),
-        }
+        Decoder { buf: Vec::with_capacity(256) }
     }
 
     pub fn push(&mut self, bytes: &[u8]) {
@@ -263,8 +250,9 @@ impl Decoder {
         let computed = crc16(&self.buf[..total - 2]);
         let got = u16::from_le_bytes([self.buf[total - 2], self.buf[total - 1]]);
         if computed != got {
+            let id = self.buf[4];
             self.buf.drain(..1);
-            return Some(Err(DecodeError::InvalidChecksum { computed, got }));
+            return Some(Err(DecodeError::InvalidChecksum { id, computed, got }));
         }
         let id = self.buf[4];
         let instruction = self.buf[7];
@@ -279,12 +267,7 @@ impl Decoder {
         };
         let params = unstuff(&self.buf[body_start..total - 2]);
         self.buf.drain(..total);
-        Some(Ok(Packet {
-            id,
-            instruction,
-            error,
-            params,
-        }))
+        Some(Ok(Packet { id, instruction, error, params }))
     }
 }
 
@@ -294,10 +277,7 @@ fn find_header(buf: &[u8]) -> Option<usize> {
 
 /// How many bytes at the end of `buf` could begin a header.
 fn partial_header_suffix(buf: &[u8]) -> usize {
-    (1..=3.min(buf.len()))
-        .rev()
-        .find(|&n| buf[buf.len() - n..] == HEADER[..n])
-        .unwrap_or(0)
+    (1..=3.min(buf.len())).rev().find(|&n| buf[buf.len() - n..] == HEADER[..n]).unwrap_or(0)
 }
 
 #[cfg(test)]
@@ -306,9 +286,7 @@ mod tests {
     use proptest::prelude::*;
 
     fn hex(s: &str) -> Vec<u8> {
-        s.split_whitespace()
-            .map(|b| u8::from_str_radix(b, 16).unwrap())
-            .collect()
+        s.split_whitespace().map(|b| u8::from_str_radix(b, 16).unwrap()).collect()
     }
 
     fn decode_all(bytes: &[u8]) -> Vec<Result<Packet, DecodeError>> {
@@ -325,10 +303,7 @@ mod tests {
     // The e-Manual's Protocol 2.0 examples, byte for byte.
     #[test]
     fn emanual_ping_to_id_1() {
-        assert_eq!(
-            Packet::instruction(1, inst::PING, vec![]).encode(),
-            hex("FF FF FD 00 01 03 00 01 19 4E")
-        );
+        assert_eq!(Packet::instruction(1, inst::PING, vec![]).encode(), hex("FF FF FD 00 01 03 00 01 19 4E"));
     }
 
     #[test]
@@ -336,10 +311,7 @@ mod tests {
         // Model 1030 (0x0406), firmware 38.
         let bytes = hex("FF FF FD 00 01 07 00 55 00 06 04 26 65 5D");
         assert_eq!(Packet::status(1, 0, vec![0x06, 0x04, 0x26]).encode(), bytes);
-        assert_eq!(
-            decode_all(&bytes),
-            vec![Ok(Packet::status(1, 0, vec![0x06, 0x04, 0x26]))]
-        );
+        assert_eq!(decode_all(&bytes), vec![Ok(Packet::status(1, 0, vec![0x06, 0x04, 0x26]))]);
     }
 
     #[test]
@@ -371,10 +343,7 @@ mod tests {
 
     #[test]
     fn emanual_reboot() {
-        assert_eq!(
-            Packet::instruction(1, inst::REBOOT, vec![]).encode(),
-            hex("FF FF FD 00 01 03 00 08 2F 4E")
-        );
+        assert_eq!(Packet::instruction(1, inst::REBOOT, vec![]).encode(), hex("FF FF FD 00 01 03 00 08 2F 4E"));
     }
 
     #[test]
@@ -382,11 +351,7 @@ mod tests {
         let p = Packet::instruction(1, inst::WRITE, vec![0x10, 0x00, 0xFF, 0xFF, 0xFD, 0x01]);
         let wire = p.encode();
         assert_eq!(&wire[8..15], &[0x10, 0x00, 0xFF, 0xFF, 0xFD, 0xFD, 0x01]);
-        assert_eq!(
-            u16::from_le_bytes([wire[5], wire[6]]) as usize,
-            1 + 7 + 2,
-            "LENGTH counts the stuffed bytes"
-        );
+        assert_eq!(u16::from_le_bytes([wire[5], wire[6]]) as usize, 1 + 7 + 2, "LENGTH counts the stuffed bytes");
         assert_eq!(decode_all(&wire), vec![Ok(p)]);
     }
 

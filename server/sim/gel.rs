@@ -77,12 +77,7 @@ impl GelRenderer {
                 rest[r * MARKER_COLS + c] = [sx * (c as f32 + 0.5), sy * (r as f32 + 0.5)];
             }
         }
-        GelRenderer {
-            background,
-            rest,
-            noise: Noise::new(seed),
-            markers: rest,
-        }
+        GelRenderer { background, rest, noise: Noise::new(seed), markers: rest }
     }
 
     /// Marker positions without any contact.
@@ -97,11 +92,7 @@ impl GelRenderer {
         let (cx, cy) = (W as f32 / 2.0, H as f32 / 2.0);
         let n = contact.normal_n as f32;
         // Hertz: the contact radius grows with the cube root of the load.
-        let a = if n > 0.0 {
-            (30.0 * n.cbrt()).clamp(4.0, 100.0)
-        } else {
-            0.0
-        };
+        let a = if n > 0.0 { (30.0 * n.cbrt()).clamp(4.0, 100.0) } else { 0.0 };
         let slide_px = contact.slip_disp_m as f32 * 1000.0 * PX_PER_MM;
 
         for (o, b) in out.iter_mut().zip(self.background.iter()) {
@@ -178,11 +169,7 @@ impl GelRenderer {
             } else {
                 0.4 * (-(r - a) / 15.0).exp()
             };
-            let radial = if r <= a {
-                0.05 * a * (r / a)
-            } else {
-                0.05 * a * (-(r - a) / 20.0).exp()
-            };
+            let radial = if r <= a { 0.05 * a * (r / a) } else { 0.05 * a * (-(r - a) / 20.0).exp() };
             m[0] = rest[0] + radial * dx / r;
             m[1] = rest[1] + radial * dy / r + (shear + stick_slip) * profile;
         }
@@ -223,28 +210,17 @@ mod tests {
 
     #[test]
     fn same_state_same_image() {
-        let c = ContactState {
-            normal_n: 4.0,
-            shear_n: 1.0,
-            stick_ratio: 0.8,
-            ..Default::default()
-        };
+        let c = ContactState { normal_n: 4.0, shear_n: 1.0, stick_ratio: 0.8, ..Default::default() };
         assert_eq!(render(&c).0, render(&c).0);
     }
 
     #[test]
     fn contact_changes_the_centre_not_the_corner() {
         let (free, _) = render(&ContactState::default());
-        let (pressed, _) = render(&ContactState {
-            normal_n: 4.0,
-            stick_ratio: 1.0,
-            ..Default::default()
-        });
+        let (pressed, _) = render(&ContactState { normal_n: 4.0, stick_ratio: 1.0, ..Default::default() });
         let diff = |x: usize, y: usize| {
             let i = (y * W + x) * 3;
-            (0..3)
-                .map(|k| (free[i + k] as i32 - pressed[i + k] as i32).abs())
-                .sum::<i32>()
+            (0..3).map(|k| (free[i + k] as i32 - pressed[i + k] as i32).abs()).sum::<i32>()
         };
         assert!(diff(160 + 20, 120 + 5) > 30, "centre of contact must change");
         assert!(diff(5, 5) < 15, "far corner must not");
@@ -252,23 +228,12 @@ mod tests {
 
     #[test]
     fn markers_shift_along_shear() {
-        let (_, still) = render(&ContactState {
-            normal_n: 4.0,
-            stick_ratio: 1.0,
-            ..Default::default()
-        });
-        let (_, sheared) = render(&ContactState {
-            normal_n: 4.0,
-            shear_n: 2.0,
-            stick_ratio: 0.5,
-            ..Default::default()
-        });
+        let (_, still) = render(&ContactState { normal_n: 4.0, stick_ratio: 1.0, ..Default::default() });
+        let (_, sheared) =
+            render(&ContactState { normal_n: 4.0, shear_n: 2.0, stick_ratio: 0.5, ..Default::default() });
         let centre = MARKER_ROWS / 2 * MARKER_COLS + MARKER_COLS / 2;
         let dy = sheared[centre][1] - still[centre][1];
         assert!((dy - 2.4).abs() < 0.01, "centre marker moves by the full shear: {dy}");
-        assert!(
-            (sheared[0][1] - still[0][1]).abs() < 0.01,
-            "corner marker far from contact barely moves"
-        );
+        assert!((sheared[0][1] - still[0][1]).abs() < 0.01, "corner marker far from contact barely moves");
     }
 }

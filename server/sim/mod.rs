@@ -5,9 +5,10 @@
 //! Both halves live on the control thread; the mutex only serialises the two of them and the
 //! control thread's handling of [`SimCommand`]s, never the web side.
 
-pub mod finger;
 pub mod gel;
+pub mod mx64;
 pub mod physics;
+pub mod pty;
 pub mod tactile;
 
 use crate::config::SimConfig;
@@ -25,6 +26,8 @@ pub struct SimFaults {
     pub servo_silent: bool,
     /// The servo reports an overload hardware error and drops torque.
     pub servo_overload: bool,
+    /// The servo's answers arrive with a broken CRC (virtual MX-64 on a pty only).
+    pub servo_corrupt_crc: bool,
 }
 
 /// Requests to the simulator, sent through the control thread.
@@ -67,20 +70,13 @@ pub struct Sim {
 impl Sim {
     pub fn new(config: &SimConfig, epoch: Instant) -> Sim {
         let world = physics::World::new(config.object_mass_g / 1000.0, config.friction);
-        Sim {
-            state: Arc::new(Mutex::new(SimState {
-                world,
-                faults: SimFaults::default(),
-            })),
-            epoch,
-        }
+        Sim { state: Arc::new(Mutex::new(SimState { world, faults: SimFaults::default() })), epoch }
     }
 
     /// Locks the state after advancing the physics to `now`.
     pub fn at(&self, now: Instant) -> MutexGuard<'_, SimState> {
         let mut s = self.lock();
-        s.world
-            .advance_to(now.saturating_duration_since(self.epoch).as_secs_f64());
+        s.world.advance_to(now.saturating_duration_since(self.epoch).as_secs_f64());
         s
     }
 

@@ -112,10 +112,7 @@ impl World {
     pub fn new(mass_kg: f64, friction: f64) -> World {
         World {
             params: PhysicsParams::default(),
-            finger: Finger {
-                temperature_c: 30.0,
-                ..Finger::default()
-            },
+            finger: Finger { temperature_c: 30.0, ..Finger::default() },
             object: Object {
                 mass_kg,
                 friction,

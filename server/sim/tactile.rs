@@ -40,13 +40,7 @@ impl SimTactile {
                     }
                     let mut rgb = vec![0u8; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
                     renderer.render(&contact, camera.seconds(captured), &mut rgb);
-                    let frame = Frame {
-                        seq,
-                        captured,
-                        width: FRAME_WIDTH,
-                        height: FRAME_HEIGHT,
-                        rgb,
-                    };
+                    let frame = Frame { seq, captured, width: FRAME_WIDTH, height: FRAME_HEIGHT, rgb };
                     match tx.try_send(frame) {
                         // A full queue means the consumer is behind: like a camera, drop the frame.
                         Ok(()) | Err(TrySendError::Full(_)) => {}
@@ -66,9 +60,7 @@ impl TactileSource for SimTactile {
 
     fn poll_frame(&mut self, now: Instant) -> Result<Option<Frame>, SensorError> {
         if self.sim.at(now).faults.sensor_disconnected {
-            return Err(SensorError::Lost(
-                "simulated GelSight unplugged (injected fault)".into(),
-            ));
+            return Err(SensorError::Lost("simulated GelSight unplugged (injected fault)".into()));
         }
         let mut newest = None;
         loop {

@@ -177,10 +177,7 @@ impl Store {
             .synchronous(SqliteSynchronous::Normal)
             .foreign_keys(true)
             .busy_timeout(Duration::from_secs(5));
-        let pool = SqlitePoolOptions::new()
-            .max_connections(4)
-            .connect_with(options)
-            .await?;
+        let pool = SqlitePoolOptions::new().max_connections(4).connect_with(options).await?;
         sqlx::migrate!("./migrations").run(&pool).await?;
         let store = Store { pool };
         let aborted = store.abort_unfinished().await?;
@@ -205,16 +202,13 @@ impl Store {
 
     /// One past the largest grasp id.
     pub async fn next_grasp_id(&self) -> Result<i64> {
-        let (max,): (Option<i64>,) = sqlx::query_as("SELECT MAX(id) FROM grasps")
-            .fetch_one(&self.pool)
-            .await?;
+        let (max,): (Option<i64>,) = sqlx::query_as("SELECT MAX(id) FROM grasps").fetch_one(&self.pool).await?;
         Ok(max.unwrap_or(0) + 1)
     }
 
     pub async fn load_settings(&self) -> Result<Option<GraspSettings>> {
-        let row: Option<(String,)> = sqlx::query_as("SELECT json FROM settings WHERE id = 1")
-            .fetch_optional(&self.pool)
-            .await?;
+        let row: Option<(String,)> =
+            sqlx::query_as("SELECT json FROM settings WHERE id = 1").fetch_optional(&self.pool).await?;
         Ok(row.and_then(|(json,)| match serde_json::from_str(&json) {
             Ok(s) => Some(s),
             Err(e) => {
@@ -235,11 +229,9 @@ impl Store {
     }
 
     pub async fn patients(&self) -> Result<Vec<Patient>> {
-        Ok(
-            sqlx::query_as("SELECT id, code, notes, created_at_ms FROM patients ORDER BY code")
-                .fetch_all(&self.pool)
-                .await?,
-        )
+        Ok(sqlx::query_as("SELECT id, code, notes, created_at_ms FROM patients ORDER BY code")
+            .fetch_all(&self.pool)
+            .await?)
     }
 
     pub async fn add_patient(&self, p: &NewPatient) -> Result<Patient> {
@@ -254,11 +246,9 @@ impl Store {
     }
 
     pub async fn objects(&self) -> Result<Vec<Object>> {
-        Ok(
-            sqlx::query_as("SELECT id, name, mass_g, notes, created_at_ms FROM objects ORDER BY name")
-                .fetch_all(&self.pool)
-                .await?,
-        )
+        Ok(sqlx::query_as("SELECT id, name, mass_g, notes, created_at_ms FROM objects ORDER BY name")
+            .fetch_all(&self.pool)
+            .await?)
     }
 
     pub async fn add_object(&self, o: &NewObject) -> Result<Object> {
@@ -304,24 +294,16 @@ impl Store {
 
     pub async fn grasp_events(&self, id: i64) -> Result<Vec<GraspEvent>> {
         self.grasp(id).await?;
-        Ok(
-            sqlx::query_as("SELECT at_ms, kind, message, current_ma FROM grasp_events WHERE grasp_id = ? ORDER BY id")
-                .bind(id)
-                .fetch_all(&self.pool)
-                .await?,
-        )
+        Ok(sqlx::query_as("SELECT at_ms, kind, message, current_ma FROM grasp_events WHERE grasp_id = ? ORDER BY id")
+            .bind(id)
+            .fetch_all(&self.pool)
+            .await?)
     }
 
     /// Persists one record from the control thread.
     pub async fn apply(&self, record: &Record) -> Result<()> {
         match record {
-            Record::GraspStarted {
-                id,
-                at_ms,
-                object_id,
-                patient_id,
-                settings,
-            } => {
+            Record::GraspStarted { id, at_ms, object_id, patient_id, settings } => {
                 sqlx::query("INSERT INTO grasps (id, object_id, patient_id, started_at_ms, settings_json) VALUES (?, ?, ?, ?, ?)")
                     .bind(id)
                     .bind(object_id)
@@ -331,13 +313,7 @@ impl Store {
                     .execute(&self.pool)
                     .await?;
             }
-            Record::Event {
-                grasp_id,
-                at_ms,
-                kind,
-                message,
-                current,
-            } => {
+            Record::Event { grasp_id, at_ms, kind, message, current } => {
                 sqlx::query(
                     "INSERT INTO grasp_events (grasp_id, at_ms, kind, message, current_ma) VALUES (?, ?, ?, ?, ?)",
                 )
@@ -349,13 +325,7 @@ impl Store {
                 .execute(&self.pool)
                 .await?;
             }
-            Record::GraspEnded {
-                id,
-                at_ms,
-                reason,
-                peak_current,
-                slip_count,
-            } => {
+            Record::GraspEnded { id, at_ms, reason, peak_current, slip_count } => {
                 sqlx::query("UPDATE grasps SET ended_at_ms = ?, end_reason = ?, peak_current_ma = ?, slip_count = ? WHERE id = ?")
                     .bind(at_ms)
                     .bind(reason.as_str())
@@ -397,36 +367,23 @@ impl Store {
             )));
         }
         if let Some(trial) = grasp.trial_id {
-            return Err(StoreError::Conflict(format!(
-                "grasp #{} already has trial #{trial}",
-                grasp.id
-            )));
+            return Err(StoreError::Conflict(format!("grasp #{} already has trial #{trial}", grasp.id)));
         }
         let object_id = t.object_id.or(grasp.object_id).ok_or(StoreError::Invalid {
             field: "object_id",
             message: format!("grasp #{} was started without an object: name the object", grasp.id),
         })?;
-        let objects: Option<(i64,)> = sqlx::query_as("SELECT id FROM objects WHERE id = ?")
-            .bind(object_id)
-            .fetch_optional(&self.pool)
-            .await?;
+        let objects: Option<(i64,)> =
+            sqlx::query_as("SELECT id FROM objects WHERE id = ?").bind(object_id).fetch_optional(&self.pool).await?;
         if objects.is_none() {
-            return Err(StoreError::Invalid {
-                field: "object_id",
-                message: format!("no object #{object_id}"),
-            });
+            return Err(StoreError::Invalid { field: "object_id", message: format!("no object #{object_id}") });
         }
         let patient_id = t.patient_id.or(grasp.patient_id);
         if let Some(pid) = patient_id {
-            let p: Option<(i64,)> = sqlx::query_as("SELECT id FROM patients WHERE id = ?")
-                .bind(pid)
-                .fetch_optional(&self.pool)
-                .await?;
+            let p: Option<(i64,)> =
+                sqlx::query_as("SELECT id FROM patients WHERE id = ?").bind(pid).fetch_optional(&self.pool).await?;
             if p.is_none() {
-                return Err(StoreError::Invalid {
-                    field: "patient_id",
-                    message: format!("no patient #{pid}"),
-                });
+                return Err(StoreError::Invalid { field: "patient_id", message: format!("no patient #{pid}") });
             }
         }
         let r = sqlx::query_as::<_, (i64,)>(
@@ -456,10 +413,7 @@ impl Store {
     /// The newest trials first.
     pub async fn trials(&self, limit: i64) -> Result<Vec<Trial>> {
         let sql = format!("{TRIAL_SELECT} ORDER BY t.id DESC LIMIT ?");
-        Ok(sqlx::query_as(sqlx::AssertSqlSafe(sql))
-            .bind(limit)
-            .fetch_all(&self.pool)
-            .await?)
+        Ok(sqlx::query_as(sqlx::AssertSqlSafe(sql)).bind(limit).fetch_all(&self.pool).await?)
     }
 
     /// Attempts and successes per object, objects without trials included.
@@ -490,16 +444,10 @@ fn event_kind(kind: EventKind) -> &'static str {
 fn required<'a>(field: &'static str, value: &'a str, max: usize) -> Result<&'a str> {
     let v = value.trim();
     if v.is_empty() {
-        return Err(StoreError::Invalid {
-            field,
-            message: "must not be empty".into(),
-        });
+        return Err(StoreError::Invalid { field, message: "must not be empty".into() });
     }
     if v.chars().count() > max {
-        return Err(StoreError::Invalid {
-            field,
-            message: format!("must be at most {max} characters"),
-        });
+        return Err(StoreError::Invalid { field, message: format!("must be at most {max} characters") });
     }
     Ok(v)
 }

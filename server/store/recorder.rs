@@ -32,13 +32,7 @@ pub async fn run(
             (Err(e), _) => {
                 tracing::error!("could not save {record:?}: {e}");
                 let message = format!("could not save to the database: {e}; check the disk");
-                let _ = events.send(Event {
-                    t_ms,
-                    grasp_id: None,
-                    kind: EventKind::Fault,
-                    message,
-                    current_ma: None,
-                });
+                let _ = events.send(Event { t_ms, grasp_id: None, kind: EventKind::Fault, message, current_ma: None });
             }
         }
     }

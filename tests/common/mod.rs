@@ -34,12 +34,7 @@ pub async fn start_in(dir: tempfile::TempDir, tweak: impl FnOnce(&mut Config)) -
     tweak(&mut config);
     let running = sixthfinger::app::start(config).await.expect("server starts");
     let base = format!("http://{}", running.addr);
-    TestServer {
-        running,
-        base,
-        http: reqwest::Client::new(),
-        dir,
-    }
+    TestServer { running, base, http: reqwest::Client::new(), dir }
 }
 
 impl TestServer {
@@ -98,11 +93,7 @@ impl TestServer {
     pub async fn viewer(&self, query: &str) -> Viewer {
         let url = format!("ws://{}/api/v1/stream{query}", self.running.addr);
         let (ws, _) = tokio_tungstenite::connect_async(url).await.expect("websocket connects");
-        Viewer {
-            ws,
-            frames: 0,
-            events: Vec::new(),
-        }
+        Viewer { ws, frames: 0, events: Vec::new() }
     }
 
     pub async fn stop(self) -> tempfile::TempDir {
@@ -163,9 +154,7 @@ impl Viewer {
     pub async fn until_event(&mut self, secs: f64, kind: &str) {
         let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(secs);
         while !self.has_event(kind) {
-            let left = deadline
-                .saturating_duration_since(tokio::time::Instant::now())
-                .as_secs_f64();
+            let left = deadline.saturating_duration_since(tokio::time::Instant::now()).as_secs_f64();
             assert!(left > 0.0, "no {kind} event within {secs} s; events: {:?}", self.events);
             let _ = tokio::time::timeout(Duration::from_millis(50), self.until(left + 1.0, kind, |_| false)).await;
         }

@@ -1,0 +1,174 @@
+//! The finger actuator on a real (or virtual) MX-64(2.0), in current-based position mode.
+//!
+//! | step | registers | why |
+//! |---|---|---|
+//! | init | PING (model 311), Torque Enable 0, Return Delay 0, Operating Mode 5, Current Limit | EEPROM is writable only with torque off; return delay 0 saves 0.5 ms per answer; the Current Limit bounds every Goal Current, even one reset by a reboot |
+//! | close | Goal Position past the object, Goal Current = approach | mode 5 keeps pushing; Goal Current caps the push |
+//! | grip | Goal Current | the grip force follows it |
+//! | each tick | one READ of 126..146 (Present Current … Present Temperature) | 21 bytes, one round trip; the status packet's alert bit flags hardware errors |
+//! | alert | READ Hardware Error Status (70) | which error; the servo has dropped torque |
+//! | e-stop / stop | Torque Enable 0 | the tendon slackens, the finger opens |
+//! | re-enable after an alert | REBOOT, rewrite goals, Torque Enable 1 | only a reboot clears a hardware-error shutdown |
+
+use super::bus::{Bus, BusError, Port};
+use super::mx64::{self, hw_error, TendonRange};
+use super::protocol::StatusError;
+use super::{ActuatorError, ActuatorStatus, FingerActuator, HardwareAlert};
+use crate::units::{Closure, Milliamps};
+use std::time::{Duration, Instant};
+
+impl From<BusError> for ActuatorError {
+    fn from(e: BusError) -> ActuatorError {
+        match e {
+            BusError::Timeout { .. } => ActuatorError::NoResponse(e.to_string()),
+            BusError::Status { error: StatusError::ResultFail, .. } => ActuatorError::Hardware(e.to_string()),
+            _ => ActuatorError::Link(e.to_string()),
+        }
+    }
+}
+
+fn alert_of(bits: u8) -> HardwareAlert {
+    if bits & hw_error::OVERLOAD != 0 {
+        HardwareAlert::Overload
+    } else if bits & hw_error::OVERHEATING != 0 {
+        HardwareAlert::Overheating
+    } else if bits & hw_error::ELECTRICAL_SHOCK != 0 {
+        HardwareAlert::ElectricalShock
+    } else if bits & hw_error::MOTOR_ENCODER != 0 {
+        HardwareAlert::MotorEncoder
+    } else {
+        HardwareAlert::InputVoltage
+    }
+}
+
+pub struct Mx64Finger<P: Port> {
+    bus: Bus<P>,
+    id: u8,
+    range: TendonRange,
+    current_limit: Milliamps,
+    goal_current: Milliamps,
+    goal_position: Closure,
+    torque: bool,
+    alert: Option<HardwareAlert>,
+    name: String,
+}
+
+impl<P: Port> Mx64Finger<P> {
+    /// Finds the servo and puts it in current-based position mode with torque off.
+    pub fn init(mut bus: Bus<P>, id: u8, range: TendonRange, current_limit: Milliamps) -> Result<Self, ActuatorError> {
+        let port = bus.port().name().to_string();
+        let (model, firmware) = bus.ping(id).map_err(|e| match e {
+            BusError::Timeout { .. } => ActuatorError::NoResponse(format!(
+                "{e}. If the servo is new it may still run its factory Protocol 1.0 firmware: flash the MX(2.0) \
+                 firmware with DYNAMIXEL Wizard 2.0 (Tools → Firmware Recovery, model MX-64)"
+            )),
+            other => other.into(),
+        })?;
+        match model {
+            mx64::MODEL_NUMBER => {}
+            mx64::MODEL_NUMBER_PROTOCOL_1 => {
+                return Err(ActuatorError::Link(format!(
+                    "servo ID {id} on {port} is an MX-64 with Protocol 1.0 firmware (model 310): flash the MX(2.0) \
+                     firmware with DYNAMIXEL Wizard 2.0 (Tools → Firmware Recovery)"
+                )))
+            }
+            other => {
+                return Err(ActuatorError::Link(format!(
+                    "servo ID {id} on {port} is model {other}, not an MX-64(2.0) (model 311)"
+                )))
+            }
+        }
+        let limit_raw = mx64::current_to_raw(current_limit).clamp(0, mx64::CURRENT_LIMIT_MAX);
+        bus.write(id, mx64::TORQUE_ENABLE.addr, &[0])?;
+        bus.write(id, mx64::RETURN_DELAY_TIME.addr, &[0])?;
+        bus.write(id, mx64::OPERATING_MODE.addr, &[mx64::mode::CURRENT_BASED_POSITION])?;
+        bus.write(id, mx64::CURRENT_LIMIT.addr, &mx64::CURRENT_LIMIT.encode(limit_raw))?;
+        let name = format!("mx64 (ID {id}, firmware {firmware}, {port})");
+        tracing::info!("servo ready: {name}");
+        let mut finger = Mx64Finger {
+            bus,
+            id,
+            range,
+            current_limit: mx64::current_from_raw(limit_raw),
+            goal_current: Milliamps::ZERO,
+            goal_position: Closure::OPEN,
+            torque: false,
+            alert: None,
+            name,
+        };
+        // Start from where the finger is, so enabling torque does not move it.
+        let status = finger.read_status(Instant::now())?;
+        finger.goal_position = status.closure;
+        Ok(finger)
+    }
+
+    fn write_goal_current(&mut self) -> Result<(), ActuatorError> {
+        let raw = mx64::current_to_raw(self.goal_current.min(self.current_limit));
+        self.bus.write(self.id, mx64::GOAL_CURRENT.addr, &mx64::GOAL_CURRENT.encode(raw))?;
+        Ok(())
+    }
+
+    fn write_goal_position(&mut self) -> Result<(), ActuatorError> {
+        let ticks = self.range.ticks_of(self.goal_position);
+        self.bus.write(self.id, mx64::GOAL_POSITION.addr, &mx64::GOAL_POSITION.encode(ticks))?;
+        Ok(())
+    }
+}
+
+impl<P: Port> FingerActuator for Mx64Finger<P> {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn enable(&mut self) -> Result<(), ActuatorError> {
+        if self.alert.take().is_some() {
+            // Only a reboot clears a hardware-error shutdown; it resets RAM, so the goals are
+            // written again before torque comes back.
+            self.bus.reboot(self.id)?;
+            std::thread::sleep(Duration::from_millis(20));
+            self.write_goal_current()?;
+            self.write_goal_position()?;
+        }
+        self.bus.write(self.id, mx64::TORQUE_ENABLE.addr, &[1])?;
+        self.torque = true;
+        Ok(())
+    }
+
+    fn disable(&mut self) -> Result<(), ActuatorError> {
+        self.bus.write(self.id, mx64::TORQUE_ENABLE.addr, &[0])?;
+        self.torque = false;
+        Ok(())
+    }
+
+    fn set_goal_position(&mut self, goal: Closure) -> Result<(), ActuatorError> {
+        self.goal_position = goal;
+        self.write_goal_position()
+    }
+
+    fn set_goal_current(&mut self, goal: Milliamps) -> Result<(), ActuatorError> {
+        self.goal_current = goal;
+        self.write_goal_current()
+    }
+
+    fn read_status(&mut self, _now: Instant) -> Result<ActuatorStatus, ActuatorError> {
+        // One attempt per tick: the next tick is the retry, and a silent servo must not stall
+        // the loop for several timeouts.
+        let attempts = std::mem::replace(&mut self.bus.attempts, 1);
+        let block = self.bus.read(self.id, mx64::STATUS_BLOCK_START, mx64::STATUS_BLOCK_LEN);
+        self.bus.attempts = attempts;
+        let block = block?;
+        let field = |r: &mx64::Register| r.decode(&block.params[(r.addr - mx64::STATUS_BLOCK_START) as usize..]);
+        if block.alert && self.alert.is_none() {
+            let bits = self.bus.read(self.id, mx64::HARDWARE_ERROR_STATUS.addr, 1)?.params[0];
+            self.alert = Some(alert_of(bits));
+            self.torque = false;
+        }
+        Ok(ActuatorStatus {
+            present_current: mx64::current_from_raw(field(&mx64::PRESENT_CURRENT)),
+            closure: self.range.closure_of(field(&mx64::PRESENT_POSITION)),
+            torque_enabled: self.torque,
+            temperature_c: field(&mx64::PRESENT_TEMPERATURE) as f32,
+            alert: self.alert,
+        })
+    }
+}

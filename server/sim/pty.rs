@@ -1,0 +1,95 @@
+//! Serves a [`VirtualMx64`] on a pseudo-terminal, so any Protocol 2.0 client — our driver,
+//! ROBOTIS's SDK, DYNAMIXEL Wizard pointed at the path — talks to it as to a U2D2 with one servo.
+//!
+//! Injected faults act on the wire: `servo_silent` drops every answer, `servo_corrupt_crc`
+//! breaks the CRC of each answer.
+
+use super::mx64::VirtualMx64;
+use super::Sim;
+use crate::servo::mx64;
+use crate::servo::protocol::{DecodeError, Decoder};
+use std::io::{Read, Write};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// A running virtual servo; it stops when dropped.
+pub struct PtyServo {
+    path: PathBuf,
+    stop: Arc<AtomicBool>,
+    join: Option<JoinHandle<()>>,
+}
+
+impl PtyServo {
+    /// Opens a pty pair and serves `device` on it from a thread of its own.
+    pub fn spawn(mut device: VirtualMx64, sim: Sim) -> std::io::Result<PtyServo> {
+        let (mut master, slave) = serialport::TTYPort::pair().map_err(std::io::Error::other)?;
+        let path = PathBuf::from(
+            serialport::SerialPort::name(&slave).ok_or_else(|| std::io::Error::other("the pty has no name"))?,
+        );
+        // Hold the slave open without the lock `pair` put on it, so clients (our driver, the SDK,
+        // a user's tools) can open and lock it; with no slave open, reads on the master fail.
+        let hold = std::fs::OpenOptions::new().read(true).write(true).open(&path)?;
+        drop(slave);
+        serialport::SerialPort::set_timeout(&mut master, Duration::from_millis(20)).map_err(std::io::Error::other)?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let stopping = stop.clone();
+        let join = std::thread::Builder::new().name("virtual-mx64".into()).spawn(move || {
+            let _hold = hold;
+            let mut decoder = Decoder::new();
+            let mut buf = [0u8; 512];
+            while !stopping.load(Ordering::Relaxed) {
+                match master.read(&mut buf) {
+                    Ok(n) => decoder.push(&buf[..n]),
+                    Err(e) if matches!(e.kind(), std::io::ErrorKind::TimedOut | std::io::ErrorKind::WouldBlock) => {
+                        continue
+                    }
+                    Err(e) => {
+                        tracing::debug!("virtual MX-64 read: {e}");
+                        std::thread::sleep(Duration::from_millis(5));
+                        continue;
+                    }
+                }
+                while let Some(decoded) = decoder.next_packet() {
+                    let now = Instant::now();
+                    let reply = match decoded {
+                        Ok(p) => device.handle(&p, now),
+                        Err(DecodeError::InvalidChecksum { id, .. }) if id == device.id() => Some(device.crc_error()),
+                        Err(_) => None,
+                    };
+                    let faults = sim.at(now).faults;
+                    let Some(reply) = reply.filter(|_| !faults.servo_silent) else { continue };
+                    let delay_us = device.get(&mx64::RETURN_DELAY_TIME) as u64 * 2;
+                    if delay_us > 0 {
+                        std::thread::sleep(Duration::from_micros(delay_us));
+                    }
+                    let mut bytes = reply.encode();
+                    if faults.servo_corrupt_crc {
+                        let n = bytes.len();
+                        bytes[n - 1] ^= 0x5A;
+                    }
+                    if let Err(e) = master.write_all(&bytes) {
+                        tracing::debug!("virtual MX-64 write: {e}");
+                    }
+                }
+            }
+        })?;
+        Ok(PtyServo { path, stop, join: Some(join) })
+    }
+
+    /// The device path clients open (`/dev/pts/N`).
+    pub fn path(&self) -> &std::path::Path {
+        &self.path
+    }
+}
+
+impl Drop for PtyServo {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(j) = self.join.take() {
+            let _ = j.join();
+        }
+    }
+}

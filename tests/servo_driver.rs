@@ -1,0 +1,131 @@
+//! The real MX-64 driver against the virtual MX-64 on a pseudo-terminal: the whole finger cycle
+//! through the serial port, and every injected fault surfacing as a typed error at once.
+
+use sixthfinger::config::SimConfig;
+use sixthfinger::servo::bus::{Bus, SerialPort};
+use sixthfinger::servo::finger::Mx64Finger;
+use sixthfinger::servo::mx64::TendonRange;
+use sixthfinger::servo::{ActuatorError, FingerActuator, HardwareAlert};
+use sixthfinger::sim::{mx64::VirtualMx64, pty::PtyServo, Sim, SimCommand, SimFaults};
+use sixthfinger::units::{Closure, Milliamps};
+use std::time::{Duration, Instant};
+
+struct Rig {
+    sim: Sim,
+    servo: Option<PtyServo>,
+    finger: Mx64Finger<SerialPort>,
+}
+
+fn rig() -> Rig {
+    let sim = Sim::new(&SimConfig::default(), Instant::now());
+    let servo = PtyServo::spawn(VirtualMx64::new(sim.clone(), 1, TendonRange::default()), sim.clone()).unwrap();
+    let port = SerialPort::open(&servo.path().to_string_lossy(), 1_000_000).unwrap();
+    let finger = Mx64Finger::init(Bus::new(port, Duration::ZERO), 1, TendonRange::default(), Milliamps(2000)).unwrap();
+    Rig { sim, servo: Some(servo), finger }
+}
+
+fn settle(f: &mut Mx64Finger<SerialPort>, ms: u64) -> sixthfinger::servo::ActuatorStatus {
+    std::thread::sleep(Duration::from_millis(ms));
+    f.read_status(Instant::now()).unwrap()
+}
+
+#[test]
+fn the_full_finger_cycle_through_the_serial_port() {
+    let mut r = rig();
+    let f = &mut r.finger;
+    assert!(f.name().contains("ID 1"), "{}", f.name());
+    let s = f.read_status(Instant::now()).unwrap();
+    assert!(!s.torque_enabled && s.closure.0 < 0.01, "starts open with torque off: {s:?}");
+
+    f.set_goal_current(Milliamps(150)).unwrap();
+    f.set_goal_position(Closure::CLOSED).unwrap();
+    f.enable().unwrap();
+    let s = settle(f, 600);
+    assert!((0.55..0.6).contains(&s.closure.0), "closed onto the object: {s:?}");
+    assert!((110..=190).contains(&s.present_current.0), "approach current: {s:?}");
+
+    f.set_goal_current(Milliamps(500)).unwrap();
+    let s = settle(f, 300);
+    assert!((450..=540).contains(&s.present_current.0), "grip at 500 mA: {s:?}");
+    f.set_goal_current(Milliamps(800)).unwrap();
+    let s = settle(f, 300);
+    assert!((740..=840).contains(&s.present_current.0), "grip raised to 800 mA: {s:?}");
+
+    f.set_goal_position(Closure::OPEN).unwrap();
+    let s = settle(f, 700);
+    assert!(s.closure.0 < 0.02, "opened: {s:?}");
+    f.disable().unwrap();
+    assert!(!f.read_status(Instant::now()).unwrap().torque_enabled);
+}
+
+fn inject(sim: &Sim, faults: SimFaults) {
+    sim.apply(&SimCommand::SetFaults(faults));
+}
+
+#[test]
+fn a_silent_servo_is_a_no_response_error_on_the_next_read() {
+    let mut r = rig();
+    inject(&r.sim, SimFaults { servo_silent: true, ..Default::default() });
+    let t0 = Instant::now();
+    let e = r.finger.read_status(Instant::now()).unwrap_err();
+    assert!(matches!(e, ActuatorError::NoResponse(_)), "{e}");
+    assert!(e.to_string().contains("READ") && e.to_string().contains("ID 1"), "names the instruction and ID: {e}");
+    assert!(t0.elapsed() < Duration::from_millis(20), "within two 10 ms ticks: {:?}", t0.elapsed());
+    inject(&r.sim, SimFaults::default());
+    r.finger.read_status(Instant::now()).unwrap();
+}
+
+#[test]
+fn a_corrupted_answer_is_a_link_error() {
+    let mut r = rig();
+    inject(&r.sim, SimFaults { servo_corrupt_crc: true, ..Default::default() });
+    let e = r.finger.read_status(Instant::now()).unwrap_err();
+    assert!(matches!(e, ActuatorError::Link(_)) && e.to_string().contains("checksum"), "{e}");
+}
+
+#[test]
+fn overload_is_reported_as_an_alert_and_cleared_by_reboot() {
+    let mut r = rig();
+    r.finger.enable().unwrap();
+    inject(&r.sim, SimFaults { servo_overload: true, ..Default::default() });
+    let s = r.finger.read_status(Instant::now()).unwrap();
+    assert_eq!(s.alert, Some(HardwareAlert::Overload));
+    assert!(!s.torque_enabled, "the servo dropped torque");
+    let e = r.finger.enable();
+    assert!(e.is_err(), "no torque while the overload persists");
+    inject(&r.sim, SimFaults::default());
+    r.finger.read_status(Instant::now()).unwrap();
+    r.finger.enable().unwrap();
+    let s = r.finger.read_status(Instant::now()).unwrap();
+    assert!(s.torque_enabled && s.alert.is_none(), "rebooted and torque back: {s:?}");
+}
+
+#[test]
+fn an_unplugged_adapter_is_a_link_error() {
+    let mut r = rig();
+    drop(r.servo.take());
+    let e = r.finger.read_status(Instant::now()).unwrap_err();
+    assert!(matches!(e, ActuatorError::Link(_) | ActuatorError::NoResponse(_)), "{e}");
+}
+
+#[test]
+fn devices_finds_the_virtual_servo() {
+    use std::io::{BufRead, BufReader};
+    let mut servo = std::process::Command::new(env!("CARGO_BIN_EXE_sixthfinger"))
+        .args(["sim", "servo", "--id", "7"])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut path = String::new();
+    BufReader::new(servo.stdout.take().unwrap()).read_line(&mut path).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_sixthfinger"))
+        .args(["devices", "--port", path.trim(), "--baud", "1000000"])
+        .output()
+        .unwrap();
+    let _ = servo.kill();
+    let _ = servo.wait();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(text.contains("ID 7 at 1000000 baud: MX-64(2.0)"), "{text}");
+    assert!(text.contains("Cameras:"), "{text}");
+}
