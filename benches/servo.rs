@@ -6,7 +6,7 @@
 
 use sixthfinger::config::SimConfig;
 use sixthfinger::servo::bus::{Bus, SerialPort};
-use sixthfinger::servo::finger::Mx64Finger;
+use sixthfinger::servo::finger::{Mx64Finger, Profile};
 use sixthfinger::servo::mx64::{self, TendonRange};
 use sixthfinger::servo::FingerActuator;
 use sixthfinger::sim::{mx64::VirtualMx64, pty::PtyServo, Sim};
@@ -40,13 +40,15 @@ fn main() {
 
     let (ours_read, ours_tick) = {
         let mut bus = Bus::new(SerialPort::open(&path, 1_000_000).unwrap(), Duration::ZERO);
+        // As the driver's init does: the factory Return Delay (500 µs) would dominate.
+        bus.write(1, mx64::RETURN_DELAY_TIME.addr, &[0]).unwrap();
         for _ in 0..200 {
             bus.read(1, mx64::PRESENT_POSITION.addr, 4).unwrap();
         }
         let read = timed(|_| {
             bus.read(1, mx64::PRESENT_POSITION.addr, 4).unwrap();
         });
-        let mut finger = Mx64Finger::init(bus, 1, TendonRange::default(), Milliamps(2000)).unwrap();
+        let mut finger = Mx64Finger::init(bus, 1, TendonRange::default(), Milliamps(2000), Profile::default()).unwrap();
         let tick = timed(|i| {
             finger.set_goal_current(Milliamps(300 + (i % 50) as i32)).unwrap();
             finger.read_status(Instant::now()).unwrap();

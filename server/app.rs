@@ -6,7 +6,7 @@ use crate::config::{Config, SensorKind, ServoKind};
 use crate::control::{self, ControlSetup, Hardware};
 use crate::perception::Perception;
 use crate::servo::bus::{Bus, SerialPort};
-use crate::servo::finger::Mx64Finger;
+use crate::servo::finger::{Mx64Finger, Profile};
 use crate::servo::FingerActuator;
 use crate::sim::{mx64::VirtualMx64, pty::PtyServo, tactile::SimTactile, Sim};
 use crate::store::{recorder, Store};
@@ -56,7 +56,8 @@ fn open_servo(config: &Config, path: &str, baud: u32, allowance: Duration) -> an
     let port = SerialPort::open(path, baud)?;
     let bus = Bus::new(port, port_latency(path)).with_allowance(allowance);
     let s = &config.servo;
-    let finger = Mx64Finger::init(bus, s.id, s.range(), config.safety.hard_max_current_ma)
+    let profile = Profile { velocity: s.profile_velocity, acceleration: s.profile_acceleration };
+    let finger = Mx64Finger::init(bus, s.id, s.range(), config.safety.hard_max_current_ma, profile)
         .with_context(|| format!("cannot set up the MX-64 (ID {}) on {path}", s.id))?;
     Ok(Box::new(finger))
 }

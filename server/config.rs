@@ -81,6 +81,10 @@ pub struct ServoConfig {
     pub open_position: i64,
     /// Goal/Present Position of the fully closed finger (end of tendon travel), ticks.
     pub closed_position: i64,
+    /// Profile Velocity of moves, 0.229 rpm per unit (0 = unlimited).
+    pub profile_velocity: u32,
+    /// Profile Acceleration of moves, 214.577 rev/min² per unit (0 = unlimited).
+    pub profile_acceleration: u32,
 }
 
 impl Default for ServoConfig {
@@ -92,6 +96,8 @@ impl Default for ServoConfig {
             id: 1,
             open_position: range.open,
             closed_position: range.closed,
+            profile_velocity: 0,
+            profile_acceleration: 0,
         }
     }
 }
@@ -260,6 +266,12 @@ impl Config {
                 sv.closed_position,
                 "open and closed positions must lie within ±1048575 ticks and at least 256 ticks apart",
             ));
+        }
+        if sv.profile_velocity > 32767 {
+            return Err(invalid("servo.profile_velocity", sv.profile_velocity, "must be between 0 and 32767"));
+        }
+        if sv.profile_acceleration > 32767 {
+            return Err(invalid("servo.profile_acceleration", sv.profile_acceleration, "must be between 0 and 32767"));
         }
         if self.hardware.servo == ServoKind::Mx64 && sv.port.trim().is_empty() {
             return Err(invalid(

@@ -3,7 +3,7 @@
 
 use sixthfinger::config::SimConfig;
 use sixthfinger::servo::bus::{Bus, SerialPort};
-use sixthfinger::servo::finger::Mx64Finger;
+use sixthfinger::servo::finger::{Mx64Finger, Profile};
 use sixthfinger::servo::mx64::TendonRange;
 use sixthfinger::servo::{ActuatorError, FingerActuator, HardwareAlert};
 use sixthfinger::sim::{mx64::VirtualMx64, pty::PtyServo, Sim, SimCommand, SimFaults};
@@ -16,11 +16,23 @@ struct Rig {
     finger: Mx64Finger<SerialPort>,
 }
 
-fn rig() -> Rig {
+fn virtual_servo() -> (Sim, PtyServo) {
     let sim = Sim::new(&SimConfig::default(), Instant::now());
     let servo = PtyServo::spawn(VirtualMx64::new(sim.clone(), 1, TendonRange::default()), sim.clone()).unwrap();
+    (sim, servo)
+}
+
+fn rig() -> Rig {
+    let (sim, servo) = virtual_servo();
     let port = SerialPort::open(&servo.path().to_string_lossy(), 1_000_000).unwrap();
-    let finger = Mx64Finger::init(Bus::new(port, Duration::ZERO), 1, TendonRange::default(), Milliamps(2000)).unwrap();
+    let finger = Mx64Finger::init(
+        Bus::new(port, Duration::ZERO),
+        1,
+        TendonRange::default(),
+        Milliamps(2000),
+        Profile::default(),
+    )
+    .unwrap();
     Rig { sim, servo: Some(servo), finger }
 }
 
@@ -109,6 +121,22 @@ fn an_unplugged_adapter_is_a_link_error() {
 }
 
 #[test]
+fn a_servo_speaking_protocol_1_is_named_with_the_fix() {
+    let (_sim, servo) = virtual_servo();
+    let path = servo.path().to_string_lossy().into_owned();
+    {
+        // Switch it to Protocol 1.0, as a misconfigured servo would be.
+        let mut bus = Bus::new(SerialPort::open(&path, 1_000_000).unwrap(), Duration::ZERO);
+        bus.write(1, sixthfinger::servo::mx64::PROTOCOL_TYPE.addr, &[1]).unwrap();
+    }
+    let bus = Bus::new(SerialPort::open(&path, 1_000_000).unwrap(), Duration::ZERO);
+    let e = Mx64Finger::init(bus, 1, TendonRange::default(), Milliamps(2000), Profile::default())
+        .err()
+        .expect("init refuses");
+    assert!(e.to_string().contains("answers Protocol 1.0") && e.to_string().contains("DYNAMIXEL Wizard"), "{e}");
+}
+
+#[test]
 fn devices_finds_the_virtual_servo() {
     use std::io::{BufRead, BufReader};
     let mut servo = std::process::Command::new(env!("CARGO_BIN_EXE_sixthfinger"))
@@ -128,4 +156,19 @@ fn devices_finds_the_virtual_servo() {
     assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
     assert!(text.contains("ID 7 at 1000000 baud: MX-64(2.0)"), "{text}");
     assert!(text.contains("Cameras:"), "{text}");
+}
+
+#[test]
+fn sync_read_and_sync_write_through_the_bus() {
+    use sixthfinger::servo::mx64;
+    let (_sim, servo) = virtual_servo();
+    let mut bus = Bus::new(SerialPort::open(&servo.path().to_string_lossy(), 1_000_000).unwrap(), Duration::ZERO);
+    bus.sync_write(mx64::GOAL_CURRENT.addr, 2, &[(1, &[0x64, 0x00]), (9, &[0x10, 0x00])]).unwrap();
+    let back = bus.read(1, mx64::GOAL_CURRENT.addr, 2).unwrap();
+    assert_eq!(mx64::GOAL_CURRENT.decode(&back.params), 100, "only ID 1's slice applies");
+    let answers = bus.sync_read(mx64::STATUS_BLOCK_START, mx64::STATUS_BLOCK_LEN, &[1]).unwrap();
+    assert_eq!(answers.len(), 1);
+    assert_eq!(answers[0].params.len(), mx64::STATUS_BLOCK_LEN as usize);
+    let e = bus.sync_read(mx64::STATUS_BLOCK_START, mx64::STATUS_BLOCK_LEN, &[1, 2]).unwrap_err();
+    assert!(e.to_string().contains("ID 2") && e.to_string().contains("SYNC_READ"), "names the missing servo: {e}");
 }

@@ -270,6 +270,76 @@ impl<P: Port> Bus<P> {
         self.once(id, inst::REBOOT, &[], 0)
     }
 
+    /// Whether servo `id` answers a Protocol 1.0 PING (so it does not speak 2.0 at this baud).
+    pub fn answers_protocol_1(&mut self, id: u8) -> Result<bool, BusError> {
+        self.port.discard_input().map_err(|e| self.io(e))?;
+        self.port.write_all(&super::protocol::v1::packet(id, inst::PING, &[])).map_err(|e| self.io(e))?;
+        let deadline = Instant::now() + self.timeout_for(6);
+        let mut got = Vec::new();
+        let mut buf = [0u8; 64];
+        while Instant::now() < deadline {
+            let n = self.port.read_until(&mut buf, deadline).map_err(|e| self.io(e))?;
+            got.extend_from_slice(&buf[..n]);
+            if let Some((answer_id, _, _)) = super::protocol::v1::parse(&got) {
+                return Ok(answer_id == id);
+            }
+        }
+        Ok(false)
+    }
+
+    /// SYNC_READ `len` bytes at `addr` from each of `ids`; the answers in the order of `ids`.
+    pub fn sync_read(&mut self, addr: u16, len: u16, ids: &[u8]) -> Result<Vec<Answer>, BusError> {
+        let mut params = Vec::with_capacity(4 + ids.len());
+        params.extend_from_slice(&addr.to_le_bytes());
+        params.extend_from_slice(&len.to_le_bytes());
+        params.extend_from_slice(ids);
+        self.send(BROADCAST_ID, inst::SYNC_READ, &params)?;
+        self.decoder.clear();
+        let timeout = self.timeout_for(ids.len() * (11 + len as usize));
+        let deadline = Instant::now() + timeout;
+        let mut answers: Vec<Option<Answer>> = vec![None; ids.len()];
+        let mut buf = [0u8; 256];
+        while answers.iter().any(Option::is_none) {
+            while let Some(decoded) = self.decoder.next_packet() {
+                let p = decoded.map_err(|e| BusError::Corrupt {
+                    port: self.port.name().to_string(),
+                    id: BROADCAST_ID,
+                    instruction: "SYNC_READ",
+                    detail: e.to_string(),
+                })?;
+                let (Some(i), Some(error)) = (ids.iter().position(|id| *id == p.id), p.error) else { continue };
+                if let Some(e) = StatusError::from_code(error) {
+                    return Err(BusError::Status { id: p.id, instruction: "SYNC_READ", error: e });
+                }
+                if p.params.len() != len as usize {
+                    return Err(BusError::Corrupt {
+                        port: self.port.name().to_string(),
+                        id: p.id,
+                        instruction: "SYNC_READ",
+                        detail: format!("unexpected answer length {}", p.params.len()),
+                    });
+                }
+                answers[i] = Some(Answer { params: p.params, alert: error & StatusError::ALERT_BIT != 0 });
+            }
+            if answers.iter().all(Option::is_some) {
+                break;
+            }
+            let n = self.port.read_until(&mut buf, deadline).map_err(|e| self.io(e))?;
+            if n == 0 && Instant::now() >= deadline {
+                let missing = ids.iter().zip(&answers).find(|(_, a)| a.is_none()).map(|(id, _)| *id).unwrap_or(0);
+                return Err(BusError::Timeout {
+                    port: self.port.name().to_string(),
+                    id: missing,
+                    instruction: "SYNC_READ",
+                    timeout_ms: timeout.as_secs_f64() * 1e3,
+                    attempts: 1,
+                });
+            }
+            self.decoder.push(&buf[..n]);
+        }
+        Ok(answers.into_iter().flatten().collect())
+    }
+
     /// SYNC_WRITE the same register of several servos (no answer).
     pub fn sync_write(&mut self, addr: u16, len: u16, items: &[(u8, &[u8])]) -> Result<(), BusError> {
         let mut params = Vec::with_capacity(4 + items.len() * (1 + len as usize));

@@ -2,7 +2,7 @@
 //!
 //! | step | registers | why |
 //! |---|---|---|
-//! | init | PING (model 311), Torque Enable 0, Return Delay 0, Operating Mode 5, Current Limit | EEPROM is writable only with torque off; return delay 0 saves 0.5 ms per answer; the Current Limit bounds every Goal Current, even one reset by a reboot |
+//! | init | PING (model 311), Torque Enable 0, Return Delay 0, Operating Mode 5, Current Limit, Profile | EEPROM is writable only with torque off; return delay 0 saves 0.5 ms per answer; the Current Limit bounds every Goal Current, even one reset by a reboot |
 //! | close | Goal Position past the object, Goal Current = approach | mode 5 keeps pushing; Goal Current caps the push |
 //! | grip | Goal Current | the grip force follows it |
 //! | each tick | one READ of 126..146 (Present Current … Present Temperature) | 21 bytes, one round trip; the status packet's alert bit flags hardware errors |
@@ -41,6 +41,14 @@ fn alert_of(bits: u8) -> HardwareAlert {
     }
 }
 
+/// Motion profile of position moves (0 = unlimited): velocity in 0.229 rpm steps, acceleration
+/// in 214.577 rev/min² steps. A gentle profile makes closing on a patient's hand less abrupt.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Profile {
+    pub velocity: u32,
+    pub acceleration: u32,
+}
+
 pub struct Mx64Finger<P: Port> {
     bus: Bus<P>,
     id: u8,
@@ -55,15 +63,28 @@ pub struct Mx64Finger<P: Port> {
 
 impl<P: Port> Mx64Finger<P> {
     /// Finds the servo and puts it in current-based position mode with torque off.
-    pub fn init(mut bus: Bus<P>, id: u8, range: TendonRange, current_limit: Milliamps) -> Result<Self, ActuatorError> {
+    pub fn init(
+        mut bus: Bus<P>,
+        id: u8,
+        range: TendonRange,
+        current_limit: Milliamps,
+        profile: Profile,
+    ) -> Result<Self, ActuatorError> {
         let port = bus.port().name().to_string();
-        let (model, firmware) = bus.ping(id).map_err(|e| match e {
-            BusError::Timeout { .. } => ActuatorError::NoResponse(format!(
-                "{e}. If the servo is new it may still run its factory Protocol 1.0 firmware: flash the MX(2.0) \
-                 firmware with DYNAMIXEL Wizard 2.0 (Tools → Firmware Recovery, model MX-64)"
-            )),
-            other => other.into(),
-        })?;
+        let (model, firmware) = match bus.ping(id) {
+            Ok(answer) => answer,
+            Err(e @ BusError::Timeout { .. }) => {
+                if bus.answers_protocol_1(id).unwrap_or(false) {
+                    return Err(ActuatorError::Link(format!(
+                        "servo ID {id} on {port} answers Protocol 1.0, not 2.0. With the factory firmware (model 310) \
+                         flash the MX(2.0) firmware with DYNAMIXEL Wizard 2.0 (Tools → Firmware Recovery, MX-64); \
+                         with MX(2.0) firmware set Protocol Type (address 13) back to 2 in DYNAMIXEL Wizard"
+                    )));
+                }
+                return Err(e.into());
+            }
+            Err(e) => return Err(e.into()),
+        };
         match model {
             mx64::MODEL_NUMBER => {}
             mx64::MODEL_NUMBER_PROTOCOL_1 => {
@@ -83,6 +104,12 @@ impl<P: Port> Mx64Finger<P> {
         bus.write(id, mx64::RETURN_DELAY_TIME.addr, &[0])?;
         bus.write(id, mx64::OPERATING_MODE.addr, &[mx64::mode::CURRENT_BASED_POSITION])?;
         bus.write(id, mx64::CURRENT_LIMIT.addr, &mx64::CURRENT_LIMIT.encode(limit_raw))?;
+        bus.write(
+            id,
+            mx64::PROFILE_ACCELERATION.addr,
+            &mx64::PROFILE_ACCELERATION.encode(profile.acceleration as i64),
+        )?;
+        bus.write(id, mx64::PROFILE_VELOCITY.addr, &mx64::PROFILE_VELOCITY.encode(profile.velocity as i64))?;
         let name = format!("mx64 (ID {id}, firmware {firmware}, {port})");
         tracing::info!("servo ready: {name}");
         let mut finger = Mx64Finger {

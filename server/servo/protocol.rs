@@ -271,6 +271,47 @@ impl Decoder {
     }
 }
 
+/// Just enough of Protocol 1.0 (`FF FF ID LEN INST P… CHK`, CHK = ~(ID+LEN+INST+ΣP)) to tell a
+/// servo that answers it: the MX-64's factory firmware, or MX(2.0) firmware set to Protocol 1.0.
+pub mod v1 {
+    fn checksum(body: &[u8]) -> u8 {
+        !body.iter().fold(0u8, |a, b| a.wrapping_add(*b))
+    }
+
+    /// A Protocol 1.0 packet: instruction (or error, for a status) and parameters.
+    pub fn packet(id: u8, instruction: u8, params: &[u8]) -> Vec<u8> {
+        let mut body = vec![id, params.len() as u8 + 2, instruction];
+        body.extend_from_slice(params);
+        let chk = checksum(&body);
+        let mut out = vec![0xFF, 0xFF];
+        out.extend(body);
+        out.push(chk);
+        out
+    }
+
+    /// The first well-formed packet in `buf` as (id, instruction or error, params).
+    pub fn parse(buf: &[u8]) -> Option<(u8, u8, Vec<u8>)> {
+        let start = buf.windows(2).position(|w| w == [0xFF, 0xFF])?;
+        let b = &buf[start + 2..];
+        let (id, len) = (*b.first()?, *b.get(1)? as usize);
+        if id == 0xFF || len < 2 || b.len() < 2 + len {
+            return None;
+        }
+        let body = &b[..1 + len];
+        (checksum(body) == b[1 + len]).then(|| (id, body[2], body[3..].to_vec()))
+    }
+
+    #[cfg(test)]
+    mod tests {
+        #[test]
+        fn emanual_protocol_1_ping() {
+            // e-Manual Protocol 1.0: PING to ID 1 is FF FF 01 02 01 FB.
+            assert_eq!(super::packet(1, 0x01, &[]), vec![0xFF, 0xFF, 0x01, 0x02, 0x01, 0xFB]);
+            assert_eq!(super::parse(&[0x00, 0xFF, 0xFF, 0x01, 0x02, 0x00, 0xFC]), Some((1, 0, vec![])));
+        }
+    }
+}
+
 fn find_header(buf: &[u8]) -> Option<usize> {
     buf.windows(4).position(|w| w == HEADER)
 }
@@ -393,6 +434,25 @@ mod tests {
     }
 
     proptest! {
+        // The decoder's fuzz target: line noise rich in header and stuffing bytes, fed in random
+        // chunks, must never panic or loop.
+        #![proptest_config(ProptestConfig::with_cases(20_000))]
+        #[test]
+        fn never_panics_on_noise(noise in proptest::collection::vec(prop_oneof![Just(0xFFu8), Just(0xFD), Just(0x00), any::<u8>()], 0..512),
+                                 chunk in 1usize..64) {
+            let mut d = Decoder::new();
+            let mut n = 0;
+            for piece in noise.chunks(chunk) {
+                d.push(piece);
+                while d.next_packet().is_some() {
+                    n += 1;
+                    prop_assert!(n <= noise.len());
+                }
+            }
+        }
+    }
+
+    proptest! {
         #![proptest_config(ProptestConfig::with_cases(2000))]
         #[test]
         fn decode_of_encode_is_identity(id in 0u8..=0xFE, instruction in any::<u8>(), error in proptest::option::of(any::<u8>()),
@@ -402,16 +462,6 @@ mod tests {
             prop_assert_eq!(decode_all(&p.encode()), vec![Ok(p)]);
         }
 
-        #[test]
-        fn never_panics_on_noise(noise in proptest::collection::vec(prop_oneof![Just(0xFFu8), Just(0xFD), Just(0x00), any::<u8>()], 0..512)) {
-            let mut d = Decoder::new();
-            d.push(&noise);
-            let mut n = 0;
-            while d.next_packet().is_some() {
-                n += 1;
-                prop_assert!(n <= noise.len());
-            }
-        }
 
         #[test]
         fn a_packet_survives_surrounding_noise(prefix in proptest::collection::vec(0u8..0xFD, 0..32), params in proptest::collection::vec(any::<u8>(), 0..32)) {

@@ -7,7 +7,7 @@
 use super::mx64::VirtualMx64;
 use super::Sim;
 use crate::servo::mx64;
-use crate::servo::protocol::{DecodeError, Decoder};
+use crate::servo::protocol::{v1, DecodeError, Decoder};
 use std::io::{Read, Write};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -42,6 +42,16 @@ impl PtyServo {
             let mut buf = [0u8; 512];
             while !stopping.load(Ordering::Relaxed) {
                 match master.read(&mut buf) {
+                    Ok(n) if device.get(&mx64::PROTOCOL_TYPE) == 1 => {
+                        // Set to Protocol 1.0: answer 1.0 PINGs only, as such a servo does to
+                        // a 2.0 controller's probes.
+                        if let Some((id, crate::servo::protocol::inst::PING, _)) = v1::parse(&buf[..n]) {
+                            if id == device.id() && !sim.at(Instant::now()).faults.servo_silent {
+                                let _ = master.write_all(&v1::packet(id, 0, &[]));
+                            }
+                        }
+                        continue;
+                    }
                     Ok(n) => decoder.push(&buf[..n]),
                     Err(e) if matches!(e.kind(), std::io::ErrorKind::TimedOut | std::io::ErrorKind::WouldBlock) => {
                         continue
