@@ -202,6 +202,14 @@ pub fn spawn(setup: ControlSetup) -> std::io::Result<ControlThread> {
     Ok(ControlThread { handle, join })
 }
 
+/// The grasp in progress, as the database knows it.
+#[derive(Clone, Copy)]
+struct ActiveGrasp {
+    id: i64,
+    object_id: Option<i64>,
+    patient_id: Option<i64>,
+}
+
 struct Controller {
     hw: Hardware,
     perception: Perception,
@@ -217,7 +225,7 @@ struct Controller {
     stats: TickRecorder,
     tick_stats: TickStats,
     next_grasp_id: i64,
-    grasp: Option<(i64, Option<i64>, Option<i64>)>,
+    grasp: Option<ActiveGrasp>,
     last_frame: Option<Arc<Frame>>,
     last_frame_at: Instant,
     percept: Percept,
@@ -459,7 +467,7 @@ impl Controller {
         self.percept = Percept::default();
         let id = self.next_grasp_id;
         self.next_grasp_id += 1;
-        self.grasp = Some((id, object_id, patient_id));
+        self.grasp = Some(ActiveGrasp { id, object_id, patient_id });
         let settings = self.machine.settings().clone();
         let _ = self.records.send(Record::GraspStarted { id, at_ms: unix_ms_now(), object_id, patient_id, settings });
         Ok(id)
@@ -501,7 +509,7 @@ impl Controller {
 
     fn info(&mut self, now: Instant, message: String) {
         tracing::warn!("{message}");
-        let grasp_id = self.grasp.map(|g| g.0);
+        let grasp_id = self.grasp.map(|g| g.id);
         let _ = self.events.send(Event {
             t_ms: self.t_ms(now),
             grasp_id,
@@ -514,7 +522,7 @@ impl Controller {
     /// Publishes the machine's events and records a grasp that ended.
     fn flush(&mut self, now: Instant) {
         let t_ms = self.t_ms(now);
-        let grasp_id = self.grasp.map(|g| g.0);
+        let grasp_id = self.grasp.map(|g| g.id);
         let at_ms = unix_ms_now();
         for e in self.machine.drain_events() {
             if e.kind == EventKind::Fault {
@@ -534,15 +542,20 @@ impl Controller {
             let _ = self.events.send(Event { t_ms, grasp_id, kind: e.kind, message: e.message, current_ma: e.current });
         }
         if let Some(reason) = self.machine.take_ended() {
-            if let Some((id, _, _)) = self.grasp.take() {
-                let _ = self.records.send(Record::GraspEnded {
-                    id,
-                    at_ms,
-                    reason,
-                    peak_current: self.machine.peak_current(),
-                    slip_count: self.machine.slip_count(),
-                });
-            }
+            self.record_end(reason);
+        }
+    }
+
+    /// Records the end of the grasp in progress, if any.
+    fn record_end(&mut self, reason: EndReason) {
+        if let Some(grasp) = self.grasp.take() {
+            let _ = self.records.send(Record::GraspEnded {
+                id: grasp.id,
+                at_ms: unix_ms_now(),
+                reason,
+                peak_current: self.machine.peak_current(),
+                slip_count: self.machine.slip_count(),
+            });
         }
     }
 
@@ -554,15 +567,14 @@ impl Controller {
     fn telemetry(&self) -> Telemetry {
         let now = Instant::now();
         let (touch_detector, slip_detector) = self.perception.names();
-        let grasp = self.grasp.unwrap_or_default();
         Telemetry {
             tick: self.tick,
             t_ms: self.t_ms(now),
             state: self.machine.state(),
             fault: self.machine.fault_reason().map(str::to_string),
-            grasp_id: self.grasp.map(|g| g.0),
-            object_id: grasp.1,
-            patient_id: grasp.2,
+            grasp_id: self.grasp.map(|g| g.id),
+            object_id: self.grasp.and_then(|g| g.object_id),
+            patient_id: self.grasp.and_then(|g| g.patient_id),
             goal_current_ma: self.machine.goal().current,
             present_current_ma: self.status.present_current,
             closure: self.status.closure,
@@ -591,15 +603,7 @@ impl Drop for Controller {
     /// Leaves the finger safe on shutdown and on panic: an unfinished grasp is recorded as
     /// aborted and the torque goes off (the tendon slackens and the finger opens).
     fn drop(&mut self) {
-        if let Some((id, _, _)) = self.grasp.take() {
-            let _ = self.records.send(Record::GraspEnded {
-                id,
-                at_ms: unix_ms_now(),
-                reason: EndReason::Aborted,
-                peak_current: self.machine.peak_current(),
-                slip_count: self.machine.slip_count(),
-            });
-        }
+        self.record_end(EndReason::Aborted);
         if let Err(e) = self.hw.actuator.disable() {
             tracing::error!("could not turn the servo torque off at shutdown: {e}");
         }
