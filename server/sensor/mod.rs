@@ -1,6 +1,8 @@
 //! Tactile sensors: the [`TactileSource`] trait and the frame type every source produces.
 //! Sources today: the simulator (`crate::sim::tactile`). The GelSight Mini and replay join here.
 
+pub mod decode;
+
 use std::time::Instant;
 
 /// Working image size of the perception pipeline (the GelSight Mini's official 320×240 after crop).

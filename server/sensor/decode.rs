@@ -1,0 +1,113 @@
+//! GelSight Mini frames to the working image: the camera's MJPEG 3280×2464 frame is decoded at
+//! reduced scale (JPEG DCT scaling, here 1/4: the IDCT produces 820×616 directly) instead of a
+//! full 8-megapixel decode, then the official preprocessing applies: 15 % cropped off each border
+//! and a box-filter resize to 320×240.
+//!
+//! Decoding is the dominant CPU cost of the sensor path: a full decode + resize of an 8 MP frame
+//! takes several times longer (see `cargo bench --bench decode`).
+
+use super::{FRAME_HEIGHT, FRAME_WIDTH};
+
+/// Share of each border the official GelSight preprocessing crops away.
+pub const CROP: f64 = 0.15;
+
+#[derive(Debug, thiserror::Error)]
+pub enum DecodeError {
+    #[error("not a decodable JPEG frame: {0}")]
+    Jpeg(String),
+    #[error("unsupported JPEG pixel format {0:?} (expected RGB or grayscale)")]
+    PixelFormat(jpeg_decoder::PixelFormat),
+    #[error("the frame is {0}×{1}, too small for a {FRAME_WIDTH}×{FRAME_HEIGHT} working image after cropping")]
+    TooSmall(u32, u32),
+}
+
+/// Decodes one MJPEG frame into `out` (RGB8, 320×240).
+pub fn decode_frame(jpeg: &[u8], out: &mut [u8]) -> Result<(), DecodeError> {
+    assert_eq!(out.len(), (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize, "output must be 320×240 RGB");
+    let mut decoder = jpeg_decoder::Decoder::new(jpeg);
+    decoder.read_info().map_err(|e| DecodeError::Jpeg(e.to_string()))?;
+    // The smallest DCT scale whose cropped centre still covers 320×240.
+    let keep = 1.0 - 2.0 * CROP;
+    let want_w = (FRAME_WIDTH as f64 / keep).ceil() as u16;
+    let want_h = (FRAME_HEIGHT as f64 / keep).ceil() as u16;
+    let (w, h) = decoder.scale(want_w, want_h).map_err(|e| DecodeError::Jpeg(e.to_string()))?;
+    let pixels = decoder.decode().map_err(|e| DecodeError::Jpeg(e.to_string()))?;
+    let format = decoder.info().map(|i| i.pixel_format).ok_or_else(|| DecodeError::Jpeg("no image info".into()))?;
+    let channels = match format {
+        jpeg_decoder::PixelFormat::RGB24 => 3,
+        jpeg_decoder::PixelFormat::L8 => 1,
+        other => return Err(DecodeError::PixelFormat(other)),
+    };
+    crop_resize(&pixels, w as u32, h as u32, channels, out)
+}
+
+/// Crops [`CROP`] off each border of an image and box-filters the rest to 320×240 RGB.
+pub fn crop_resize(src: &[u8], w: u32, h: u32, channels: usize, out: &mut [u8]) -> Result<(), DecodeError> {
+    let (x0, y0) = ((w as f64 * CROP).round(), (h as f64 * CROP).round());
+    let (cw, ch) = (w as f64 - 2.0 * x0, h as f64 - 2.0 * y0);
+    if cw < FRAME_WIDTH as f64 || ch < FRAME_HEIGHT as f64 {
+        return Err(DecodeError::TooSmall(w, h));
+    }
+    let (sx, sy) = (cw / FRAME_WIDTH as f64, ch / FRAME_HEIGHT as f64);
+    let stride = w as usize * channels;
+    for oy in 0..FRAME_HEIGHT as usize {
+        // Source rows whose centres fall in this output row.
+        let ya = (y0 + oy as f64 * sy).round() as usize;
+        let yb = ((y0 + (oy + 1) as f64 * sy).round() as usize).max(ya + 1);
+        for ox in 0..FRAME_WIDTH as usize {
+            let xa = (x0 + ox as f64 * sx).round() as usize;
+            let xb = ((x0 + (ox + 1) as f64 * sx).round() as usize).max(xa + 1);
+            let mut sum = [0u32; 3];
+            for y in ya..yb {
+                let row = &src[y * stride..];
+                for x in xa..xb {
+                    let p = &row[x * channels..];
+                    for (k, s) in sum.iter_mut().enumerate() {
+                        *s += p[if channels == 3 { k } else { 0 }] as u32;
+                    }
+                }
+            }
+            let n = ((yb - ya) * (xb - xa)) as u32;
+            let o = (oy * FRAME_WIDTH as usize + ox) * 3;
+            for k in 0..3 {
+                out[o + k] = ((sum[k] + n / 2) / n) as u8;
+            }
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn garbage_is_an_error_not_a_panic() {
+        let mut out = vec![0u8; 320 * 240 * 3];
+        assert!(matches!(decode_frame(b"not a jpeg", &mut out), Err(DecodeError::Jpeg(_))));
+        assert!(matches!(decode_frame(&[], &mut out), Err(DecodeError::Jpeg(_))));
+    }
+
+    #[test]
+    fn a_small_frame_is_refused() {
+        let mut out = vec![0u8; 320 * 240 * 3];
+        let e = crop_resize(&[0; 100 * 100 * 3], 100, 100, 3, &mut out).unwrap_err();
+        assert!(e.to_string().contains("too small"), "{e}");
+    }
+
+    #[test]
+    fn crop_takes_the_centre() {
+        // A 400×300 image whose 15 % border is black and whose centre is white.
+        let (w, h) = (480u32, 360u32);
+        let mut src = vec![0u8; (w * h * 3) as usize];
+        for y in 54..306 {
+            for x in 72..408 {
+                let i = ((y * w + x) * 3) as usize;
+                src[i..i + 3].copy_from_slice(&[255, 255, 255]);
+            }
+        }
+        let mut out = vec![0u8; 320 * 240 * 3];
+        crop_resize(&src, w, h, 3, &mut out).unwrap();
+        assert!(out.iter().all(|&v| v == 255), "only the white centre remains");
+    }
+}
