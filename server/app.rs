@@ -33,17 +33,17 @@ impl Running {
     }
 }
 
-/// USB latency of a serial port: the FTDI latency timer from sysfs where there is one (the
-/// U2D2), else none (a pty). Warns with the fix when the timer is not 1 ms.
+/// USB latency of a serial port: the FTDI latency timer where there is one (the U2D2), else
+/// none (a pty). Warns with the fix when the timer is not 1 ms.
 fn port_latency(port: &str) -> Duration {
     let tty = std::path::Path::new(port).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let sysfs = format!("/sys/bus/usb-serial/devices/{tty}/latency_timer");
-    match std::fs::read_to_string(&sysfs).ok().and_then(|s| s.trim().parse::<u64>().ok()) {
+    match crate::servo::discovery::latency_timer_ms(std::path::Path::new("/sys"), &tty) {
         Some(ms) => {
             if ms != 1 {
                 tracing::warn!(
                     "the FTDI latency timer of {port} is {ms} ms, which delays every servo answer: \
-                     `echo 1 | sudo tee {sysfs}`, or install deploy/99-u2d2.rules to make it permanent"
+                     `echo 1 | sudo tee /sys/bus/usb-serial/devices/{tty}/latency_timer`, or install \
+                     deploy/99-u2d2.rules to make it permanent"
                 );
             }
             Duration::from_millis(ms)

@@ -43,6 +43,12 @@ fn read_trim(p: &Path) -> Option<String> {
     std::fs::read_to_string(p).ok().map(|s| s.trim().to_string())
 }
 
+/// The FTDI latency timer of serial device `tty` (e.g. `ttyUSB0`), ms, from `sys` (normally
+/// `/sys`); `None` for ports without one (not FTDI, or a pty).
+pub fn latency_timer_ms(sys: &Path, tty: &str) -> Option<u64> {
+    read_trim(&sys.join("bus/usb-serial/devices").join(tty).join("latency_timer")).and_then(|s| s.parse().ok())
+}
+
 /// USB serial ports (ttyUSB*, ttyACM*) found under `sys` (normally `/sys`).
 pub fn serial_ports_in(sys: &Path) -> Vec<PortInfo> {
     let mut out = Vec::new();
@@ -64,8 +70,7 @@ pub fn serial_ports_in(sys: &Path) -> Vec<PortInfo> {
             }
             dir = d.parent().filter(|p| p.starts_with(sys) || p.starts_with("/sys")).map(Path::to_path_buf);
         }
-        let latency_timer_ms = read_trim(&sys.join("bus/usb-serial/devices").join(&name).join("latency_timer"))
-            .and_then(|s| s.parse().ok());
+        let latency_timer_ms = latency_timer_ms(sys, &name);
         out.push(PortInfo { path: format!("/dev/{name}"), usb, product, latency_timer_ms });
     }
     out
