@@ -31,6 +31,13 @@ impl AppError {
         }
     }
 
+    /// A body that could not be parsed. serde names the offending field in backquotes
+    /// (`` unknown field `x` ``): pass it on as `field`.
+    pub fn bad_body(status: StatusCode, message: String) -> AppError {
+        let field = message.split('`').nth(1).map(str::to_string);
+        AppError { status, code: "bad_request", message, field }
+    }
+
     pub fn not_found(message: impl Into<String>) -> AppError {
         AppError::new(StatusCode::NOT_FOUND, "not_found", message)
     }
@@ -89,10 +96,7 @@ impl From<JsonRejection> for AppError {
             JsonRejection::JsonSyntaxError(_) => StatusCode::BAD_REQUEST,
             _ => StatusCode::UNPROCESSABLE_ENTITY,
         };
-        let message = r.body_text();
-        // serde names the offending field in its message as `field`: pass it on.
-        let field = message.split('`').nth(1).map(str::to_string);
-        AppError { status, code: "bad_request", message, field }
+        AppError::bad_body(status, r.body_text())
     }
 }
 

@@ -95,11 +95,7 @@ fn optional_body<T: serde::de::DeserializeOwned + Default>(body: &Bytes) -> ApiR
     if body.iter().all(u8::is_ascii_whitespace) {
         return Ok(T::default());
     }
-    serde_json::from_slice(body).map_err(|e| {
-        let message = e.to_string();
-        let field = message.split('`').nth(1).map(str::to_string);
-        AppError { status: StatusCode::UNPROCESSABLE_ENTITY, code: "bad_request", message, field }
-    })
+    serde_json::from_slice(body).map_err(|e| AppError::bad_body(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()))
 }
 
 async fn start_grasp(State(s): State<AppState>, body: Bytes) -> ApiResult<Json<serde_json::Value>> {
