@@ -3,12 +3,15 @@
 
 use crate::api::{self, stream, AppState};
 use crate::config::{Config, SensorKind, ServoKind};
+use crate::control::trial_recording::TrialRecorder;
 use crate::control::{self, ControlSetup, Hardware};
 use crate::perception::Perception;
+use crate::sensor::replay::{Pace, ReplaySource};
+use crate::sensor::TactileSource;
 use crate::servo::bus::{Bus, SerialPort};
 use crate::servo::finger::{Mx64Finger, Profile};
 use crate::servo::FingerActuator;
-use crate::sim::{mx64::VirtualMx64, pty::PtyServo, tactile::SimTactile, Sim};
+use crate::sim::{mx64::VirtualMx64, pty::PtyServo, tactile::sim_source, Sim};
 use crate::store::{recorder, Store};
 use anyhow::Context;
 use std::net::SocketAddr;
@@ -67,8 +70,17 @@ const VIRTUAL_SERVO_ALLOWANCE: Duration = Duration::from_millis(25);
 
 fn build_hardware(config: &Config) -> anyhow::Result<Hardware> {
     let sim = Sim::new(&config.sim, Instant::now());
-    let source = match config.hardware.sensor {
-        SensorKind::Sim => Box::new(SimTactile::new(sim.clone(), config.sim.fps, config.sim.seed)),
+    let source: Box<dyn TactileSource> = match config.hardware.sensor {
+        SensorKind::Sim => Box::new(sim_source(sim.clone(), config.sim.fps, config.sim.seed)),
+        SensorKind::Replay => {
+            let r = &config.replay;
+            let pace = if r.real_time { Pace::RealTime } else { Pace::AsFastAsPossible };
+            Box::new(ReplaySource::open(&r.path, pace, r.looping).context("cannot open the replay recording")?)
+        }
+        #[cfg(feature = "gelsight")]
+        SensorKind::Gelsight => Box::new(crate::sensor::gelsight::source(&config.gelsight)),
+        #[cfg(not(feature = "gelsight"))]
+        SensorKind::Gelsight => unreachable!("refused by Config::validate"),
     };
     let (actuator, virtual_servo) = match config.hardware.servo {
         // The simulated mode runs the real driver against a virtual MX-64 on a pty.
@@ -114,6 +126,12 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         config: config.control.clone(),
         next_grasp_id: store.next_grasp_id().await?,
         records: records_tx,
+        recorder: match config.recording.enabled {
+            true => Some(TrialRecorder::spawn(config.recordings_path()).with_context(|| {
+                format!("cannot create the recordings folder {}", config.recordings_path().display())
+            })?),
+            false => None,
+        },
     })
     .context("cannot start the control thread")?;
     let handle = control.handle.clone();

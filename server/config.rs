@@ -20,6 +20,9 @@ pub struct Config {
     pub grasp: GraspSettings,
     pub safety: SafetyConfig,
     pub sim: SimConfig,
+    pub gelsight: GelSightConfig,
+    pub replay: ReplayConfig,
+    pub recording: RecordingConfig,
     pub stream: StreamConfig,
 }
 
@@ -56,6 +59,22 @@ pub enum SensorKind {
     /// The built-in gel simulator driven by the finger/object physics.
     #[default]
     Sim,
+    /// A GelSight Mini over USB (build with `--features gelsight`), see `[gelsight]`.
+    Gelsight,
+    /// A recording played back as the sensor, see `[replay]`.
+    Replay,
+}
+
+impl std::str::FromStr for SensorKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "sim" => Ok(SensorKind::Sim),
+            "gelsight" => Ok(SensorKind::Gelsight),
+            "replay" => Ok(SensorKind::Replay),
+            other => Err(format!("unknown sensor \"{other}\": use sim, gelsight or replay")),
+        }
+    }
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -171,6 +190,69 @@ pub struct SimConfig {
     pub fps: f64,
 }
 
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GelSightConfig {
+    /// Which camera: "auto" (the first GelSight Mini, by USB id 0c45:636d or name), a piece of
+    /// its V4L2 name (e.g. the serial "28DJ-3ENE"), a USB id "vvvv:pppp", or a /dev path.
+    pub device: String,
+    /// No frame for this long counts as a lost sensor (the camera delivers every 40–55 ms).
+    pub stall_ms: u32,
+    /// Manual exposure (V4L2 exposure_absolute, 100 µs units) with auto exposure off.
+    pub exposure: i64,
+    /// Manual white balance temperature, kelvin, with auto white balance off.
+    pub white_balance_k: i64,
+    /// First wait before reopening a lost camera; it doubles up to `reconnect_max_ms`.
+    pub reconnect_first_ms: u32,
+    pub reconnect_max_ms: u32,
+}
+
+impl Default for GelSightConfig {
+    fn default() -> Self {
+        GelSightConfig {
+            device: "auto".into(),
+            stall_ms: 100,
+            exposure: 180,
+            white_balance_k: 4500,
+            reconnect_first_ms: 20,
+            reconnect_max_ms: 1000,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReplayConfig {
+    /// The recording folder to play (see docs/recordings.md).
+    pub path: PathBuf,
+    /// Play at the recorded speed (true) or as fast as the controller polls (false).
+    pub real_time: bool,
+    /// Start again at the end instead of reporting the sensor lost.
+    #[serde(rename = "loop")]
+    pub looping: bool,
+}
+
+impl Default for ReplayConfig {
+    fn default() -> Self {
+        ReplayConfig { path: PathBuf::new(), real_time: true, looping: true }
+    }
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecordingConfig {
+    /// Record every grasp's tactile frames and telemetry.
+    pub enabled: bool,
+    /// Folder of the recordings; relative paths are inside `server.data_dir`.
+    pub dir: PathBuf,
+}
+
+impl Default for RecordingConfig {
+    fn default() -> Self {
+        RecordingConfig { enabled: true, dir: PathBuf::from("recordings") }
+    }
+}
+
 impl Default for SimConfig {
     fn default() -> Self {
         SimConfig { object_mass_g: 200.0, friction: 0.6, seed: 1, fps: 25.0 }
@@ -220,6 +302,11 @@ impl Config {
     /// Parses TOML text; the error message names the line and key.
     pub fn from_toml(text: &str) -> Result<Config, String> {
         toml::from_str(text).map_err(|e| e.to_string().trim_end().to_string())
+    }
+
+    /// The recordings folder, resolved against the data dir.
+    pub fn recordings_path(&self) -> PathBuf {
+        self.server.data_dir.join(&self.recording.dir)
     }
 
     /// The database file, resolved against the data dir.
@@ -311,6 +398,31 @@ impl Config {
         }
         if !(sim.fps >= 1.0 && sim.fps <= 120.0) {
             return Err(invalid("sim.fps", sim.fps, "must be between 1 and 120"));
+        }
+        let g = &self.gelsight;
+        range("gelsight.stall_ms", g.stall_ms, 20, 10_000)?;
+        range("gelsight.reconnect_first_ms", g.reconnect_first_ms, 1, 10_000)?;
+        range("gelsight.reconnect_max_ms", g.reconnect_max_ms, g.reconnect_first_ms, 60_000)?;
+        if !(2_000..=10_000).contains(&g.white_balance_k) {
+            return Err(invalid("gelsight.white_balance_k", g.white_balance_k, "must be between 2000 and 10000 K"));
+        }
+        if !(1..=10_000).contains(&g.exposure) {
+            return Err(invalid("gelsight.exposure", g.exposure, "must be between 1 and 10000"));
+        }
+        if self.hardware.sensor == SensorKind::Replay && !self.replay.path.join("meta.json").is_file() {
+            return Err(invalid(
+                "replay.path",
+                format!("\"{}\"", self.replay.path.display()),
+                "must name a recording folder (one with meta.json), e.g. data/recordings/grasp-000001",
+            ));
+        }
+        if self.hardware.sensor == SensorKind::Gelsight && !cfg!(feature = "gelsight") {
+            return Err(invalid(
+                "hardware.sensor",
+                "\"gelsight\"",
+                "this build has no GelSight capture: build with `cargo build --release --features gelsight` \
+                 (needs libclang; see README)",
+            ));
         }
         if !(1..=100).contains(&self.stream.jpeg_quality) {
             return Err(invalid("stream.jpeg_quality", self.stream.jpeg_quality, "must be between 1 and 100"));

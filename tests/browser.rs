@@ -212,8 +212,8 @@ async fn dashboard_streams_and_runs_a_grasp(kind: Kind) {
     let fps = (f1 - f0) / t0.elapsed().as_secs_f64();
     eprintln!("frames per second reaching {kind:?}: {fps:.1}");
     assert!(fps > 15.0, "the dashboard gets a live image: {fps:.1} fps");
-    let width = b.js("const i = document.querySelector('#tactile'); return i.complete ? i.naturalWidth : 0").await;
-    assert_eq!(width, 320, "the tactile image is a decoded 320×240 frame");
+    // A new frame may be loading at any instant: wait for one that is complete.
+    b.until(2.0, "a decoded 320×240 tactile image", "const i = document.querySelector('#tactile'); return i.complete && i.naturalWidth === 320 && i.naturalHeight === 240").await;
 
     b.js("const o = document.querySelector('#object'); o.value = [...o.options].find(x => x.textContent.includes('water bottle')).value; o.dispatchEvent(new Event('change'));").await;
     b.click("#start").await;

@@ -37,22 +37,53 @@ async fn last_grasp(s: &TestServer) -> Value {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn sensor_unplugged_mid_grasp_keeps_the_grip() {
+async fn sensor_unplugged_mid_grasp_keeps_the_grip_and_resumes_when_it_returns() {
     let s = common::start().await;
     let held = holding(&s).await;
+    let grasp_id = held["grasp_id"].clone();
+    let unplugged = std::time::Instant::now();
     inject(&s, json!({"sensor_disconnected": true})).await;
-    let fault = s.wait_for(1.0, "fault", |t| state_is(t, "fault")).await;
-    let why = fault["fault"].as_str().unwrap();
-    assert!(why.contains("grip kept") && why.contains("sensor cable"), "{why}");
-    assert_eq!(fault["goal_current_ma"], held["goal_current_ma"], "grip unchanged");
-    // Half a second later the finger still squeezes: torque stays on.
+    let lost = s.wait_for(1.0, "sensor alarm", |t| !t["sensor_alarm"].is_null()).await;
+    println!("sensor loss seen by the controller after {} ms", unplugged.elapsed().as_millis());
+    let why = lost["sensor_alarm"].as_str().unwrap();
+    assert!(why.contains("grip held") && why.contains("sensor cable"), "{why}");
+    assert_eq!(lost["state"], "holding", "the grasp goes on, blind: {lost}");
+    assert_eq!(lost["goal_current_ma"], held["goal_current_ma"], "grip unchanged");
+    // Half a second later the finger still squeezes the same: torque on, no step, no opening.
     tokio::time::sleep(std::time::Duration::from_millis(500)).await;
     let later = s.state().await;
     assert!(later["present_current_ma"].as_i64().unwrap() > 400, "{later}");
+    assert_eq!(later["state"], "holding", "{later}");
+    assert_eq!(later["goal_current_ma"], held["goal_current_ma"]);
+    let frame_before = later["frame_seq"].as_u64().unwrap();
     let (code, body) = s.press("/api/v1/grasp/start").await;
     assert_eq!(code, 409, "no new grasp while the sensor is gone: {body}");
-    reset_to_idle(&s).await;
-    assert_eq!(last_grasp(&s).await["end_reason"], "fault");
+    assert!(body["error"]["message"].as_str().unwrap().contains("sensor"), "{body}");
+
+    // Plug it back: frames again, the alarm clears, the same grasp goes on, no reset, no restart.
+    inject(&s, json!({})).await;
+    let back = s
+        .wait_for(2.0, "frames again", |t| t["sensor_alarm"].is_null() && t["frame_seq"].as_u64() > Some(frame_before))
+        .await;
+    assert_eq!(back["grasp_id"], grasp_id, "{back}");
+    assert!(matches!(back["state"].as_str(), Some("holding" | "regrip")), "{back}");
+    // Slip watching works again: pour water in and the grip steps up.
+    let (code, body) = s.post("/api/v1/sim/pour", json!({"grams": 300})).await;
+    assert_eq!(code, 200, "{body}");
+    let stepped = s
+        .wait_for(3.0, "force step after the gap", |t| t["goal_current_ma"].as_i64() > held["goal_current_ma"].as_i64())
+        .await;
+    assert_eq!(stepped["grasp_id"], grasp_id);
+    let (code, _) = s.press("/api/v1/grasp/release").await;
+    assert_eq!(code, 200);
+    let grasp = last_grasp(&s).await;
+    assert_eq!(grasp["end_reason"], "released", "{grasp}");
+    // The grasp's log says what happened.
+    let (_, detail) = s.get(&format!("/api/v1/grasps/{grasp_id}")).await;
+    let kinds: Vec<&str> = detail["events"].as_array().unwrap().iter().filter_map(|e| e["kind"].as_str()).collect();
+    assert!(kinds.contains(&"alarm"), "{detail}");
+    let texts = detail["events"].to_string();
+    assert!(texts.contains("back after") && texts.contains("slip detection resumed"), "{texts}");
     s.stop().await;
 }
 

@@ -58,7 +58,9 @@ impl IntoResponse for AppError {
 impl From<ControlError> for AppError {
     fn from(e: ControlError) -> AppError {
         let (status, code) = match &e {
-            ControlError::Refused(_) | ControlError::NoFrame => (StatusCode::CONFLICT, "refused"),
+            ControlError::Refused(_) | ControlError::NoFrame | ControlError::SensorLost(_) => {
+                (StatusCode::CONFLICT, "refused")
+            }
             ControlError::NotSimulated => (StatusCode::NOT_FOUND, "not_simulated"),
             ControlError::Actuator(_) => (StatusCode::BAD_GATEWAY, "servo"),
             ControlError::Busy => (StatusCode::SERVICE_UNAVAILABLE, "busy"),

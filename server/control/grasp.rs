@@ -91,6 +91,8 @@ pub enum EventKind {
     Fault,
     GraspSaved,
     Info,
+    /// Something needs attention but the grasp goes on (the tactile sensor is gone).
+    Alarm,
 }
 
 /// Something worth a line in the event log.
@@ -324,6 +326,15 @@ impl GraspMachine {
             self.emit(EventKind::ForceStep, format!("grip current lowered to the new cap {}", settings.max_current_ma));
         }
         self.settings = settings;
+    }
+
+    /// The tactile sensor is back after a gap during which this machine was not ticked: the
+    /// timers that judge contact restart now, so the gap itself does not end the grasp.
+    pub fn resume_after_sensor_gap(&mut self, now: Instant) {
+        self.last_contact = now;
+        if matches!(self.state, GraspState::Closing | GraspState::Touching) {
+            self.entered = now;
+        }
     }
 
     /// One control tick.

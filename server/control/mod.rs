@@ -10,9 +10,11 @@ pub mod force;
 pub mod grasp;
 pub mod settings;
 pub mod stats;
+pub mod trial_recording;
 
 use crate::config::ControlConfig;
 use crate::perception::{Percept, Perception};
+use crate::sensor::recording::Meta;
 use crate::sensor::{Frame, TactileSource};
 use crate::servo::{ActuatorError, ActuatorStatus, FingerActuator};
 use crate::sim::{Sim, SimCommand, SimStatus};
@@ -26,6 +28,7 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 use tokio::sync::{broadcast, oneshot, watch};
+use trial_recording::{FrameTelemetry, TrialRecorder};
 
 /// The latest state of the finger, published every tick.
 #[derive(Clone, Debug, Default, Serialize)]
@@ -35,6 +38,8 @@ pub struct Telemetry {
     pub t_ms: u64,
     pub state: GraspState,
     pub fault: Option<String>,
+    /// Set while the tactile sensor is gone: why, and what the finger does meanwhile.
+    pub sensor_alarm: Option<String>,
     pub grasp_id: Option<i64>,
     pub object_id: Option<i64>,
     pub patient_id: Option<i64>,
@@ -82,6 +87,8 @@ pub enum ControlError {
     Refused(#[from] CommandError),
     #[error("no tactile frame has arrived yet: the sensor is not delivering images, so touch cannot be detected")]
     NoFrame,
+    #[error("the tactile sensor is gone ({0})")]
+    SensorLost(String),
     #[error("this command needs the simulator, but the service runs on real hardware")]
     NotSimulated,
     #[error("the servo refused: {0}")]
@@ -186,6 +193,8 @@ pub struct ControlSetup {
     /// The id the next grasp gets (one past the largest in the database).
     pub next_grasp_id: i64,
     pub records: tokio::sync::mpsc::UnboundedSender<Record>,
+    /// Where each grasp's tactile recording goes; `None` records nothing.
+    pub recorder: Option<TrialRecorder>,
 }
 
 /// Starts the control thread.
@@ -231,7 +240,9 @@ struct Controller {
     percept: Percept,
     status: ActuatorStatus,
     applied: Option<ActuatorGoal>,
-    sensor_lost: bool,
+    /// While the tactile sensor is gone: the alarm text and since when.
+    sensor_lost: Option<(String, Instant)>,
+    recorder: Option<TrialRecorder>,
     /// Consecutive failed status reads.
     failed_reads: u32,
 }
@@ -267,7 +278,8 @@ impl Controller {
             percept: Percept::default(),
             status: ActuatorStatus::default(),
             applied: None,
-            sensor_lost: false,
+            sensor_lost: None,
+            recorder: setup.recorder,
             failed_reads: 0,
         }
     }
@@ -347,7 +359,10 @@ impl Controller {
             closure: self.status.closure,
             present_current: self.status.present_current,
         };
-        if !self.sensor_lost {
+        // Without frames a grasp in progress is frozen: it keeps its grip (opening or squeezing
+        // blind are both worse) until frames return. Releasing needs no frames and goes on.
+        let blind = self.sensor_lost.is_some() && self.machine.state().is_grasping();
+        if !blind {
             self.machine.tick(&obs);
         }
         self.apply_goal(now);
@@ -359,51 +374,60 @@ impl Controller {
     fn poll_sensor(&mut self, now: Instant) -> bool {
         match self.hw.source.poll_frame(now) {
             Ok(Some(frame)) => {
-                if self.sensor_lost {
-                    self.sensor_lost = false;
-                    self.info(now, format!("tactile sensor {} is delivering frames again", self.hw.source.name()));
+                if let Some((_, since)) = self.sensor_lost.take() {
+                    self.sensor_back(now, since);
                 }
                 let s = self.machine.settings();
                 let (touch, slip) = (s.touch_threshold, s.slip_threshold);
                 self.percept = self.perception.process(&frame, touch, slip);
                 self.last_frame_at = frame.captured;
                 let frame = Arc::new(frame);
+                self.record_frame(&frame);
                 self.last_frame = Some(frame.clone());
                 self.frames.send_replace(Some(frame));
                 true
             }
             Ok(None) => {
                 let silent = now.saturating_duration_since(self.last_frame_at);
-                if silent > Duration::from_millis(self.config.sensor_timeout_ms as u64) && !self.sensor_lost {
-                    self.sensor_fault(now, format!("no tactile frame for {} ms", silent.as_millis()));
+                if silent > Duration::from_millis(self.config.sensor_timeout_ms as u64) {
+                    self.sensor_alarm(now, format!("no tactile frame for {} ms", silent.as_millis()));
                 }
                 false
             }
             Err(e) => {
-                if !self.sensor_lost {
-                    self.sensor_fault(now, e.to_string());
-                }
+                self.sensor_alarm(now, e.to_string());
                 false
             }
         }
     }
 
-    fn sensor_fault(&mut self, now: Instant, why: String) {
-        self.sensor_lost = true;
-        self.percept = Percept::default();
-        if self.machine.is_active() {
-            // Keep the present grip: opening or squeezing blind are both worse.
-            self.machine.fault(
-                now,
-                format!(
-                    "{why}: grip kept at {}; check the sensor cable, then press Reset",
-                    self.machine.goal().current
-                ),
-                false,
-            );
-        } else {
-            self.info(now, format!("{why}: grasps cannot start until frames return"));
+    /// The sensor is gone: raise the alarm once, keep the grip, and wait for frames.
+    fn sensor_alarm(&mut self, now: Instant, why: String) {
+        if self.sensor_lost.is_some() {
+            return;
         }
+        let alarm = if self.machine.state().is_grasping() {
+            format!(
+                "{why}: grip held at {}, slip detection paused until frames return; check the sensor cable",
+                self.machine.goal().current
+            )
+        } else {
+            format!("{why}: grasps cannot start until frames return; check the sensor cable")
+        };
+        self.note(now, EventKind::Alarm, alarm.clone());
+        self.sensor_lost = Some((alarm, now));
+    }
+
+    fn sensor_back(&mut self, now: Instant, since: Instant) {
+        let gap = now.saturating_duration_since(since).as_millis();
+        self.perception.resume_after_gap();
+        let message = if self.machine.state().is_grasping() {
+            self.machine.resume_after_sensor_gap(now);
+            format!("tactile sensor {} back after {gap} ms: slip detection resumed", self.hw.source.name())
+        } else {
+            format!("tactile sensor {} back after {gap} ms", self.hw.source.name())
+        };
+        self.note(now, EventKind::Info, message);
     }
 
     fn actuator_fault(&mut self, now: Instant, e: ActuatorError) {
@@ -458,8 +482,8 @@ impl Controller {
     }
 
     fn start(&mut self, now: Instant, object_id: Option<i64>, patient_id: Option<i64>) -> Result<i64, ControlError> {
-        if self.sensor_lost {
-            return Err(ControlError::NoFrame);
+        if let Some((alarm, _)) = &self.sensor_lost {
+            return Err(ControlError::SensorLost(alarm.clone()));
         }
         let reference = self.last_frame.clone().ok_or(ControlError::NoFrame)?;
         self.machine.start(now)?;
@@ -468,6 +492,11 @@ impl Controller {
         let id = self.next_grasp_id;
         self.next_grasp_id += 1;
         self.grasp = Some(ActiveGrasp { id, object_id, patient_id });
+        if let Some(r) = self.recorder.as_mut() {
+            let mut meta = Meta::new(self.hw.source.name(), reference.width, reference.height, 25.0);
+            (meta.grasp_id, meta.object_id, meta.patient_id) = (Some(id), object_id, patient_id);
+            r.start(id, meta);
+        }
         let settings = self.machine.settings().clone();
         let _ = self.records.send(Record::GraspStarted { id, at_ms: unix_ms_now(), object_id, patient_id, settings });
         Ok(id)
@@ -507,16 +536,20 @@ impl Controller {
         now.saturating_duration_since(self.epoch).as_millis() as u64
     }
 
-    fn info(&mut self, now: Instant, message: String) {
+    /// Logs, broadcasts and (during a grasp) records an event of the controller's own.
+    fn note(&mut self, now: Instant, kind: EventKind, message: String) {
         tracing::warn!("{message}");
         let grasp_id = self.grasp.map(|g| g.id);
-        let _ = self.events.send(Event {
-            t_ms: self.t_ms(now),
-            grasp_id,
-            kind: EventKind::Info,
-            message,
-            current_ma: None,
-        });
+        if let Some(id) = grasp_id {
+            let _ = self.records.send(Record::Event {
+                grasp_id: id,
+                at_ms: unix_ms_now(),
+                kind,
+                message: message.clone(),
+                current: None,
+            });
+        }
+        let _ = self.events.send(Event { t_ms: self.t_ms(now), grasp_id, kind, message, current_ma: None });
     }
 
     /// Publishes the machine's events and records a grasp that ended.
@@ -546,9 +579,31 @@ impl Controller {
         }
     }
 
+    /// Hands a frame of the grasp in progress to the recorder (never waits).
+    fn record_frame(&mut self, frame: &Arc<Frame>) {
+        let (Some(r), Some(g)) = (self.recorder.as_mut(), self.grasp) else { return };
+        let p = self.percept;
+        let telemetry = FrameTelemetry {
+            seq: frame.seq,
+            t_ms: frame.captured.saturating_duration_since(self.epoch).as_millis() as u64,
+            state: self.machine.state(),
+            goal_current_ma: self.machine.goal().current,
+            present_current_ma: self.status.present_current,
+            closure: self.status.closure,
+            touch: p.touch,
+            slip: p.slip,
+            in_contact: p.in_contact,
+            slipping: p.slipping,
+        };
+        r.frame(g.id, frame, telemetry);
+    }
+
     /// Records the end of the grasp in progress, if any.
     fn record_end(&mut self, reason: EndReason) {
         if let Some(grasp) = self.grasp.take() {
+            if let Some(r) = self.recorder.as_mut() {
+                r.end(grasp.id);
+            }
             let _ = self.records.send(Record::GraspEnded {
                 id: grasp.id,
                 at_ms: unix_ms_now(),
@@ -572,6 +627,7 @@ impl Controller {
             t_ms: self.t_ms(now),
             state: self.machine.state(),
             fault: self.machine.fault_reason().map(str::to_string),
+            sensor_alarm: self.sensor_lost.as_ref().map(|(a, _)| a.clone()),
             grasp_id: self.grasp.map(|g| g.id),
             object_id: self.grasp.and_then(|g| g.object_id),
             patient_id: self.grasp.and_then(|g| g.patient_id),

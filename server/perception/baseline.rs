@@ -208,7 +208,7 @@ mod tests {
             .map(|(i, c)| {
                 let mut rgb = vec![0; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
                 r.render(c, i as f64 / 25.0, &mut rgb);
-                Frame { seq: i as u64, captured: t0, width: FRAME_WIDTH, height: FRAME_HEIGHT, rgb }
+                Frame { seq: i as u64, captured: t0, width: FRAME_WIDTH, height: FRAME_HEIGHT, rgb, truth: None }
             })
             .collect()
     }

@@ -72,6 +72,13 @@ impl Perception {
         self.slip_gate.reset();
     }
 
+    /// Frames resume after a sensor gap: motion across the gap means nothing, so the slip history
+    /// starts over; the untouched-gel reference and the contact decision stay.
+    pub fn resume_after_gap(&mut self) {
+        self.slip.reset();
+        self.slip_gate.reset();
+    }
+
     /// Rates one frame. Slip is only reported while in contact.
     pub fn process(&mut self, frame: &Frame, touch_threshold: f32, slip_threshold: f32) -> Percept {
         let touch = self.touch.touch_probability(frame);

@@ -1,7 +1,14 @@
 //! Tactile sensors: the [`TactileSource`] trait and the frame type every source produces.
-//! Sources today: the simulator (`crate::sim::tactile`). The GelSight Mini and replay join here.
+//! Sources: cameras behind [`capture::CaptureSource`] (the GelSight Mini, the simulated camera of
+//! `crate::sim::tactile`), and [`replay::ReplaySource`] over recordings.
 
+pub mod capture;
 pub mod decode;
+pub mod discovery;
+#[cfg(feature = "gelsight")]
+pub mod gelsight;
+pub mod recording;
+pub mod replay;
 
 use std::time::Instant;
 
@@ -19,6 +26,21 @@ pub struct Frame {
     pub width: u32,
     pub height: u32,
     pub rgb: Vec<u8>,
+    /// What really happened at this frame, where the source knows (the simulator, recordings of it).
+    pub truth: Option<Truth>,
+}
+
+/// Ground truth of one frame, exported by the simulator for training and for tests.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Truth {
+    /// Something presses on the gel.
+    pub contact: bool,
+    /// Gross slip: the object slides over the gel.
+    pub slipping: bool,
+    /// Stick radius over contact radius (1 = all stuck, 0 = gross slip); incipient slip below 1.
+    pub stick_ratio: f32,
+    /// Normal force on the gel, newtons.
+    pub normal_n: f32,
 }
 
 impl Frame {

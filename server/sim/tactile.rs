@@ -1,76 +1,80 @@
-//! The simulated tactile sensor. Like a real camera it captures on its own thread at a fixed
-//! frame rate and hands frames over through a short queue, so rendering never runs on the control
-//! thread; `poll_frame` only takes the newest frame waiting.
+//! The simulated tactile camera. Like the real one it is a [`Camera`] read by a capture thread
+//! (`crate::sensor::capture`) at a fixed frame rate, so rendering never runs on the control thread
+//! and the unplug fault goes through the same reconnection code as a pulled GelSight cable.
+//! Each frame carries the simulator's ground truth (contact, gross slip, stick ratio).
 
 use super::gel::GelRenderer;
 use super::Sim;
-use crate::sensor::{Frame, SensorError, TactileSource, FRAME_HEIGHT, FRAME_WIDTH};
-use std::sync::mpsc::{sync_channel, Receiver, TryRecvError, TrySendError};
+use crate::sensor::capture::{Backoff, Camera, CaptureSource, Captured};
+use crate::sensor::{Truth, FRAME_HEIGHT, FRAME_WIDTH};
 use std::time::{Duration, Instant};
 
-pub struct SimTactile {
+pub struct SimCamera {
     sim: Sim,
-    frames: Receiver<Frame>,
+    renderer: GelRenderer,
+    period: Duration,
+    next: Instant,
+    open: bool,
 }
 
-impl SimTactile {
-    /// Starts the simulated camera thread; it ends when this source is dropped.
-    pub fn new(sim: Sim, fps: f64, seed: u64) -> SimTactile {
-        let (tx, frames) = sync_channel::<Frame>(2);
-        let camera = sim.clone();
-        let period = Duration::from_secs_f64(1.0 / fps);
-        std::thread::Builder::new()
-            .name("sim-camera".into())
-            .spawn(move || {
-                let mut renderer = GelRenderer::new(seed);
-                let mut next = Instant::now();
-                for seq in 0.. {
-                    let now = Instant::now();
-                    if next > now {
-                        std::thread::sleep(next - now);
-                    }
-                    let captured = Instant::now();
-                    next = (next + period).max(captured);
-                    let (contact, unplugged) = {
-                        let s = camera.at(captured);
-                        (s.world.contact(), s.faults.sensor_disconnected)
-                    };
-                    if unplugged {
-                        continue;
-                    }
-                    let mut rgb = vec![0u8; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
-                    renderer.render(&contact, camera.seconds(captured), &mut rgb);
-                    let frame = Frame { seq, captured, width: FRAME_WIDTH, height: FRAME_HEIGHT, rgb };
-                    match tx.try_send(frame) {
-                        // A full queue means the consumer is behind: like a camera, drop the frame.
-                        Ok(()) | Err(TrySendError::Full(_)) => {}
-                        Err(TrySendError::Disconnected(_)) => break,
-                    }
-                }
-            })
-            .expect("cannot start the simulated camera thread");
-        SimTactile { sim, frames }
+impl SimCamera {
+    pub fn new(sim: Sim, fps: f64, seed: u64) -> SimCamera {
+        SimCamera {
+            sim,
+            renderer: GelRenderer::new(seed),
+            period: Duration::from_secs_f64(1.0 / fps),
+            next: Instant::now(),
+            open: false,
+        }
+    }
+
+    fn unplugged(&self) -> bool {
+        self.sim.at(Instant::now()).faults.sensor_disconnected
     }
 }
 
-impl TactileSource for SimTactile {
-    fn name(&self) -> &str {
-        "sim"
+/// The simulated sensor as the control thread sees it.
+pub fn sim_source(sim: Sim, fps: f64, seed: u64) -> CaptureSource {
+    CaptureSource::spawn("sim", move || SimCamera::new(sim, fps, seed), Backoff::default(), None)
+}
+
+impl Camera for SimCamera {
+    fn open(&mut self) -> Result<String, String> {
+        if self.unplugged() {
+            return Err("simulated GelSight Mini unplugged (injected fault): no such device".into());
+        }
+        self.open = true;
+        self.next = Instant::now();
+        Ok("simulated GelSight Mini".into())
     }
 
-    fn poll_frame(&mut self, now: Instant) -> Result<Option<Frame>, SensorError> {
-        if self.sim.at(now).faults.sensor_disconnected {
-            return Err(SensorError::Lost("simulated GelSight unplugged (injected fault)".into()));
+    fn grab(&mut self) -> Result<Captured, String> {
+        assert!(self.open, "grab before open");
+        let now = Instant::now();
+        if self.next > now {
+            std::thread::sleep(self.next - now);
         }
-        let mut newest = None;
-        loop {
-            match self.frames.try_recv() {
-                Ok(f) => newest = Some(f),
-                Err(TryRecvError::Empty) => return Ok(newest),
-                Err(TryRecvError::Disconnected) => {
-                    return Err(SensorError::Lost("the simulated camera thread stopped".into()));
-                }
-            }
+        let captured = Instant::now();
+        self.next = (self.next + self.period).max(captured);
+        let (contact, unplugged) = {
+            let s = self.sim.at(captured);
+            (s.world.contact(), s.faults.sensor_disconnected)
+        };
+        if unplugged {
+            return Err("simulated GelSight Mini unplugged (injected fault)".into());
         }
+        let mut rgb = vec![0u8; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
+        self.renderer.render(&contact, self.sim.seconds(captured), &mut rgb);
+        let truth = Truth {
+            contact: contact.normal_n > 0.0,
+            slipping: contact.slipping,
+            stick_ratio: contact.stick_ratio as f32,
+            normal_n: contact.normal_n as f32,
+        };
+        Ok(Captured { captured, width: FRAME_WIDTH, height: FRAME_HEIGHT, rgb, truth: Some(truth) })
+    }
+
+    fn close(&mut self) {
+        self.open = false;
     }
 }

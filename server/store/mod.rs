@@ -438,6 +438,7 @@ fn event_kind(kind: EventKind) -> &'static str {
         EventKind::Fault => "fault",
         EventKind::GraspSaved => "grasp_saved",
         EventKind::Info => "info",
+        EventKind::Alarm => "alarm",
     }
 }
 

@@ -16,7 +16,7 @@ const BACKOFF_MIN_MS = 500;
 const BACKOFF_MAX_MS = 5000;
 const REQUEST_TIMEOUT_MS = 8000;
 const STATES = new Set(["idle", "closing", "touching", "holding", "regrip", "releasing", "fault"]);
-const EVENT_KINDS = new Set(["state", "touch", "slip", "force_step", "fault", "grasp_saved", "info"]);
+const EVENT_KINDS = new Set(["state", "touch", "slip", "force_step", "fault", "grasp_saved", "info", "alarm"]);
 const SETTINGS_FIELDS = ["approach_current_ma", "initial_current_ma", "force_step_ma",
   "max_current_ma", "refractory_ms", "touch_threshold", "slip_threshold"];
 
@@ -238,6 +238,9 @@ function renderState(t) {
   const fault = $("fault");
   setText(fault, t.fault ?? "");
   fault.hidden = !t.fault;
+  const alarm = $("sensor-alarm");
+  setText(alarm, t.sensor_alarm ?? "");
+  alarm.hidden = !t.sensor_alarm;
   setText($("grasp-id"), t.grasp_id != null ? `#${t.grasp_id}` : "—");
   setText($("closure"), `${Math.round((t.closure ?? 0) * 100)} %`);
   setText($("contact"), t.in_contact ? "yes" : "no");

@@ -1,0 +1,162 @@
+//! Every grasp recorded as a tactile recording (`crate::sensor::recording`), written on a thread
+//! of its own: the control thread only hands over an `Arc` of each frame with a few numbers and
+//! never waits. When the writer falls behind, frames are dropped and counted in `meta.json`.
+
+use super::grasp::GraspState;
+use crate::sensor::recording::{Meta, RecordingWriter};
+use crate::sensor::Frame;
+use crate::units::{Closure, Milliamps};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender, TrySendError};
+use std::sync::Arc;
+use std::time::Duration;
+
+/// The controller's view at one frame, a line of `telemetry.jsonl`.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct FrameTelemetry {
+    pub seq: u64,
+    pub t_ms: u64,
+    pub state: GraspState,
+    pub goal_current_ma: Milliamps,
+    pub present_current_ma: Milliamps,
+    pub closure: Closure,
+    pub touch: f32,
+    pub slip: f32,
+    pub in_contact: bool,
+    pub slipping: bool,
+}
+
+enum Message {
+    Start { grasp_id: i64, meta: Box<Meta> },
+    Frame { grasp_id: i64, frame: Arc<Frame>, telemetry: FrameTelemetry, dropped_before: u64 },
+    End { grasp_id: i64 },
+}
+
+/// The folder of a grasp's recording under the recordings root.
+pub fn grasp_dir(root: &Path, grasp_id: i64) -> PathBuf {
+    root.join(format!("grasp-{grasp_id:06}"))
+}
+
+/// The control thread's end of the recorder.
+pub struct TrialRecorder {
+    tx: Option<SyncSender<Message>>,
+    writer: Option<std::thread::JoinHandle<()>>,
+    dropped: u64,
+}
+
+impl Drop for TrialRecorder {
+    /// Lets the writer save what is queued before the service exits.
+    fn drop(&mut self) {
+        self.tx.take();
+        if let Some(w) = self.writer.take() {
+            let _ = w.join();
+        }
+    }
+}
+
+/// A grasp whose `End` was lost (queue full) is closed after this long without frames.
+const IDLE_FINISH: Duration = Duration::from_secs(2);
+
+impl TrialRecorder {
+    /// Starts the writer thread; recordings go to `root/grasp-NNNNNN/`.
+    pub fn spawn(root: PathBuf) -> std::io::Result<TrialRecorder> {
+        std::fs::create_dir_all(&root)?;
+        // About five seconds of frames at 25 fps: room for a slow disk, bounded memory.
+        let (tx, rx) = sync_channel(128);
+        let writer = std::thread::Builder::new().name("recorder".into()).spawn(move || write_loop(&root, rx))?;
+        Ok(TrialRecorder { tx: Some(tx), writer: Some(writer), dropped: 0 })
+    }
+
+    pub fn start(&mut self, grasp_id: i64, meta: Meta) {
+        self.dropped = 0;
+        self.send(Message::Start { grasp_id, meta: Box::new(meta) });
+    }
+
+    pub fn frame(&mut self, grasp_id: i64, frame: &Arc<Frame>, telemetry: FrameTelemetry) {
+        let m = Message::Frame { grasp_id, frame: frame.clone(), telemetry, dropped_before: self.dropped };
+        let Some(tx) = &self.tx else { return };
+        match tx.try_send(m) {
+            Ok(()) => self.dropped = 0,
+            Err(TrySendError::Full(_)) => self.dropped += 1,
+            Err(TrySendError::Disconnected(_)) => {}
+        }
+    }
+
+    pub fn end(&mut self, grasp_id: i64) {
+        self.send(Message::End { grasp_id });
+    }
+
+    fn send(&mut self, m: Message) {
+        if let Some(Err(TrySendError::Full(_))) = self.tx.as_ref().map(|tx| tx.try_send(m)) {
+            tracing::warn!("the recorder is behind; a grasp recording may be incomplete");
+        }
+    }
+}
+
+struct Current {
+    grasp_id: i64,
+    writer: RecordingWriter,
+    failed: bool,
+}
+
+fn finish(current: Option<Current>) {
+    if let Some(c) = current {
+        let frames = c.writer.meta().frames;
+        match c.writer.finish() {
+            Ok(dir) => tracing::info!(grasp = c.grasp_id, frames, dir = %dir.display(), "grasp recording saved"),
+            Err(e) => tracing::error!(grasp = c.grasp_id, "could not save the grasp recording: {e}"),
+        }
+    }
+}
+
+fn write_loop(root: &Path, rx: Receiver<Message>) {
+    let mut current: Option<Current> = None;
+    let open = |grasp_id: i64, meta: Meta| -> Option<Current> {
+        match RecordingWriter::create(&grasp_dir(root, grasp_id), meta) {
+            Ok(writer) => Some(Current { grasp_id, writer, failed: false }),
+            Err(e) => {
+                tracing::error!(grasp = grasp_id, "cannot record the grasp: {e}");
+                None
+            }
+        }
+    };
+    loop {
+        let m = match rx.recv_timeout(IDLE_FINISH) {
+            Ok(m) => m,
+            Err(RecvTimeoutError::Timeout) => {
+                finish(current.take());
+                continue;
+            }
+            Err(RecvTimeoutError::Disconnected) => break,
+        };
+        match m {
+            Message::Start { grasp_id, meta } => {
+                finish(current.take());
+                current = open(grasp_id, *meta);
+            }
+            Message::Frame { grasp_id, frame, telemetry, dropped_before } => {
+                if current.as_ref().map(|c| c.grasp_id) != Some(grasp_id) {
+                    // The Start message was lost: record with what the frame tells.
+                    finish(current.take());
+                    let mut meta = Meta::new("unknown", frame.width, frame.height, 25.0);
+                    meta.grasp_id = Some(grasp_id);
+                    current = open(grasp_id, meta);
+                }
+                if let Some(c) = current.as_mut().filter(|c| !c.failed) {
+                    c.writer.count_dropped(dropped_before);
+                    if let Err(e) = c.writer.push(&frame, Some(&telemetry)) {
+                        tracing::error!(grasp = grasp_id, "grasp recording stopped: {e}");
+                        c.failed = true;
+                    }
+                }
+            }
+            Message::End { grasp_id } => {
+                if current.as_ref().map(|c| c.grasp_id) == Some(grasp_id) {
+                    finish(current.take());
+                }
+            }
+        }
+    }
+    finish(current.take());
+}

@@ -1,0 +1,104 @@
+//! A recording played back as if it were the sensor.
+
+use super::recording::{Recording, RecordingError};
+use super::{Frame, SensorError, TactileSource};
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+/// How fast a replay runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Pace {
+    /// Frames come out at the times they were captured.
+    RealTime,
+    /// One frame per poll, stamped with the poll's time (evaluation, tests).
+    AsFastAsPossible,
+}
+
+pub struct ReplaySource {
+    recording: Recording,
+    pace: Pace,
+    looping: bool,
+    next: usize,
+    /// When frame 0 of the current pass is due.
+    start: Option<Instant>,
+    seq: u64,
+}
+
+impl ReplaySource {
+    pub fn open(dir: &Path, pace: Pace, looping: bool) -> Result<ReplaySource, RecordingError> {
+        let recording = Recording::open(dir)?;
+        if recording.index.is_empty() {
+            return Err(RecordingError::Format { path: dir.into(), why: "the recording has no frames".into() });
+        }
+        Ok(ReplaySource { recording, pace, looping, next: 0, start: None, seq: 0 })
+    }
+
+    pub fn recording(&self) -> &Recording {
+        &self.recording
+    }
+
+    fn t(&self, i: usize) -> Duration {
+        Duration::from_micros(self.recording.index[i].t_us - self.recording.index[0].t_us)
+    }
+
+    fn frame(&mut self, i: usize, captured: Instant) -> Result<Frame, SensorError> {
+        let rgb = self.recording.decode_rgb(i).map_err(|e| SensorError::Lost(e.to_string()))?;
+        let m = &self.recording.meta;
+        let frame = Frame {
+            seq: self.seq,
+            captured,
+            width: m.width,
+            height: m.height,
+            rgb,
+            truth: self.recording.index[i].truth,
+        };
+        self.seq += 1;
+        Ok(frame)
+    }
+}
+
+impl TactileSource for ReplaySource {
+    fn name(&self) -> &str {
+        "replay"
+    }
+
+    fn poll_frame(&mut self, now: Instant) -> Result<Option<Frame>, SensorError> {
+        let n = self.recording.index.len();
+        if self.next >= n {
+            if !self.looping {
+                return Err(SensorError::Lost(format!(
+                    "the replay of {} ended after {n} frames",
+                    self.recording.dir.display()
+                )));
+            }
+            self.next = 0;
+            // The next pass starts one frame period after the last frame of this one.
+            let period = if n > 1 { self.t(n - 1) / (n as u32 - 1) } else { Duration::from_millis(40) };
+            self.start = self.start.map(|s| s + self.t(n - 1) + period);
+        }
+        match self.pace {
+            Pace::AsFastAsPossible => {
+                let i = self.next;
+                self.next += 1;
+                self.frame(i, now).map(Some)
+            }
+            Pace::RealTime => {
+                let start = *self.start.get_or_insert(now);
+                // The newest frame that is due; older due ones are skipped, as a camera drops them.
+                let mut due = None;
+                while self.next < n && start + self.t(self.next) <= now {
+                    due = Some(self.next);
+                    self.next += 1;
+                }
+                match due {
+                    Some(i) => {
+                        let captured = start + self.t(i);
+                        self.frame(i, captured).map(Some)
+                    }
+                    None => Ok(None),
+                }
+            }
+        }
+    }
+}
