@@ -36,6 +36,17 @@ enum Command {
         #[arg(long)]
         no_scan: bool,
     },
+    /// Import tactile videos (AVI etc., decoded by ffmpeg) with a labels CSV into recordings, e.g.
+    /// the GelSight Mini slip dataset: DATASET/grasps.csv (object,grasp,label,camera_0,…) and the
+    /// videos it names become OUT/<object>/<grasp>/<camera>/ recordings.
+    Import {
+        /// Folder with grasps.csv and the videos it names.
+        #[arg(long, value_name = "DIR")]
+        dataset: PathBuf,
+        /// Folder the recordings go to (created if missing).
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+    },
     /// Run one of the simulators on its own, for your own tools and scripts.
     #[command(subcommand)]
     Sim(SimCommand),
@@ -64,6 +75,12 @@ struct ServeArgs {
     /// Folder for the database and recordings, overriding `server.data_dir` (default ./data).
     #[arg(long, value_name = "DIR")]
     data_dir: Option<PathBuf>,
+    /// The tactile sensor, overriding `hardware.sensor`: sim, gelsight, or replay.
+    #[arg(long, value_name = "KIND")]
+    sensor: Option<sixthfinger::config::SensorKind>,
+    /// Play this recording as the sensor (implies --sensor replay).
+    #[arg(long, value_name = "DIR")]
+    replay: Option<PathBuf>,
 }
 
 fn main() -> std::process::ExitCode {
@@ -78,6 +95,7 @@ fn main() -> std::process::ExitCode {
         Some(Command::Serve(a)) => run(a),
         Some(Command::Sim(SimCommand::Servo { id })) => sim_servo(id),
         Some(Command::Devices { port, baud, no_scan }) => devices(port, baud, no_scan),
+        Some(Command::Import { dataset, out }) => import(&dataset, &out),
         None => run(cli.serve),
     };
     match result {
@@ -99,6 +117,13 @@ fn run(args: ServeArgs) -> anyhow::Result<()> {
     }
     if let Some(dir) = args.data_dir {
         config.server.data_dir = dir;
+    }
+    if let Some(kind) = args.sensor {
+        config.hardware.sensor = kind;
+    }
+    if let Some(path) = args.replay {
+        config.hardware.sensor = sixthfinger::config::SensorKind::Replay;
+        config.replay.path = path;
     }
     let runtime =
         tokio::runtime::Builder::new_multi_thread().enable_all().build().context("cannot start the async runtime")?;
@@ -148,10 +173,42 @@ fn devices(only_port: Option<String>, baud: Option<u32>, no_scan: bool) -> anyho
             }
         }
     }
+    use sixthfinger::sensor::discovery::{video_devices_in, VideoDevice};
     println!("Cameras:");
+    let cameras = video_devices_in(std::path::Path::new("/sys/class/video4linux"));
+    if cameras.is_empty() {
+        println!("  none found under /sys/class/video4linux: is the GelSight Mini plugged in?");
+    }
+    for VideoDevice { path, name, usb_id, index } in &cameras {
+        let id = usb_id.map(|(v, p)| format!(" [{v:04x}:{p:04x}]")).unwrap_or_default();
+        let role = if *index == 0 { "capture" } else { "metadata" };
+        let gelsight =
+            if cameras.iter().any(|c| &c.path == path && c.is_gelsight()) { "  <- GelSight Mini" } else { "" };
+        println!("  {} \"{name}\"{id} ({role}){gelsight}", path.display());
+    }
+    if !cfg!(feature = "gelsight") {
+        println!("  (this build has no GelSight capture: build with --features gelsight)");
+    }
+    Ok(())
+}
+
+fn import(dataset: &std::path::Path, out: &std::path::Path) -> anyhow::Result<()> {
+    use sixthfinger::sensor::import::import_dataset;
+    let report = import_dataset(dataset, out, |video| eprintln!("importing {}", video.display()))?;
+    let frames: u64 = report.imported.iter().map(|(_, n)| n).sum();
     println!(
-        "  none found (GelSight Mini capture is not built yet; the simulator stands in: hardware.sensor = \"sim\")"
+        "imported {} videos ({frames} frames) into {}; {} already there, {} failed",
+        report.imported.len(),
+        out.display(),
+        report.skipped.len(),
+        report.failed.len()
     );
+    for e in &report.failed {
+        eprintln!("error: {e}");
+    }
+    if !report.failed.is_empty() {
+        anyhow::bail!("{} videos could not be imported (nothing was written for them)", report.failed.len());
+    }
     Ok(())
 }
 

@@ -7,6 +7,7 @@ pub mod decode;
 pub mod discovery;
 #[cfg(feature = "gelsight")]
 pub mod gelsight;
+pub mod import;
 pub mod recording;
 pub mod replay;
 

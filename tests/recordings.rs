@@ -1,0 +1,251 @@
+//! Recordings end to end: importing AVI videos with labels (through ffmpeg), replaying them as the
+//! sensor (deterministic, at the recorded pace or as fast as polled), and every grasp of the
+//! running service recorded to disk with its telemetry and the simulator's ground truth.
+
+mod common;
+
+use common::state_is;
+use sixthfinger::config::SensorKind;
+use sixthfinger::perception::Perception;
+use sixthfinger::sensor::import::{import_dataset, ImportError};
+use sixthfinger::sensor::recording::{partial_path, Recording};
+use sixthfinger::sensor::replay::{Pace, ReplaySource};
+use sixthfinger::sensor::{SensorError, TactileSource};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+const FIXTURE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/gelsight/avocado_g01_camera_0_first30.avi");
+
+/// ffmpeg is installed by `.ci/run`; elsewhere the import tests skip with a note when it is missing.
+fn have_ffmpeg() -> bool {
+    let ok = Command::new("ffmpeg").arg("-version").output().is_ok_and(|o| o.status.success());
+    if !ok {
+        assert!(std::env::var_os("CI").is_none(), "ffmpeg must be installed in CI (.ci/run)");
+        eprintln!("skipping: ffmpeg is not installed (apt-get install ffmpeg)");
+    }
+    ok
+}
+
+/// A dataset laid out like the shared GelSight Mini slip recordings: one good video, one cut
+/// short, one that is not a video at all.
+fn dataset() -> tempfile::TempDir {
+    let t = tempfile::tempdir().unwrap();
+    let d = t.path();
+    for dir in ["avocado/g01", "avocado/g02", "mug/g01"] {
+        std::fs::create_dir_all(d.join(dir)).unwrap();
+    }
+    let avi = std::fs::read(FIXTURE).unwrap();
+    std::fs::write(d.join("avocado/g01/camera_0.avi"), &avi).unwrap();
+    std::fs::write(d.join("avocado/g02/camera_0.avi"), &avi[..avi.len() * 6 / 10]).unwrap();
+    std::fs::write(d.join("mug/g01/camera_0.avi"), b"this is not a video").unwrap();
+    std::fs::write(
+        d.join("grasps.csv"),
+        "object,grasp,label,camera_0\n\
+         avocado,g01,slip,avocado/g01/camera_0.avi\n\
+         avocado,g02,stable,avocado/g02/camera_0.avi\n\
+         mug,g01,stable,mug/g01/camera_0.avi\n",
+    )
+    .unwrap();
+    t
+}
+
+fn import_fixture(out: &Path) -> PathBuf {
+    let data = dataset();
+    let report = import_dataset(data.path(), out, |_| {}).unwrap();
+    assert_eq!(report.imported.len(), 1, "{report:?}");
+    out.join("avocado/g01/camera_0")
+}
+
+/// The video's frames as ffmpeg decodes them, for comparison.
+fn ffmpeg_frames(video: &str) -> Vec<u8> {
+    let out = Command::new("ffmpeg")
+        .args(["-v", "error", "-i", video, "-f", "rawvideo", "-pix_fmt", "rgb24", "-"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    out.stdout
+}
+
+fn psnr(a: &[u8], b: &[u8]) -> f64 {
+    let mse = a.iter().zip(b).map(|(x, y)| (*x as f64 - *y as f64).powi(2)).sum::<f64>() / a.len() as f64;
+    10.0 * (255.0f64.powi(2) / mse.max(1e-9)).log10()
+}
+
+#[test]
+fn import_turns_labelled_avi_into_recordings_and_refuses_bad_videos_without_leftovers() {
+    if !have_ffmpeg() {
+        return;
+    }
+    let data = dataset();
+    let out = tempfile::tempdir().unwrap();
+    let report = import_dataset(data.path(), out.path(), |_| {}).unwrap();
+    assert_eq!(report.imported.len(), 1, "{report:?}");
+    let (dir, frames) = &report.imported[0];
+    assert_eq!(*frames, 30);
+    let rec = Recording::open(dir).unwrap();
+    assert_eq!(rec.meta.label.as_deref(), Some("slip"));
+    assert_eq!((rec.meta.object.as_deref(), rec.meta.camera.as_deref()), (Some("avocado"), Some("camera_0")));
+    assert_eq!((rec.meta.width, rec.meta.height, rec.meta.frames), (320, 240, 30));
+    assert_eq!(rec.index.len(), 30);
+    assert_eq!(rec.index[29].t_us, 29 * 40_000, "25 fps timeline");
+    // The stored frames are the video's frames (JPEG at quality 92).
+    let raw = ffmpeg_frames(FIXTURE);
+    for i in [0, 15, 29] {
+        let ours = rec.decode_rgb(i).unwrap();
+        let theirs = &raw[i * 230_400..(i + 1) * 230_400];
+        let db = psnr(&ours, theirs);
+        assert!(db > 35.0, "frame {i}: {db:.1} dB");
+    }
+
+    // Both bad videos are named, and left nothing behind, finished or partial.
+    let errors: Vec<String> = report.failed.iter().map(|e| e.to_string()).collect();
+    assert_eq!(errors.len(), 2, "{errors:?}");
+    assert!(errors.iter().any(|e| e.contains("avocado/g02/camera_0.avi") && e.contains("truncated")), "{errors:?}");
+    assert!(
+        errors.iter().any(|e| e.contains("mug/g01/camera_0.avi") && e.contains("not a readable video")),
+        "{errors:?}"
+    );
+    assert!(report.failed.iter().all(|e| matches!(e, ImportError::Video(..))));
+    for bad in ["avocado/g02/camera_0", "mug/g01/camera_0"] {
+        let p = out.path().join(bad);
+        assert!(!p.exists() && !partial_path(&p).exists(), "{bad} left output behind");
+    }
+
+    // A second run skips what is there and still reports the bad ones.
+    let again = import_dataset(data.path(), out.path(), |_| {}).unwrap();
+    assert_eq!((again.imported.len(), again.skipped.len(), again.failed.len()), (0, 1, 2));
+}
+
+#[test]
+fn missing_labels_file_is_named() {
+    let t = tempfile::tempdir().unwrap();
+    let e = import_dataset(t.path(), t.path(), |_| {}).unwrap_err().to_string();
+    assert!(e.contains("grasps.csv"), "{e}");
+}
+
+/// Every frame and every percept of a full as-fast-as-possible replay.
+fn replay_all(dir: &Path) -> (Vec<Vec<u8>>, Vec<String>) {
+    let mut src = ReplaySource::open(dir, Pace::AsFastAsPossible, false).unwrap();
+    let mut perception = Perception::baseline();
+    let mut frames = Vec::new();
+    let mut percepts = Vec::new();
+    let now = Instant::now();
+    loop {
+        match src.poll_frame(now) {
+            Ok(Some(f)) => {
+                if frames.is_empty() {
+                    perception.reset(&f);
+                }
+                percepts.push(format!("{:?}", perception.process(&f, 0.5, 0.5)));
+                frames.push(f.rgb);
+            }
+            Ok(None) => panic!("as fast as possible never waits"),
+            Err(SensorError::Lost(why)) => {
+                assert!(why.contains("ended after 30 frames"), "{why}");
+                break;
+            }
+        }
+    }
+    (frames, percepts)
+}
+
+#[test]
+fn replay_is_deterministic() {
+    if !have_ffmpeg() {
+        return;
+    }
+    let out = tempfile::tempdir().unwrap();
+    let dir = import_fixture(out.path());
+    let (f1, p1) = replay_all(&dir);
+    let (f2, p2) = replay_all(&dir);
+    assert_eq!(f1.len(), 30);
+    assert!(f1 == f2, "the same frames, bit for bit");
+    assert_eq!(p1, p2, "the same perception results");
+}
+
+#[test]
+fn real_time_replay_keeps_the_recorded_pace_and_loops() {
+    if !have_ffmpeg() {
+        return;
+    }
+    let out = tempfile::tempdir().unwrap();
+    let dir = import_fixture(out.path());
+    let mut src = ReplaySource::open(&dir, Pace::RealTime, true).unwrap();
+    let t0 = Instant::now();
+    let ms = |m: u64| t0 + Duration::from_millis(m);
+    let first = src.poll_frame(t0).unwrap().expect("frame 0 at once");
+    assert_eq!(first.captured, t0);
+    assert!(src.poll_frame(ms(39)).unwrap().is_none(), "frame 1 is due at 40 ms");
+    let f1 = src.poll_frame(ms(40)).unwrap().unwrap();
+    assert_eq!(f1.captured, ms(40));
+    // A slow consumer gets the newest due frame, as from a camera: frames 2–4 are skipped.
+    let f5 = src.poll_frame(ms(200)).unwrap().unwrap();
+    assert_eq!((f5.seq, f5.captured), (2, ms(200)));
+    let rec = Recording::open(&dir).unwrap();
+    assert_eq!(f5.rgb, rec.decode_rgb(5).unwrap());
+    // The pass ends at 29 × 40 ms; looping, frame 0 comes again one period later.
+    let last = src.poll_frame(ms(1160)).unwrap().unwrap();
+    assert_eq!(last.rgb, rec.decode_rgb(29).unwrap());
+    assert!(src.poll_frame(ms(1199)).unwrap().is_none());
+    let again = src.poll_frame(ms(1200)).unwrap().unwrap();
+    assert_eq!(again.rgb, first.rgb);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_grasp_is_recorded_with_telemetry_and_ground_truth() {
+    let s = common::start().await;
+    let (code, body) = s.press("/api/v1/grasp/start").await;
+    assert_eq!(code, 200, "{body}");
+    let id = body["grasp_id"].as_i64().unwrap();
+    s.wait_for(5.0, "holding", |t| state_is(t, "holding")).await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let (code, _) = s.press("/api/v1/grasp/release").await;
+    assert_eq!(code, 200);
+    s.wait_for(5.0, "idle", |t| state_is(t, "idle")).await;
+    let data = s.stop().await;
+    let dir = data.path().join(format!("recordings/grasp-{id:06}"));
+    let rec = Recording::open(&dir).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(rec.meta.grasp_id, Some(id));
+    assert_eq!(rec.meta.sensor, "sim");
+    let n = rec.index.len();
+    assert!(n >= 25, "about a second of frames at 25 fps: {n}");
+    assert_eq!(rec.meta.frames as usize, n);
+    // Capture times rise at the camera's pace.
+    let gaps: Vec<u64> = rec.index.windows(2).map(|w| w[1].t_us - w[0].t_us).collect();
+    let mut sorted = gaps.clone();
+    sorted.sort();
+    let median = sorted[sorted.len() / 2];
+    assert!((35_000..=45_000).contains(&median), "median frame gap {median} µs");
+    // Ground truth: the finger closed on the object, so most frames are in contact.
+    let truths: Vec<_> = rec.index.iter().map(|e| e.truth.expect("the simulator exports ground truth")).collect();
+    assert!(truths.iter().filter(|t| t.contact).count() > n / 2, "{truths:?}");
+    // One telemetry line per frame, with the controller's state.
+    let telemetry = std::fs::read_to_string(dir.join("telemetry.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = telemetry.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(lines.len(), n);
+    assert!(lines.iter().any(|l| l["state"] == "holding"), "{:?}", lines.last());
+    assert!(lines.windows(2).all(|w| w[1]["seq"].as_u64() > w[0]["seq"].as_u64()));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_recording_replays_as_the_sensor_of_the_service() {
+    // Record a grasp, then serve that recording as the sensor.
+    let s = common::start().await;
+    let (_, body) = s.press("/api/v1/grasp/start").await;
+    let id = body["grasp_id"].as_i64().unwrap();
+    s.wait_for(5.0, "holding", |t| state_is(t, "holding")).await;
+    s.press("/api/v1/grasp/release").await;
+    s.wait_for(5.0, "idle", |t| state_is(t, "idle")).await;
+    let data = s.stop().await;
+    let dir = data.path().join(format!("recordings/grasp-{id:06}"));
+    let replay = common::start_with(move |c| {
+        c.hardware.sensor = SensorKind::Replay;
+        c.replay.path = dir;
+    })
+    .await;
+    let t = replay.wait_for(3.0, "replayed frames", |t| t["frame_seq"].as_u64() > Some(10)).await;
+    assert_eq!(t["sensor"], "replay");
+    replay.stop().await;
+    drop(data);
+}
