@@ -71,7 +71,7 @@ const VIRTUAL_SERVO_ALLOWANCE: Duration = Duration::from_millis(25);
 fn build_hardware(config: &Config) -> anyhow::Result<Hardware> {
     let sim = Sim::new(&config.sim, Instant::now());
     let source: Box<dyn TactileSource> = match config.hardware.sensor {
-        SensorKind::Sim => Box::new(sim_source(sim.clone(), config.sim.fps, config.sim.seed)),
+        SensorKind::Sim => Box::new(sim_source(sim.clone(), &config.sim)),
         SensorKind::Replay => {
             let r = &config.replay;
             let pace = if r.real_time { Pace::RealTime } else { Pace::AsFastAsPossible };

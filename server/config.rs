@@ -188,6 +188,8 @@ pub struct SimConfig {
     pub seed: u64,
     /// Simulated camera frame rate.
     pub fps: f64,
+    /// Shape of the simulated object where it touches the gel: sphere, cylinder, box, textured.
+    pub indenter: crate::sim::gel::Indenter,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -255,7 +257,7 @@ impl Default for RecordingConfig {
 
 impl Default for SimConfig {
     fn default() -> Self {
-        SimConfig { object_mass_g: 200.0, friction: 0.6, seed: 1, fps: 25.0 }
+        SimConfig { object_mass_g: 200.0, friction: 0.6, seed: 1, fps: 25.0, indenter: Default::default() }
     }
 }
 

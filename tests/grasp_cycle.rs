@@ -104,3 +104,18 @@ async fn a_second_start_while_holding_is_refused_with_a_reason() {
     assert!(body["error"]["message"].as_str().unwrap().contains("release it first"), "{body}");
     s.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_simulated_indenter_is_touched_and_held() {
+    use sixthfinger::sim::gel::Indenter;
+    for indenter in [Indenter::Sphere, Indenter::Cylinder, Indenter::Box, Indenter::Textured] {
+        let s = common::start_with(move |c| c.sim.indenter = indenter).await;
+        let (code, body) = s.press("/api/v1/grasp/start").await;
+        assert_eq!(code, 200, "{body}");
+        let held = s.wait_for(5.0, &format!("{indenter:?} held"), |t| state_is(t, "holding")).await;
+        assert!(held["in_contact"].as_bool().unwrap(), "{indenter:?}: {held}");
+        s.press("/api/v1/grasp/release").await;
+        s.wait_for(5.0, "idle", |t| state_is(t, "idle")).await;
+        s.stop().await;
+    }
+}

@@ -1,6 +1,7 @@
 //! Non-learned detectors: the fallback when no model is loaded and the comparison row for models.
 //!
-//! - [`DiffTouch`]: the share of the image whose brightness differs from the untouched reference.
+//! - [`DiffTouch`]: the share of the image whose colour differs from the untouched reference (the
+//!   GelSight's contact shows mostly as colour, the LEDs lighting the slopes, less as brightness).
 //! - [`MarkerFlowSlip`]: finds the dark marker dots, matches them to the previous frame and rates
 //!   the common (translational) part of their motion. Pressing moves markers radially, which
 //!   cancels out; sliding drags them together, which does not.
@@ -12,12 +13,12 @@ use crate::sensor::Frame;
 
 /// Sampling stride of the touch detector, px.
 const TOUCH_STRIDE: u32 = 4;
-/// A sample counts as changed beyond this luma difference.
+/// A sample counts as changed when a colour channel differs by more than this.
 const TOUCH_DELTA: i16 = 15;
 
 /// Touch from the fraction of changed pixels against the reference.
 pub struct DiffTouch {
-    reference: Vec<u8>,
+    reference: Vec<[u8; 3]>,
     width: u32,
     height: u32,
 }
@@ -27,9 +28,9 @@ impl DiffTouch {
         DiffTouch { reference: Vec::new(), width: 0, height: 0 }
     }
 
-    fn samples(frame: &Frame) -> impl Iterator<Item = u8> + '_ {
+    fn samples(frame: &Frame) -> impl Iterator<Item = [u8; 3]> + '_ {
         (0..frame.height / TOUCH_STRIDE).flat_map(move |j| {
-            (0..frame.width / TOUCH_STRIDE).map(move |i| frame.luma(i * TOUCH_STRIDE, j * TOUCH_STRIDE))
+            (0..frame.width / TOUCH_STRIDE).map(move |i| frame.pixel(i * TOUCH_STRIDE, j * TOUCH_STRIDE))
         })
     }
 
@@ -40,7 +41,7 @@ impl DiffTouch {
         }
         let changed = Self::samples(frame)
             .zip(self.reference.iter())
-            .filter(|(now, then)| (*now as i16 - **then as i16).abs() > TOUCH_DELTA)
+            .filter(|(now, then)| (0..3).any(|k| (now[k] as i16 - then[k] as i16).abs() > TOUCH_DELTA))
             .count();
         changed as f32 / self.reference.len() as f32
     }
@@ -222,7 +223,7 @@ mod tests {
         let f = frames(&[ContactState::default()]);
         let mut s = MarkerFlowSlip::new();
         s.find_markers(&f[0]);
-        assert_eq!(s.current.len(), 63);
+        assert_eq!(s.current.len(), 80, "the 8×10 grid");
     }
 
     #[test]
@@ -256,6 +257,6 @@ mod tests {
         let mut s = MarkerFlowSlip::new();
         let probs: Vec<f32> = frames(&states).iter().map(|f| s.slip_probability(f)).collect();
         let firing = probs.iter().filter(|p| **p > 0.5).count();
-        assert!(firing >= 15, "slip rated {probs:?}");
+        assert!(firing >= 15, "slip rated {probs:?} {:?}", s.last_score);
     }
 }

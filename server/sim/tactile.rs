@@ -3,8 +3,9 @@
 //! and the unplug fault goes through the same reconnection code as a pulled GelSight cable.
 //! Each frame carries the simulator's ground truth (contact, gross slip, stick ratio).
 
-use super::gel::GelRenderer;
+use super::gel::{GelRenderer, Indenter};
 use super::Sim;
+use crate::config::SimConfig;
 use crate::sensor::capture::{Backoff, Camera, CaptureSource, Captured};
 use crate::sensor::{Truth, FRAME_HEIGHT, FRAME_WIDTH};
 use std::time::{Duration, Instant};
@@ -18,14 +19,10 @@ pub struct SimCamera {
 }
 
 impl SimCamera {
-    pub fn new(sim: Sim, fps: f64, seed: u64) -> SimCamera {
-        SimCamera {
-            sim,
-            renderer: GelRenderer::new(seed),
-            period: Duration::from_secs_f64(1.0 / fps),
-            next: Instant::now(),
-            open: false,
-        }
+    pub fn new(sim: Sim, fps: f64, seed: u64, indenter: Indenter) -> SimCamera {
+        let mut renderer = GelRenderer::new(seed);
+        renderer.indenter = indenter;
+        SimCamera { sim, renderer, period: Duration::from_secs_f64(1.0 / fps), next: Instant::now(), open: false }
     }
 
     fn unplugged(&self) -> bool {
@@ -34,8 +31,9 @@ impl SimCamera {
 }
 
 /// The simulated sensor as the control thread sees it.
-pub fn sim_source(sim: Sim, fps: f64, seed: u64) -> CaptureSource {
-    CaptureSource::spawn("sim", move || SimCamera::new(sim, fps, seed), Backoff::default(), None)
+pub fn sim_source(sim: Sim, config: &SimConfig) -> CaptureSource {
+    let (fps, seed, indenter) = (config.fps, config.seed, config.indenter);
+    CaptureSource::spawn("sim", move || SimCamera::new(sim, fps, seed, indenter), Backoff::default(), None)
 }
 
 impl Camera for SimCamera {
