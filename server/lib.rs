@@ -9,6 +9,7 @@ pub mod api;
 pub mod app;
 pub mod config;
 pub mod control;
+pub mod eval;
 pub mod perception;
 pub mod sensor;
 pub mod servo;

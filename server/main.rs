@@ -47,9 +47,37 @@ enum Command {
         #[arg(long, value_name = "DIR")]
         out: PathBuf,
     },
+    /// Evaluate the live touch or slip detector on a labelled dataset (see docs/evaluation.md).
+    #[command(subcommand)]
+    Eval(EvalCommand),
     /// Run one of the simulators on its own, for your own tools and scripts.
     #[command(subcommand)]
     Sim(SimCommand),
+}
+
+#[derive(Subcommand)]
+enum EvalCommand {
+    /// Stream every video of DIR/grasps.csv (object,grasp,label,camera_0,camera_2) at 25 fps
+    /// through the live slip detector; a video is `slip` if a slip event fires while in contact.
+    Slip {
+        #[arg(long, value_name = "DIR")]
+        dataset: PathBuf,
+        /// Which detector (baseline).
+        #[arg(long, value_name = "NAME", default_value = "baseline")]
+        detector: String,
+        /// Write the JSON report to PATH, or to standard output with `-`.
+        #[arg(long, value_name = "PATH|-")]
+        json: Option<PathBuf>,
+    },
+    /// Rate every image of DIR/touch.csv (image,label[,reference]; label contact or none).
+    Touch {
+        #[arg(long, value_name = "DIR")]
+        dataset: PathBuf,
+        #[arg(long, value_name = "NAME", default_value = "baseline")]
+        detector: String,
+        #[arg(long, value_name = "PATH|-")]
+        json: Option<PathBuf>,
+    },
 }
 
 #[derive(Subcommand)]
@@ -96,6 +124,7 @@ fn main() -> std::process::ExitCode {
         Some(Command::Sim(SimCommand::Servo { id })) => sim_servo(id),
         Some(Command::Devices { port, baud, no_scan }) => devices(port, baud, no_scan),
         Some(Command::Import { dataset, out }) => import(&dataset, &out),
+        Some(Command::Eval(e)) => eval(e),
         None => run(cli.serve),
     };
     match result {
@@ -210,6 +239,42 @@ fn import(dataset: &std::path::Path, out: &std::path::Path) -> anyhow::Result<()
         anyhow::bail!("{} videos could not be imported (nothing was written for them)", report.failed.len());
     }
     Ok(())
+}
+
+fn write_json(report: &impl serde::Serialize, json: &Option<PathBuf>) -> anyhow::Result<()> {
+    let text = serde_json::to_string_pretty(report)?;
+    match json {
+        Some(p) if p.as_os_str() == "-" => println!("{text}"),
+        Some(p) => std::fs::write(p, text + "\n").with_context(|| format!("cannot write {}", p.display()))?,
+        None => {}
+    }
+    Ok(())
+}
+
+fn eval(command: EvalCommand) -> anyhow::Result<()> {
+    use sixthfinger::eval;
+    // With --json -, standard output is the report alone; the summary goes to standard error.
+    match command {
+        EvalCommand::Slip { dataset, detector, json } => {
+            let r = eval::eval_slip(&dataset, &detector, |v| {
+                eprintln!("{}/{}/{}: {} -> {}", v.object, v.grasp, v.camera, v.label, v.predicted)
+            })?;
+            eprintln!(
+                "{} videos ({} slip, {} stable), detector {}: balanced accuracy {:.3}, slip recall {:.3}, false alarms {:.3}, grasp balanced accuracy {:.3}, {:.2} ms/frame median ({:.2} p99)",
+                r.videos, r.slip_videos, r.stable_videos, r.detector, r.balanced_accuracy, r.slip_recall,
+                r.false_alarm_rate, r.grasp_balanced_accuracy, r.ms_per_frame_median, r.ms_per_frame_p99
+            );
+            write_json(&r, &json)
+        }
+        EvalCommand::Touch { dataset, detector, json } => {
+            let r = eval::eval_touch(&dataset, &detector)?;
+            eprintln!(
+                "{} images, detector {}: accuracy {:.3}, precision {:.3}, recall {:.3}, {:.2} ms/frame median",
+                r.images, r.detector, r.accuracy, r.precision, r.recall, r.ms_per_frame_median
+            );
+            write_json(&r, &json)
+        }
+    }
 }
 
 fn sim_servo(id: u8) -> anyhow::Result<()> {

@@ -225,6 +225,20 @@ async fn dashboard_streams_and_runs_a_grasp(kind: Kind) {
     assert_eq!(t["state"], "holding");
     assert!(t["object_id"].is_i64(), "the grasp was started for the selected object: {t}");
 
+    // The sensor cable is pulled and plugged back: the page says so, then clears the alarm.
+    let (code, _) = s.put("/api/v1/sim/faults", json!({"sensor_disconnected": true})).await;
+    assert_eq!(code, 200);
+    b.until(
+        3.0,
+        "sensor alarm shown",
+        "const a = document.querySelector('#sensor-alarm'); return !a.hidden && a.textContent.includes('grip held')",
+    )
+    .await;
+    let (code, _) = s.put("/api/v1/sim/faults", json!({})).await;
+    assert_eq!(code, 200);
+    b.until(3.0, "sensor alarm cleared", "return document.querySelector('#sensor-alarm').hidden").await;
+    b.until(3.0, "still holding", &state_is("holding")).await;
+
     b.click("#release").await;
     b.until(5.0, "idle after release", &state_is("idle")).await;
     b.until(5.0, "trial form offered", "return document.querySelector('#trial-title').textContent.includes('#')").await;

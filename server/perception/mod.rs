@@ -72,6 +72,11 @@ impl Perception {
         self.slip_gate.reset();
     }
 
+    /// The touch probability of a single frame against the reference (no gating, no history).
+    pub fn touch_probability(&mut self, frame: &Frame) -> f32 {
+        self.touch.touch_probability(frame)
+    }
+
     /// Frames resume after a sensor gap: motion across the gap means nothing, so the slip history
     /// starts over; the untouched-gel reference and the contact decision stay.
     pub fn resume_after_gap(&mut self) {

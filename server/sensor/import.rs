@@ -121,83 +121,119 @@ pub fn probe(video: &Path) -> Result<Probe, ImportError> {
     Ok(Probe { width: w, height: h, fps, frames: get("nb_frames").and_then(|s| s.parse().ok()).filter(|&n| n > 0) })
 }
 
+/// The frames of a video as ffmpeg decodes them, one by one, at the working size (320×240 RGB).
+pub struct VideoFrames {
+    path: PathBuf,
+    probe: Probe,
+    child: std::process::Child,
+    stdout: std::process::ChildStdout,
+    frames: u64,
+}
+
+impl VideoFrames {
+    pub fn open(video: &Path) -> Result<VideoFrames, ImportError> {
+        let p = probe(video)?;
+        let mut cmd = Command::new("ffmpeg");
+        cmd.args(["-nostdin", "-v", "error", "-xerror", "-i"]).arg(video);
+        if (p.width, p.height) != (FRAME_WIDTH, FRAME_HEIGHT) {
+            // A raw sensor video: the official GelSight preprocessing.
+            cmd.args(["-vf", &format!("crop=iw*0.7:ih*0.7,scale={FRAME_WIDTH}:{FRAME_HEIGHT}:flags=area")]);
+        }
+        cmd.args(["-f", "rawvideo", "-pix_fmt", "rgb24", "-"])
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        let mut child = cmd.spawn().map_err(|e| ImportError::Tool("ffmpeg", e))?;
+        let stdout = child.stdout.take().expect("piped");
+        Ok(VideoFrames { path: video.to_path_buf(), probe: p, child, stdout, frames: 0 })
+    }
+
+    pub fn probe(&self) -> Probe {
+        self.probe
+    }
+
+    fn bad(&self, why: String) -> ImportError {
+        ImportError::Video(self.path.clone(), why)
+    }
+
+    /// Reads the next frame into `rgb` (320×240×3); false at the end of the video.
+    pub fn next_into(&mut self, rgb: &mut [u8]) -> Result<bool, ImportError> {
+        let mut got = 0;
+        while got < rgb.len() {
+            match self.stdout.read(&mut rgb[got..]) {
+                Ok(0) => break,
+                Ok(k) => got += k,
+                Err(e) => return Err(self.bad(format!("reading ffmpeg's output: {e}"))),
+            }
+        }
+        if got == 0 {
+            return Ok(false);
+        }
+        if got < rgb.len() {
+            return Err(self.bad(format!("frame {} is cut short ({got} of {} bytes)", self.frames, rgb.len())));
+        }
+        self.frames += 1;
+        Ok(true)
+    }
+
+    /// After the last frame: checks that ffmpeg decoded the whole video; returns the frame count.
+    pub fn finish(mut self) -> Result<u64, ImportError> {
+        let mut stderr = String::new();
+        if let Some(mut e) = self.child.stderr.take() {
+            let _ = e.read_to_string(&mut stderr);
+        }
+        let status = self.child.wait().map_err(|e| self.bad(e.to_string()))?;
+        if !status.success() {
+            return Err(self.bad(format!("damaged or truncated, ffmpeg cannot decode it: {}", stderr.trim())));
+        }
+        if self.frames == 0 {
+            return Err(self.bad("no frames decoded".into()));
+        }
+        match self.probe.frames {
+            Some(declared) if self.frames < declared => {
+                Err(self.bad(format!("truncated: the header declares {declared} frames, {} decoded", self.frames)))
+            }
+            _ => Ok(self.frames),
+        }
+    }
+}
+
+impl Drop for VideoFrames {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
 /// Decodes `video` into a new recording at `dest`, labelled by `meta`; returns the frame count.
 /// On any error nothing is left at `dest`.
 pub fn import_video(video: &Path, dest: &Path, mut meta: Meta) -> Result<u64, ImportError> {
-    let bad = |why: String| ImportError::Video(video.to_path_buf(), why);
-    let p = probe(video)?;
-    meta.fps = p.fps;
-    let mut filter = String::new();
-    if (p.width, p.height) != (FRAME_WIDTH, FRAME_HEIGHT) {
-        // A raw sensor video: the official GelSight preprocessing.
-        filter = format!("crop=iw*0.7:ih*0.7,scale={FRAME_WIDTH}:{FRAME_HEIGHT}:flags=area");
-    }
-    let mut cmd = Command::new("ffmpeg");
-    cmd.args(["-nostdin", "-v", "error", "-xerror", "-i"]).arg(video);
-    if !filter.is_empty() {
-        cmd.args(["-vf", &filter]);
-    }
-    cmd.args(["-f", "rawvideo", "-pix_fmt", "rgb24", "-"])
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped());
-    let mut child = cmd.spawn().map_err(|e| ImportError::Tool("ffmpeg", e))?;
+    let mut frames = VideoFrames::open(video)?;
+    meta.fps = frames.probe().fps;
     if let Some(parent) = dest.parent() {
         std::fs::create_dir_all(parent).map_err(|e| ImportError::Output(parent.into(), e.to_string()))?;
     }
     let mut writer =
         RecordingWriter::create(dest, meta).map_err(|e| ImportError::Output(dest.into(), e.to_string()))?;
+    let period_us = 1e6 / frames.probe().fps;
+    let size = (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize;
+    let mut frame = Frame {
+        seq: 0,
+        captured: Instant::now(),
+        width: FRAME_WIDTH,
+        height: FRAME_HEIGHT,
+        rgb: vec![0; size],
+        truth: None,
+    };
     let result = (|| {
-        let mut stdout = child.stdout.take().expect("piped");
-        let size = (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize;
-        let period_us = 1e6 / p.fps;
-        let mut frame = Frame {
-            seq: 0,
-            captured: Instant::now(),
-            width: FRAME_WIDTH,
-            height: FRAME_HEIGHT,
-            rgb: vec![0; size],
-            truth: None,
-        };
-        let mut n = 0u64;
-        loop {
-            let mut got = 0;
-            while got < size {
-                match stdout.read(&mut frame.rgb[got..]) {
-                    Ok(0) => break,
-                    Ok(k) => got += k,
-                    Err(e) => return Err(bad(format!("reading ffmpeg's output: {e}"))),
-                }
-            }
-            if got == 0 {
-                break;
-            }
-            if got < size {
-                return Err(bad(format!("frame {n} is cut short ({got} of {size} bytes)")));
-            }
-            frame.seq = n;
-            writer
-                .push_at(&frame, (n as f64 * period_us).round() as u64, None::<&()>)
-                .map_err(|e| bad(e.to_string()))?;
-            n += 1;
+        while frames.next_into(&mut frame.rgb)? {
+            let t_us = (frame.seq as f64 * period_us).round() as u64;
+            writer.push_at(&frame, t_us, None::<&()>).map_err(|e| ImportError::Video(video.into(), e.to_string()))?;
+            frame.seq += 1;
         }
-        let mut stderr = String::new();
-        if let Some(mut e) = child.stderr.take() {
-            let _ = e.read_to_string(&mut stderr);
-        }
-        let status = child.wait().map_err(|e| bad(e.to_string()))?;
-        if !status.success() {
-            return Err(bad(format!("damaged or truncated, ffmpeg cannot decode it: {}", stderr.trim())));
-        }
-        if n == 0 {
-            return Err(bad("no frames decoded".into()));
-        }
-        if let Some(declared) = p.frames {
-            if n < declared {
-                return Err(bad(format!("truncated: the header declares {declared} frames, {n} decoded")));
-            }
-        }
-        Ok(n)
+        frames.finish()
     })();
     match result {
         Ok(n) => {
@@ -205,8 +241,6 @@ pub fn import_video(video: &Path, dest: &Path, mut meta: Meta) -> Result<u64, Im
             Ok(n)
         }
         Err(e) => {
-            let _ = child.kill();
-            let _ = child.wait();
             writer.abandon();
             Err(e)
         }
