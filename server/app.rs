@@ -152,6 +152,7 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         simulated: matches!(config.hardware.servo, ServoKind::Sim) || matches!(config.hardware.sensor, SensorKind::Sim),
         settings: Arc::new(tokio::sync::Mutex::new(settings)),
         shutdown: viewers_stop,
+        recordings: config.recording.enabled.then(|| config.recordings_path()),
     };
     let router = api::app(state, config.server.static_dir.clone());
     let bind = config.server.bind;

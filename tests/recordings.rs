@@ -198,13 +198,35 @@ async fn every_grasp_is_recorded_with_telemetry_and_ground_truth() {
     let (code, body) = s.press("/api/v1/grasp/start").await;
     assert_eq!(code, 200, "{body}");
     let id = body["grasp_id"].as_i64().unwrap();
-    s.wait_for(5.0, "holding", |t| state_is(t, "holding")).await;
+    let held = s.wait_for(5.0, "holding", |t| state_is(t, "holding")).await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    // Pour water in: the cup slips until the grip has been raised.
+    let (code, _) = s.post("/api/v1/sim/pour", serde_json::json!({"grams": 250})).await;
+    assert_eq!(code, 200);
+    let initial = held["goal_current_ma"].as_i64();
+    s.wait_for(5.0, "a raised grip", |t| t["goal_current_ma"].as_i64() > initial).await;
     tokio::time::sleep(Duration::from_millis(500)).await;
     let (code, _) = s.press("/api/v1/grasp/release").await;
     assert_eq!(code, 200);
     s.wait_for(5.0, "idle", |t| state_is(t, "idle")).await;
+    // The API says where the recording is, once the writer has finished it.
+    let mut info = serde_json::Value::Null;
+    for _ in 0..100 {
+        let (code, body) = s.get(&format!("/api/v1/grasps/{id}/recording")).await;
+        assert_eq!(code, 200, "{body}");
+        info = body;
+        if info["complete"] == true {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert_eq!(info["complete"], true, "{info}");
+    assert_eq!(info["meta"]["grasp_id"], id);
+    let (code, body) = s.get("/api/v1/grasps/999/recording").await;
+    assert_eq!(code, 404, "{body}");
     let data = s.stop().await;
     let dir = data.path().join(format!("recordings/grasp-{id:06}"));
+    assert_eq!(Path::new(info["path"].as_str().unwrap()), dir);
     let rec = Recording::open(&dir).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(rec.meta.grasp_id, Some(id));
     assert_eq!(rec.meta.sensor, "sim");
@@ -220,6 +242,12 @@ async fn every_grasp_is_recorded_with_telemetry_and_ground_truth() {
     // Ground truth: the finger closed on the object, so most frames are in contact.
     let truths: Vec<_> = rec.index.iter().map(|e| e.truth.expect("the simulator exports ground truth")).collect();
     assert!(truths.iter().filter(|t| t.contact).count() > n / 2, "{truths:?}");
+    // The pour made it slide; each slip episode is marked by one onset at its first frame.
+    assert!(truths.iter().any(|t| t.slipping), "the slip after pouring is in the ground truth");
+    let starts = truths.windows(2).filter(|w| w[1].slipping && !w[0].slipping).count() + truths[0].slipping as usize;
+    let onsets: Vec<usize> = (0..n).filter(|&i| truths[i].slip_onset).collect();
+    assert_eq!(onsets.len(), starts, "{onsets:?}");
+    assert!(onsets.iter().all(|&i| truths[i].slipping && (i == 0 || !truths[i - 1].slipping)), "{onsets:?}");
     // One telemetry line per frame, with the controller's state.
     let telemetry = std::fs::read_to_string(dir.join("telemetry.jsonl")).unwrap();
     let lines: Vec<serde_json::Value> = telemetry.lines().map(|l| serde_json::from_str(l).unwrap()).collect();

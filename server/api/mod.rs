@@ -41,6 +41,8 @@ pub struct AppState {
     pub settings: Arc<tokio::sync::Mutex<GraspSettings>>,
     /// Turns true when the service stops, so open streams close.
     pub shutdown: tokio::sync::watch::Receiver<bool>,
+    /// Where grasp recordings go; `None` when recording is off.
+    pub recordings: Option<PathBuf>,
 }
 
 /// The whole application as a router, for a server or for in-process tests.
@@ -56,6 +58,7 @@ pub fn app(state: AppState, static_dir: PathBuf) -> Router {
         .route("/trials", get(records::trials).post(records::add_trial))
         .route("/grasps", get(records::grasps))
         .route("/grasps/{id}", get(records::grasp))
+        .route("/grasps/{id}/recording", get(records::grasp_recording))
         .route("/stats/objects", get(records::object_stats))
         .route("/stream", get(stream::stream))
         .route("/sim", get(sim_status))

@@ -72,6 +72,35 @@ pub async fn grasp(State(s): State<AppState>, Path(id): Path<i64>) -> ApiResult<
     Ok(Json(GraspDetail { grasp, events }))
 }
 
+#[derive(Serialize)]
+pub struct RecordingInfo {
+    /// The recording folder on the control PC (replay it with `sixthfinger serve --replay PATH`).
+    path: String,
+    /// False while the grasp is still being recorded.
+    complete: bool,
+    meta: crate::sensor::recording::Meta,
+}
+
+/// Where a grasp's tactile recording is, and what it holds.
+pub async fn grasp_recording(State(s): State<AppState>, Path(id): Path<i64>) -> ApiResult<Json<RecordingInfo>> {
+    s.store.grasp(id).await?;
+    let Some(root) = &s.recordings else {
+        return Err(AppError::not_found("recording is off on this installation ([recording] enabled = false)"));
+    };
+    let dir = crate::control::trial_recording::grasp_dir(root, id);
+    let partial = crate::sensor::recording::partial_path(&dir);
+    let (dir, complete) = if dir.is_dir() { (dir, true) } else { (partial, false) };
+    let meta =
+        tokio::fs::read(dir.join("meta.json")).await.ok().and_then(|b| serde_json::from_slice(&b).ok()).ok_or_else(
+            || {
+                AppError::not_found(format!(
+                    "grasp {id} has no recording (it was made while recording was off, or deleted)"
+                ))
+            },
+        )?;
+    Ok(Json(RecordingInfo { path: dir.display().to_string(), complete, meta }))
+}
+
 pub async fn object_stats(State(s): State<AppState>) -> ApiResult<Json<Vec<ObjectStats>>> {
     Ok(Json(s.store.object_stats().await?))
 }

@@ -38,6 +38,8 @@ pub struct Truth {
     pub contact: bool,
     /// Gross slip: the object slides over the gel.
     pub slipping: bool,
+    /// Gross slip starts at this frame (it did not slide at the previous frame of this source).
+    pub slip_onset: bool,
     /// Stick radius over contact radius (1 = all stuck, 0 = gross slip); incipient slip below 1.
     pub stick_ratio: f32,
     /// Normal force on the gel, newtons.

@@ -5,9 +5,9 @@
 //! <name>/
 //!   meta.json        what was recorded: sensor, size, grasp/object/patient, label, frame count
 //!   frames.mjpeg     the frames, JPEG (quality 92) one after another: `ffplay -f mjpeg frames.mjpeg`
-//!   frames.csv       one line per frame: seq,t_us,offset,len,contact,slipping,stick_ratio,normal_n
-//!                    (t_us: capture time since the first frame; the last four are the simulator's
-//!                    ground truth, empty for a real sensor)
+//!   frames.csv       one line per frame: seq,t_us,offset,len,contact,slipping,slip_onset,
+//!                    stick_ratio,normal_n (t_us: capture time since the first frame; the last five
+//!                    are the simulator's ground truth, empty for a real sensor)
 //!   telemetry.jsonl  the controller's view at each frame (state, currents, closure, touch, slip)
 //! ```
 //!
@@ -122,7 +122,8 @@ impl RecordingWriter {
             Ok(BufWriter::with_capacity(1 << 16, File::create(&p).map_err(io_err(&p))?))
         };
         let (frames, mut index, telemetry) = (open("frames.mjpeg")?, open("frames.csv")?, open("telemetry.jsonl")?);
-        writeln!(index, "seq,t_us,offset,len,contact,slipping,stick_ratio,normal_n").map_err(io_err(&partial))?;
+        writeln!(index, "seq,t_us,offset,len,contact,slipping,slip_onset,stick_ratio,normal_n")
+            .map_err(io_err(&partial))?;
         let w = RecordingWriter {
             dir: dir.into(),
             partial,
@@ -178,8 +179,11 @@ impl RecordingWriter {
         let err = io_err(&self.partial);
         self.frames.write_all(&self.jpeg).map_err(err)?;
         let truth = match frame.truth {
-            Some(t) => format!("{},{},{:.4},{:.3}", t.contact as u8, t.slipping as u8, t.stick_ratio, t.normal_n),
-            None => ",,,".into(),
+            Some(t) => format!(
+                "{},{},{},{:.4},{:.3}",
+                t.contact as u8, t.slipping as u8, t.slip_onset as u8, t.stick_ratio, t.normal_n
+            ),
+            None => ",,,,".into(),
         };
         writeln!(self.index, "{},{t_us},{},{},{truth}", self.meta.frames, self.offset, self.jpeg.len())
             .map_err(io_err(&self.partial))?;
@@ -260,10 +264,11 @@ impl Recording {
             if offset + len > mjpeg.len() as u64 {
                 break; // frame bytes not all written: a partial recording ends here
             }
-            let truth = match (f.get(4), f.get(5), f.get(6), f.get(7)) {
-                (Some(c), Some(s), Some(r), Some(nf)) if !c.is_empty() => Some(Truth {
+            let truth = match (f.get(4), f.get(5), f.get(6), f.get(7), f.get(8)) {
+                (Some(c), Some(s), Some(o), Some(r), Some(nf)) if !c.is_empty() => Some(Truth {
                     contact: *c == "1",
                     slipping: *s == "1",
+                    slip_onset: *o == "1",
                     stick_ratio: r.parse().unwrap_or(0.0),
                     normal_n: nf.parse().unwrap_or(0.0),
                 }),

@@ -1,7 +1,8 @@
 //! The simulated tactile camera. Like the real one it is a [`Camera`] read by a capture thread
 //! (`crate::sensor::capture`) at a fixed frame rate, so rendering never runs on the control thread
 //! and the unplug fault goes through the same reconnection code as a pulled GelSight cable.
-//! Each frame carries the simulator's ground truth (contact, gross slip, stick ratio).
+//! Each frame carries the simulator's ground truth (contact, gross slip and its onset, stick ratio,
+//! normal force).
 
 use super::gel::{GelRenderer, Indenter};
 use super::Sim;
@@ -16,13 +17,21 @@ pub struct SimCamera {
     period: Duration,
     next: Instant,
     open: bool,
+    was_slipping: bool,
 }
 
 impl SimCamera {
     pub fn new(sim: Sim, fps: f64, seed: u64, indenter: Indenter) -> SimCamera {
         let mut renderer = GelRenderer::new(seed);
         renderer.indenter = indenter;
-        SimCamera { sim, renderer, period: Duration::from_secs_f64(1.0 / fps), next: Instant::now(), open: false }
+        SimCamera {
+            sim,
+            renderer,
+            period: Duration::from_secs_f64(1.0 / fps),
+            next: Instant::now(),
+            open: false,
+            was_slipping: false,
+        }
     }
 
     fn unplugged(&self) -> bool {
@@ -66,6 +75,7 @@ impl Camera for SimCamera {
         let truth = Truth {
             contact: contact.normal_n > 0.0,
             slipping: contact.slipping,
+            slip_onset: contact.slipping && !std::mem::replace(&mut self.was_slipping, contact.slipping),
             stick_ratio: contact.stick_ratio as f32,
             normal_n: contact.normal_n as f32,
         };
