@@ -322,3 +322,48 @@ pub fn eval_touch(dataset: &Path, detector: &str) -> Result<TouchReport, EvalErr
         detector: detector.into(),
     })
 }
+
+/// `eval features`: the per-frame features of [`crate::perception::features`] for every video of
+/// a slip dataset, as CSV (`object,grasp,camera,label,frame,` + the feature names), for training.
+/// Returns the number of rows.
+pub fn dump_features(dataset: &Path, out: &Path, mut progress: impl FnMut(&Path)) -> Result<u64, EvalError> {
+    use crate::perception::features::{SlipFeatures, NAMES};
+    use std::io::Write;
+    let rows = read_labels(&dataset.join("grasps.csv"))?;
+    let file = std::fs::File::create(out).map_err(|e| EvalError::File(out.into(), e.to_string()))?;
+    let mut w = std::io::BufWriter::new(file);
+    let io = |e: std::io::Error| EvalError::File(out.into(), e.to_string());
+    writeln!(w, "object,grasp,camera,label,frame,{}", NAMES.join(",")).map_err(io)?;
+    let mut features = SlipFeatures::new();
+    let mut n = 0u64;
+    let mut frame = Frame {
+        seq: 0,
+        captured: Instant::now(),
+        width: FRAME_WIDTH,
+        height: FRAME_HEIGHT,
+        rgb: vec![0; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize],
+        truth: None,
+    };
+    for row in &rows {
+        for (camera, file) in &row.videos {
+            let video = dataset.join(file);
+            progress(&video);
+            let mut frames = VideoFrames::open(&video)?;
+            let mut k = 0u64;
+            while frames.next_into(&mut frame.rgb)? {
+                if k == 0 {
+                    features.reset(&frame);
+                }
+                let f = features.push(&frame);
+                let values: Vec<String> = f.iter().map(|v| format!("{v:.5}")).collect();
+                writeln!(w, "{},{},{camera},{},{k},{}", row.object, row.grasp, row.label, values.join(","))
+                    .map_err(io)?;
+                k += 1;
+                n += 1;
+            }
+            frames.finish()?;
+        }
+    }
+    w.flush().map_err(io)?;
+    Ok(n)
+}

@@ -69,6 +69,14 @@ enum EvalCommand {
         #[arg(long, value_name = "PATH|-")]
         json: Option<PathBuf>,
     },
+    /// Write the per-frame slip features of every video of DIR/grasps.csv to a CSV, for training
+    /// (models/train/).
+    Features {
+        #[arg(long, value_name = "DIR")]
+        dataset: PathBuf,
+        #[arg(long, value_name = "FILE")]
+        out: PathBuf,
+    },
     /// Rate every image of DIR/touch.csv (image,label[,reference]; label contact or none).
     Touch {
         #[arg(long, value_name = "DIR")]
@@ -265,6 +273,11 @@ fn eval(command: EvalCommand) -> anyhow::Result<()> {
                 r.false_alarm_rate, r.grasp_balanced_accuracy, r.ms_per_frame_median, r.ms_per_frame_p99
             );
             write_json(&r, &json)
+        }
+        EvalCommand::Features { dataset, out } => {
+            let n = eval::dump_features(&dataset, &out, |v| eprintln!("{}", v.display()))?;
+            eprintln!("wrote {n} frames of features to {}", out.display());
+            Ok(())
         }
         EvalCommand::Touch { dataset, detector, json } => {
             let r = eval::eval_touch(&dataset, &detector)?;

@@ -81,32 +81,31 @@ const MAX_MATCH_PX: f32 = 8.0;
 const MOVING_PX: f32 = 0.2;
 
 /// Slip from the common motion of the marker dots between consecutive frames.
-pub struct MarkerFlowSlip {
-    previous: Vec<[f32; 2]>,
-    current: Vec<[f32; 2]>,
+/// Finds the dark marker dots of a frame (flood fill of pixels darker than [`MARKER_LUMA`],
+/// darkness-weighted centroids); keeps its buffers between frames.
+pub struct MarkerFinder {
     mask: Vec<bool>,
     stack: Vec<u32>,
-    /// Last frame's score, px/frame.
-    pub last_score: f32,
+    found: Vec<[f32; 2]>,
 }
 
-impl MarkerFlowSlip {
-    pub fn new() -> MarkerFlowSlip {
-        MarkerFlowSlip {
-            previous: Vec::with_capacity(256),
-            current: Vec::with_capacity(256),
-            mask: Vec::new(),
-            stack: Vec::with_capacity(1024),
-            last_score: 0.0,
-        }
+impl Default for MarkerFinder {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl MarkerFinder {
+    pub fn new() -> MarkerFinder {
+        MarkerFinder { mask: Vec::new(), stack: Vec::with_capacity(1024), found: Vec::with_capacity(256) }
     }
 
-    /// Finds marker centroids in `frame` into `self.current`.
-    fn find_markers(&mut self, frame: &Frame) {
+    /// The marker centroids of `frame`, px.
+    pub fn find(&mut self, frame: &Frame) -> &[[f32; 2]] {
         let (w, h) = (frame.width, frame.height);
         self.mask.clear();
         self.mask.extend((0..w * h).map(|i| frame.luma(i % w, i / w) < MARKER_LUMA));
-        self.current.clear();
+        self.found.clear();
         for start in 0..(w * h) {
             if !self.mask[start as usize] {
                 continue;
@@ -136,10 +135,36 @@ impl MarkerFlowSlip {
                     }
                 }
             }
-            if (MIN_MARKER_AREA..=MAX_MARKER_AREA).contains(&area) && self.current.len() < self.current.capacity() {
-                self.current.push([sx / sw, sy / sw]);
+            if (MIN_MARKER_AREA..=MAX_MARKER_AREA).contains(&area) && self.found.len() < self.found.capacity() {
+                self.found.push([sx / sw, sy / sw]);
             }
         }
+        &self.found
+    }
+}
+
+pub struct MarkerFlowSlip {
+    finder: MarkerFinder,
+    previous: Vec<[f32; 2]>,
+    current: Vec<[f32; 2]>,
+    /// Last frame's score, px/frame.
+    pub last_score: f32,
+}
+
+impl MarkerFlowSlip {
+    pub fn new() -> MarkerFlowSlip {
+        MarkerFlowSlip {
+            finder: MarkerFinder::new(),
+            previous: Vec::with_capacity(256),
+            current: Vec::with_capacity(256),
+            last_score: 0.0,
+        }
+    }
+
+    /// Finds marker centroids in `frame` into `self.current`.
+    fn find_markers(&mut self, frame: &Frame) {
+        self.current.clear();
+        self.current.extend_from_slice(self.finder.find(frame));
     }
 
     /// Magnitude of the mean displacement of the markers that moved, px/frame.

@@ -5,6 +5,7 @@
 //! baselines of [`baseline`] without the control thread noticing.
 
 pub mod baseline;
+pub mod features;
 pub mod gate;
 
 use crate::sensor::Frame;

@@ -1,0 +1,226 @@
+"""Trains the slip model on per-frame marker/contact features and evaluates it the way the live
+detector runs: object-held-out cross-validation, streaming decisions with the controller's gates.
+
+Input: the CSV of `sixthfinger eval features --dataset DIR --out FILE` (one row per frame, the
+features of server/perception/features.rs). Model: a causal GRU over the standardised features,
+one slip probability per frame; trained with a multiple-instance loss, since the labels are per
+grasp and the frame where slip starts is not marked: a slip video must have some frame with a high
+probability, a stable video none.
+
+Evaluation mirrors `sixthfinger eval slip`: the contact gate (DiffTouch: contact_share >= 1.2 %
+to enter, 2 frames up, 3 down), the slip gate (p >= threshold for 2 frames) and the settle time
+(5 frames of contact before a slip event counts); a video is `slip` if an event fires.
+
+Usage:
+  python models/train/train_slip.py --features target/train/features.csv [--export models/slip.onnx]
+Seeded; prints per-fold and pooled metrics with bootstrap 95 % intervals.
+"""
+
+import argparse
+import csv
+import json
+import random
+from collections import defaultdict
+
+import numpy as np
+import torch
+from torch import nn
+
+SEED = 7
+SETTLE_FRAMES = 5
+CONTACT_ON, CONTACT_OFF = 0.012, 0.0101
+
+
+def load(path):
+    videos = defaultdict(list)
+    meta = {}
+    with open(path) as f:
+        r = csv.reader(f)
+        header = next(r)
+        names = header[5:]
+        for row in r:
+            key = (row[0], row[1], row[2])
+            meta[key] = row[3]
+            videos[key].append([float(x) for x in row[5:]])
+    keys = sorted(videos)
+    return names, [(k, meta[k], np.asarray(videos[k], dtype=np.float32)) for k in keys]
+
+
+def contact_gate(share):
+    """The live contact decision per frame (Hysteresis(2, 3) of the touch baseline)."""
+    on, up, down, out = False, 0, 0, []
+    for s in share:
+        if not on:
+            up = up + 1 if s >= CONTACT_ON else 0
+            if up >= 2:
+                on, down = True, 0
+        else:
+            down = down + 1 if s < CONTACT_OFF else 0
+            if down >= 3:
+                on, up = False, 0
+        out.append(on)
+    return np.asarray(out)
+
+
+def first_alarm(prob, contact, threshold):
+    """The first frame where a counted slip event fires, or None (mirrors eval::StreamingSlip)."""
+    slipping, up, down, contact_frames = False, 0, 0, 0
+    for t, (p, c) in enumerate(zip(prob, contact)):
+        contact_frames = contact_frames + 1 if c else 0
+        if not c:
+            slipping, up, down = False, 0, 0
+            continue
+        onset = False
+        if not slipping:
+            up = up + 1 if p >= threshold else 0
+            if up >= 2:
+                slipping, down, onset = True, 0, True
+        else:
+            down = down + 1 if p < 0.6 * threshold else 0
+            if down >= 3:
+                slipping, up = False, 0
+        if onset and contact_frames > SETTLE_FRAMES:
+            return t
+    return None
+
+
+class SlipGRU(nn.Module):
+    def __init__(self, n_features, hidden=16):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(n_features))
+        self.register_buffer("std", torch.ones(n_features))
+        self.gru = nn.GRU(n_features, hidden, batch_first=True)
+        self.head = nn.Linear(hidden, 1)
+
+    def forward(self, x, h=None):
+        y, h = self.gru((x - self.mean) / self.std, h)
+        return self.head(y).squeeze(-1), h
+
+
+def train(model, data, epochs=60, lr=5e-3, batch=32):
+    """Multiple-instance training on padded batches: only frames in contact can carry the label,
+    and a video's score is a soft maximum of its frames' logits."""
+    opt = torch.optim.Adam(model.parameters(), lr=lr, weight_decay=1e-4)
+    bce = nn.BCEWithLogitsLoss()
+    data = [d for d in data if d[2].any()]
+    rng = random.Random(SEED)
+    for _ in range(epochs):
+        rng.shuffle(data)
+        for i in range(0, len(data), batch):
+            chunk = data[i:i + batch]
+            t = max(len(x) for x, _, _ in chunk)
+            x = np.zeros((len(chunk), t, chunk[0][0].shape[1]), dtype=np.float32)
+            mask = np.zeros((len(chunk), t), dtype=bool)
+            for k, (xi, _, ci) in enumerate(chunk):
+                x[k, :len(xi)] = xi
+                mask[k, :len(xi)] = ci
+            logits, _ = model(torch.from_numpy(x))
+            z = torch.where(torch.from_numpy(mask), logits * 4.0, torch.tensor(-1e4))
+            counts = torch.from_numpy(mask.sum(1).astype(np.float32))
+            video = (torch.logsumexp(z, 1) - torch.log(counts)) / 4.0
+            y = torch.tensor([yi for _, yi, _ in chunk], dtype=torch.float32)
+            loss = bce(video, y)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+
+
+def probabilities(model, x):
+    with torch.no_grad():
+        logits, _ = model(torch.from_numpy(x)[None])
+    return torch.sigmoid(logits[0]).numpy()
+
+
+def metrics(rows):
+    slip = [r for r in rows if r["label"] == "slip"]
+    stable = [r for r in rows if r["label"] == "stable"]
+    recall = np.mean([r["predicted"] for r in slip]) if slip else 0.0
+    fa = np.mean([r["predicted"] for r in stable]) if stable else 0.0
+    return {"balanced_accuracy": (recall + 1 - fa) / 2, "slip_recall": recall, "false_alarm_rate": fa}
+
+
+def grasp_metrics(rows):
+    grasps = defaultdict(lambda: [None, False])
+    for r in rows:
+        g = grasps[(r["object"], r["grasp"])]
+        g[0] = r["label"] == "slip"
+        g[1] |= bool(r["predicted"])
+    slip = [p for l, p in grasps.values() if l]
+    stable = [p for l, p in grasps.values() if not l]
+    return (np.mean(slip) + 1 - np.mean(stable)) / 2
+
+
+def bootstrap(rows, n=1000):
+    rng = np.random.default_rng(SEED)
+    objects = sorted({r["object"] for r in rows})
+    by_object = defaultdict(list)
+    for r in rows:
+        by_object[r["object"]].append(r)
+    values = []
+    for _ in range(n):
+        pick = rng.choice(len(objects), len(objects))
+        sample = [r for i in pick for r in by_object[objects[i]]]
+        values.append(metrics(sample)["balanced_accuracy"])
+    return np.percentile(values, [2.5, 97.5])
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--features", required=True)
+    ap.add_argument("--folds", type=int, default=4)
+    ap.add_argument("--threshold", type=float, default=0.5)
+    ap.add_argument("--export")
+    ap.add_argument("--json")
+    args = ap.parse_args()
+    random.seed(SEED)
+    np.random.seed(SEED)
+    torch.manual_seed(SEED)
+    torch.set_num_threads(2)
+    names, videos = load(args.features)
+    objects = sorted({k[0] for k, _, _ in videos})
+    random.Random(SEED).shuffle(objects)
+    fold_of = {o: i % args.folds for i, o in enumerate(objects)}
+    rows = []
+    for fold in range(args.folds):
+        tr = [v for v in videos if fold_of[v[0][0]] != fold]
+        te = [v for v in videos if fold_of[v[0][0]] == fold]
+        model = SlipGRU(len(names))
+        allx = np.concatenate([x for _, _, x in tr])
+        model.mean.copy_(torch.from_numpy(allx.mean(0)))
+        model.std.copy_(torch.from_numpy(allx.std(0) + 1e-3))
+        data = [(x, 1.0 if label == "slip" else 0.0, contact_gate(x[:, 0])) for _, label, x in tr]
+        train(model, data)
+        fold_rows = []
+        for (obj, grasp, camera), label, x in te:
+            alarm = first_alarm(probabilities(model, x), contact_gate(x[:, 0]), args.threshold)
+            fold_rows.append({"object": obj, "grasp": grasp, "camera": camera, "label": label,
+                              "predicted": alarm is not None, "first_alarm_frame": alarm})
+        m = metrics(fold_rows)
+        print(f"fold {fold}: {len(te)} videos, held-out objects {sorted({r['object'] for r in fold_rows})}")
+        print(f"  balanced {m['balanced_accuracy']:.3f} recall {m['slip_recall']:.3f} false alarms {m['false_alarm_rate']:.3f}")
+        rows += fold_rows
+    m = metrics(rows)
+    lo, hi = bootstrap(rows)
+    g = grasp_metrics(rows)
+    print(f"pooled: balanced {m['balanced_accuracy']:.3f} [{lo:.3f}, {hi:.3f}] recall {m['slip_recall']:.3f} "
+          f"false alarms {m['false_alarm_rate']:.3f} grasp balanced {g:.3f}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({**{k: float(v) for k, v in m.items()}, "grasp_balanced_accuracy": float(g),
+                       "balanced_accuracy_ci95": [float(lo), float(hi)], "results": rows}, f, indent=1, default=str)
+    if args.export:
+        model = SlipGRU(len(names))
+        allx = np.concatenate([x for _, _, x in videos])
+        model.mean.copy_(torch.from_numpy(allx.mean(0)))
+        model.std.copy_(torch.from_numpy(allx.std(0) + 1e-3))
+        train(model, [(x, 1.0 if label == "slip" else 0.0, contact_gate(x[:, 0])) for _, label, x in videos])
+        model.eval()
+        x = torch.zeros(1, 1, len(names))
+        h = torch.zeros(1, 1, model.gru.hidden_size)
+        torch.onnx.export(model, (x, h), args.export, input_names=["features", "state"],
+                          output_names=["logit", "next_state"], opset_version=17, dynamo=False)
+        print(f"wrote {args.export}")
+
+
+if __name__ == "__main__":
+    main()
