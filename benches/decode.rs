@@ -7,20 +7,11 @@
 #[path = "../tests/common/camera_jpeg.rs"]
 mod camera_jpeg;
 
-use sixthfinger::sensor::decode::decode_frame;
-use std::time::Instant;
+#[path = "common/timing.rs"]
+mod timing;
+use timing::median_ms;
 
-fn median_ms(n: usize, mut f: impl FnMut()) -> f64 {
-    let mut ms: Vec<f64> = (0..n)
-        .map(|_| {
-            let t = Instant::now();
-            f();
-            t.elapsed().as_secs_f64() * 1e3
-        })
-        .collect();
-    ms.sort_by(f64::total_cmp);
-    ms[n / 2]
-}
+use sixthfinger::sensor::decode::decode_frame;
 
 fn main() {
     let jpeg = camera_jpeg::camera_jpeg();

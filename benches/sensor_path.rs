@@ -5,24 +5,16 @@
 //! Run: `cargo bench --bench sensor_path`. Targets: render ≤ 4 ms per frame; recording well above
 //! the camera's 25 fps.
 
+#[path = "common/timing.rs"]
+mod timing;
+use timing::median_ms;
+
 use sixthfinger::sensor::recording::{Meta, RecordingWriter};
 use sixthfinger::sensor::Frame;
 use sixthfinger::sim::gel::{GelRenderer, Indenter};
 use sixthfinger::sim::physics::ContactState;
 use std::io::Write;
 use std::time::Instant;
-
-fn median_ms(n: usize, mut f: impl FnMut()) -> f64 {
-    let mut ms: Vec<f64> = (0..n)
-        .map(|_| {
-            let t = Instant::now();
-            f();
-            t.elapsed().as_secs_f64() * 1e3
-        })
-        .collect();
-    ms.sort_by(f64::total_cmp);
-    ms[n / 2]
-}
 
 fn main() {
     let mut out = vec![0u8; 320 * 240 * 3];

@@ -28,13 +28,24 @@ pub enum EvalError {
     Dataset(String),
 }
 
-/// The detectors `--detector` can name.
-pub const DETECTORS: &[&str] = &["baseline"];
+/// The detectors `--detector` can name: the non-learned baselines, or the touch baseline with
+/// the learned slip model of `models/slip.onnx`.
+pub const DETECTORS: &[&str] = &["baseline", "model"];
+
+/// The shipped slip model.
+pub fn slip_model_path() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("models/slip.onnx")
+}
 
 /// The perception stack `name` stands for.
 pub fn perception(name: &str) -> Result<Perception, EvalError> {
+    use crate::perception::{baseline::DiffTouch, model::LearnedSlip};
     match name {
         "baseline" => Ok(Perception::baseline()),
+        "model" => {
+            let slip = LearnedSlip::load(&slip_model_path()).map_err(|e| EvalError::Dataset(e.to_string()))?;
+            Ok(Perception::new(Box::new(DiffTouch::new()), Box::new(slip)))
+        }
         other => Err(EvalError::Detector(other.into(), DETECTORS.join(", "))),
     }
 }

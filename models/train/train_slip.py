@@ -220,6 +220,14 @@ def main():
         torch.onnx.export(model, (x, h), args.export, input_names=["features", "state"],
                           output_names=["logit", "next_state"], opset_version=17, dynamo=False)
         print(f"wrote {args.export}")
+        # The parity check of tests/slip_model.rs: the first 60 frames of the first video, their
+        # features and what PyTorch makes of them; tract must give the same.
+        (_, _, x0) = videos[0]
+        p0 = probabilities(model, x0[:60])
+        with open(args.export.replace(".onnx", ".reference.csv"), "w") as f:
+            f.write(",".join(names + ["probability"]) + "\n")
+            for row, p in zip(x0[:60], p0):
+                f.write(",".join(f"{v:.5f}" for v in row) + f",{p:.6f}\n")
 
 
 if __name__ == "__main__":

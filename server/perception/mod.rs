@@ -7,6 +7,7 @@
 pub mod baseline;
 pub mod features;
 pub mod gate;
+pub mod model;
 
 use crate::sensor::Frame;
 pub use gate::Hysteresis;
@@ -98,6 +99,11 @@ impl Perception {
         };
         Percept { touch, slip, in_contact, slipping, slip_onset }
     }
+}
+
+/// The logistic sigmoid of a logit.
+pub(crate) fn logistic_free_sigmoid(z: f32) -> f32 {
+    1.0 / (1.0 + (-z).exp())
 }
 
 /// Maps a raw score to 0–1 around `centre` with a given `width` (logistic).
