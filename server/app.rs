@@ -66,7 +66,7 @@ fn open_servo(config: &Config, path: &str, baud: u32, allowance: Duration) -> an
 }
 
 /// Time the virtual MX-64 may take to answer.
-const VIRTUAL_SERVO_ALLOWANCE: Duration = Duration::from_millis(25);
+const VIRTUAL_SERVO_ALLOWANCE: Duration = Duration::from_millis(50);
 
 fn build_hardware(config: &Config) -> anyhow::Result<Hardware> {
     let sim = Sim::new(&config.sim, Instant::now());
