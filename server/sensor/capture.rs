@@ -58,7 +58,6 @@ impl Default for Backoff {
 }
 
 enum Message {
-    Connected(String),
     Frame(Frame),
     Lost(String),
 }
@@ -73,7 +72,6 @@ pub struct CaptureSource {
     /// A frame must arrive within this time once connected, or the camera counts as lost.
     stall: Option<Duration>,
     last_frame: Option<Instant>,
-    device: Option<String>,
 }
 
 impl CaptureSource {
@@ -100,13 +98,7 @@ impl CaptureSource {
             lost: Some("the camera has not delivered a frame yet".into()),
             stall,
             last_frame: None,
-            device: None,
         }
-    }
-
-    /// The device found at the last successful open.
-    pub fn device(&self) -> Option<&str> {
-        self.device.as_deref()
     }
 }
 
@@ -126,9 +118,6 @@ fn capture_loop(mut camera: impl Camera, tx: SyncSender<Message>, stop: Arc<Atom
         match camera.open() {
             Ok(device) => {
                 tracing::info!(%device, "camera opened");
-                if !send_status(Message::Connected(device)) {
-                    return;
-                }
             }
             Err(why) => {
                 if attempt == 0 {
@@ -191,7 +180,6 @@ impl TactileSource for CaptureSource {
                     self.last_frame = Some(f.captured);
                     newest = Some(f);
                 }
-                Ok(Message::Connected(device)) => self.device = Some(device),
                 Ok(Message::Lost(why)) => {
                     self.lost = Some(why);
                     newest = None;
