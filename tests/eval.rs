@@ -2,6 +2,10 @@
 //! recordings (BSD-2-Clause, see tests/fixtures/gelsight/): the documented JSON, the expected
 //! decisions, errors that name the file, and a detector that never reads frames from the future.
 
+#[path = "common/ffmpeg.rs"]
+mod ffmpeg;
+
+use ffmpeg::have_ffmpeg;
 use serde_json::Value;
 use sixthfinger::control::settings::GraspSettings;
 use sixthfinger::eval::{eval_slip, eval_touch, run_video};
@@ -11,15 +15,6 @@ use std::time::Duration;
 
 fn fixtures() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/gelsight")
-}
-
-fn have_ffmpeg() -> bool {
-    let ok = Command::new("ffmpeg").arg("-version").output().is_ok_and(|o| o.status.success());
-    if !ok {
-        assert!(std::env::var_os("CI").is_none(), "ffmpeg must be installed in CI (.ci/run)");
-        eprintln!("skipping: ffmpeg is not installed (apt-get install ffmpeg)");
-    }
-    ok
 }
 
 fn keys(v: &Value) -> Vec<String> {

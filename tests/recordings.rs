@@ -3,8 +3,11 @@
 //! running service recorded to disk with its telemetry and the simulator's ground truth.
 
 mod common;
+#[path = "common/ffmpeg.rs"]
+mod ffmpeg;
 
 use common::state_is;
+use ffmpeg::have_ffmpeg;
 use sixthfinger::config::SensorKind;
 use sixthfinger::perception::Perception;
 use sixthfinger::sensor::import::{import_dataset, ImportError};
@@ -16,16 +19,6 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 const FIXTURE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/gelsight/avocado_g01_camera_0_first30.avi");
-
-/// ffmpeg is installed by `.ci/run`; elsewhere the import tests skip with a note when it is missing.
-fn have_ffmpeg() -> bool {
-    let ok = Command::new("ffmpeg").arg("-version").output().is_ok_and(|o| o.status.success());
-    if !ok {
-        assert!(std::env::var_os("CI").is_none(), "ffmpeg must be installed in CI (.ci/run)");
-        eprintln!("skipping: ffmpeg is not installed (apt-get install ffmpeg)");
-    }
-    ok
-}
 
 /// A dataset laid out like the shared GelSight Mini slip recordings: one good video, one cut
 /// short, one that is not a video at all.
