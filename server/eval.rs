@@ -9,7 +9,9 @@
 //! frames 0..=k (`tests/eval.rs` checks it), and the clip length is never used.
 
 use crate::control::settings::GraspSettings;
-use crate::perception::Perception;
+use crate::perception::detector_set::UnknownDetectorSet;
+use crate::perception::model::ModelError;
+use crate::perception::{DetectorSet, Perception};
 use crate::sensor::import::{read_labels, ImportError, VideoFrames};
 use crate::sensor::{Frame, FRAME_HEIGHT, FRAME_WIDTH};
 use serde::Serialize;
@@ -22,32 +24,31 @@ pub enum EvalError {
     Import(#[from] ImportError),
     #[error("{0}: {1}")]
     File(PathBuf, String),
-    #[error("unknown detector \"{0}\": available are {1}")]
-    Detector(String, String),
+    #[error(transparent)]
+    Detector(#[from] UnknownDetectorSet),
+    #[error(transparent)]
+    Model(#[from] ModelError),
     #[error("{0}")]
     Dataset(String),
 }
 
-/// The detectors `--detector` can name: the non-learned baselines, or the touch baseline with
-/// the learned slip model of `models/slip.onnx`.
-pub const DETECTORS: &[&str] = &["baseline", "model"];
+/// The detectors `--detector` can name (see [`DetectorSet`]).
+pub const DETECTORS: &[&str] = &crate::perception::detector_set::NAMES;
 
-/// The shipped slip model.
-pub fn slip_model_path() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("models/slip.onnx")
+/// The models shipped in the repository, where `eval` looks by default.
+pub fn default_models_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("models")
 }
 
-/// The perception stack `name` stands for.
-pub fn perception(name: &str) -> Result<Perception, EvalError> {
-    use crate::perception::{baseline::DiffTouch, model::LearnedSlip};
-    match name {
-        "baseline" => Ok(Perception::baseline()),
-        "model" => {
-            let slip = LearnedSlip::load(&slip_model_path()).map_err(|e| EvalError::Dataset(e.to_string()))?;
-            Ok(Perception::new(Box::new(DiffTouch::new()), Box::new(slip)))
-        }
-        other => Err(EvalError::Detector(other.into(), DETECTORS.join(", "))),
+/// The perception stack `name` stands for, its models loaded from `models_dir` (a missing model
+/// falls back to the baseline, with a warning).
+pub fn perception(name: &str, models_dir: &Path) -> Result<Perception, EvalError> {
+    let set: DetectorSet = name.parse()?;
+    let built = set.build(models_dir)?;
+    for f in &built.fallbacks {
+        tracing::warn!("--detector {name}: {f}");
     }
+    Ok(built.perception)
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -84,9 +85,10 @@ pub struct Decisions {
     pub frame_ms: Vec<f64>,
 }
 
-/// Runs `perception` over frames as they arrive, with the controller's thresholds and settle time.
-pub struct StreamingSlip {
-    perception: Perception,
+/// Runs `perception` over frames as they arrive, with the controller's thresholds and settle time;
+/// the first frame resets it (the untouched reference, no slip history), as Start does.
+pub struct StreamingSlip<'a> {
+    perception: &'a mut Perception,
     touch_threshold: f32,
     slip_threshold: f32,
     settle_frames: u64,
@@ -94,8 +96,8 @@ pub struct StreamingSlip {
     started: bool,
 }
 
-impl StreamingSlip {
-    pub fn new(perception: Perception, settings: &GraspSettings, settle: Duration, fps: f64) -> StreamingSlip {
+impl<'a> StreamingSlip<'a> {
+    pub fn new(perception: &'a mut Perception, settings: &GraspSettings, settle: Duration, fps: f64) -> Self {
         StreamingSlip {
             perception,
             touch_threshold: settings.touch_threshold,
@@ -119,16 +121,17 @@ impl StreamingSlip {
     }
 }
 
-/// Streams one video through a fresh detector.
+/// Streams one video through `perception`, reset at its first frame: the detectors are built once
+/// per evaluation, not once per video.
 pub fn run_video(
     video: &Path,
-    detector: &str,
+    perception: &mut Perception,
     settings: &GraspSettings,
     settle: Duration,
 ) -> Result<Decisions, EvalError> {
     let mut frames = VideoFrames::open(video)?;
     let fps = frames.probe().fps;
-    let mut slip = StreamingSlip::new(perception(detector)?, settings, settle, fps);
+    let mut slip = StreamingSlip::new(perception, settings, settle, fps);
     let t0 = Instant::now();
     let mut frame = Frame {
         seq: 0,
@@ -169,13 +172,14 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
-/// `eval slip` over a dataset folder.
+/// `eval slip` over a dataset folder, with the detectors `detector` names (models from `models_dir`).
 pub fn eval_slip(
     dataset: &Path,
     detector: &str,
+    models_dir: &Path,
     mut progress: impl FnMut(&VideoResult),
 ) -> Result<SlipReport, EvalError> {
-    perception(detector)?;
+    let mut perception = perception(detector, models_dir)?;
     let rows = read_labels(&dataset.join("grasps.csv"))?;
     let settings = GraspSettings::default();
     let settle = Duration::from_millis(crate::config::ControlConfig::default().settle_ms as u64);
@@ -197,7 +201,7 @@ pub fn eval_slip(
         };
         let mut any = false;
         for (camera, file) in &row.videos {
-            let d = run_video(&dataset.join(file), detector, &settings, settle)?;
+            let d = run_video(&dataset.join(file), &mut perception, &settings, settle)?;
             ms.extend(d.frame_ms.iter().copied());
             let fired = d.first_alarm_frame.is_some();
             any |= fired;
@@ -271,10 +275,11 @@ pub fn load_frame(path: &Path) -> Result<Frame, EvalError> {
 
 /// `eval touch` over a folder with `touch.csv` (`image,label`, label `contact` or `none`).
 ///
-/// A single image carries no reference of its own, and the baseline compares with the untouched
-/// gel: `touch.csv` then needs a `reference` column naming an untouched image of the same sensor.
+/// The touch model rates each image on its own. The baseline compares with the untouched gel,
+/// which a single image does not show: for it `touch.csv` needs a `reference` column naming an
+/// untouched image of the same sensor (other detectors ignore the column).
 /// The label of an image is read only to score the decision, never before it.
-pub fn eval_touch(dataset: &Path, detector: &str) -> Result<TouchReport, EvalError> {
+pub fn eval_touch(dataset: &Path, detector: &str, models_dir: &Path) -> Result<TouchReport, EvalError> {
     let csv_path = dataset.join("touch.csv");
     let bad = |why: String| EvalError::File(csv_path.clone(), why);
     let text = std::fs::read_to_string(&csv_path).map_err(|e| bad(e.to_string()))?;
@@ -285,7 +290,7 @@ pub fn eval_touch(dataset: &Path, detector: &str) -> Result<TouchReport, EvalErr
         return Err(bad("needs the columns image,label".into()));
     };
     let cr = col("reference");
-    let mut perception = perception(detector)?;
+    let mut perception = perception(detector, models_dir)?;
     let settings = GraspSettings::default();
     let (mut tp, mut fp, mut tn, mut fne) = (0usize, 0usize, 0usize, 0usize);
     let mut ms = Vec::new();
@@ -301,16 +306,19 @@ pub fn eval_touch(dataset: &Path, detector: &str) -> Result<TouchReport, EvalErr
             other => return Err(bad(format!("line {}: label \"{other}\"; expected contact or none", n + 2))),
         };
         let frame = load_frame(&dataset.join(f[ci]))?;
-        let reference = cr.map(|c| f[c].to_string()).filter(|r| !r.is_empty());
-        let Some(reference) = reference else {
-            return Err(bad(format!(
-                "line {}: the {detector} touch detector compares with the untouched gel: add a `reference` column naming an untouched image of the same sensor",
-                n + 2
-            )));
-        };
-        if current_reference.as_deref() != Some(reference.as_str()) {
-            perception.reset(&load_frame(&dataset.join(&reference))?);
-            current_reference = Some(reference);
+        if perception.touch_needs_reference() {
+            let reference = cr.map(|c| f[c].to_string()).filter(|r| !r.is_empty());
+            let Some(reference) = reference else {
+                let touch = perception.names().0;
+                return Err(bad(format!(
+                    "line {}: the touch detector of `{detector}` ({touch}) compares with the untouched gel: add a `reference` column naming an untouched image of the same sensor",
+                    n + 2
+                )));
+            };
+            if current_reference.as_deref() != Some(reference.as_str()) {
+                perception.reset(&load_frame(&dataset.join(&reference))?);
+                current_reference = Some(reference);
+            }
         }
         let t = Instant::now();
         let touch = perception.touch_probability(&frame);

@@ -60,14 +60,8 @@ enum EvalCommand {
     /// Stream every video of DIR/grasps.csv (object,grasp,label,camera_0,camera_2) at 25 fps
     /// through the live slip detector; a video is `slip` if a slip event fires while in contact.
     Slip {
-        #[arg(long, value_name = "DIR")]
-        dataset: PathBuf,
-        /// Which detector (baseline).
-        #[arg(long, value_name = "NAME", default_value = "baseline")]
-        detector: String,
-        /// Write the JSON report to PATH, or to standard output with `-`.
-        #[arg(long, value_name = "PATH|-")]
-        json: Option<PathBuf>,
+        #[command(flatten)]
+        args: EvalArgs,
     },
     /// Write the per-frame slip features of every video of DIR/grasps.csv to a CSV, for training
     /// (models/train/).
@@ -77,15 +71,40 @@ enum EvalCommand {
         #[arg(long, value_name = "FILE")]
         out: PathBuf,
     },
-    /// Rate every image of DIR/touch.csv (image,label[,reference]; label contact or none).
+    /// Rate every image of DIR/touch.csv (image,label[,reference]; label contact or none; the
+    /// reference, an untouched image of the same sensor, is needed by a detector that compares with
+    /// it: the baseline, and the touch model if its file has a `reference` input).
     Touch {
-        #[arg(long, value_name = "DIR")]
-        dataset: PathBuf,
-        #[arg(long, value_name = "NAME", default_value = "baseline")]
-        detector: String,
-        #[arg(long, value_name = "PATH|-")]
-        json: Option<PathBuf>,
+        #[command(flatten)]
+        args: EvalArgs,
     },
+}
+
+/// What `eval slip` and `eval touch` share.
+#[derive(Args)]
+struct EvalArgs {
+    /// The labelled dataset folder.
+    #[arg(long, value_name = "DIR")]
+    dataset: PathBuf,
+    /// Which detectors: the non-learned baselines, the touch CNN with the feature GRU (model),
+    /// or the touch CNN with the clip transformer (timesformer). A missing model file falls
+    /// back to its baseline, with a warning.
+    #[arg(long, value_name = "NAME", default_value = "baseline",
+          value_parser = clap::builder::PossibleValuesParser::new(sixthfinger::eval::DETECTORS.iter().copied()))]
+    detector: String,
+    /// Folder of the model files (touch.onnx, slip.onnx, slip_timesformer.onnx and .json);
+    /// default: the models/ folder of the source tree this binary was built from.
+    #[arg(long, value_name = "DIR")]
+    models: Option<PathBuf>,
+    /// Write the JSON report to PATH, or to standard output with `-`.
+    #[arg(long, value_name = "PATH|-")]
+    json: Option<PathBuf>,
+}
+
+impl EvalArgs {
+    fn models_dir(&self) -> PathBuf {
+        self.models.clone().unwrap_or_else(sixthfinger::eval::default_models_dir)
+    }
 }
 
 #[derive(Subcommand)]
@@ -122,8 +141,9 @@ struct ServeArgs {
 fn main() -> std::process::ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,tower_http=warn,sqlx=warn")),
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+                tracing_subscriber::EnvFilter::new("info,tower_http=warn,sqlx=warn,tract_linalg=warn")
+            }),
         )
         .init();
     let cli = Cli::parse();
@@ -263,8 +283,8 @@ fn eval(command: EvalCommand) -> anyhow::Result<()> {
     use sixthfinger::eval;
     // With --json -, standard output is the report alone; the summary goes to standard error.
     match command {
-        EvalCommand::Slip { dataset, detector, json } => {
-            let r = eval::eval_slip(&dataset, &detector, |v| {
+        EvalCommand::Slip { args } => {
+            let r = eval::eval_slip(&args.dataset, &args.detector, &args.models_dir(), |v| {
                 eprintln!("{}/{}/{}: {} -> {}", v.object, v.grasp, v.camera, v.label, v.predicted)
             })?;
             eprintln!(
@@ -272,20 +292,20 @@ fn eval(command: EvalCommand) -> anyhow::Result<()> {
                 r.videos, r.slip_videos, r.stable_videos, r.detector, r.balanced_accuracy, r.slip_recall,
                 r.false_alarm_rate, r.grasp_balanced_accuracy, r.ms_per_frame_median, r.ms_per_frame_p99
             );
-            write_json(&r, &json)
+            write_json(&r, &args.json)
         }
         EvalCommand::Features { dataset, out } => {
             let n = eval::dump_features(&dataset, &out, |v| eprintln!("{}", v.display()))?;
             eprintln!("wrote {n} frames of features to {}", out.display());
             Ok(())
         }
-        EvalCommand::Touch { dataset, detector, json } => {
-            let r = eval::eval_touch(&dataset, &detector)?;
+        EvalCommand::Touch { args } => {
+            let r = eval::eval_touch(&args.dataset, &args.detector, &args.models_dir())?;
             eprintln!(
                 "{} images, detector {}: accuracy {:.3}, precision {:.3}, recall {:.3}, {:.2} ms/frame median",
                 r.images, r.detector, r.accuracy, r.precision, r.recall, r.ms_per_frame_median
             );
-            write_json(&r, &json)
+            write_json(&r, &args.json)
         }
     }
 }

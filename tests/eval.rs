@@ -8,7 +8,7 @@ mod ffmpeg;
 use ffmpeg::have_ffmpeg;
 use serde_json::Value;
 use sixthfinger::control::settings::GraspSettings;
-use sixthfinger::eval::{eval_slip, eval_touch, run_video};
+use sixthfinger::eval::{default_models_dir, eval_slip, eval_touch, perception, run_video, DETECTORS};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
@@ -75,7 +75,7 @@ fn short_real_clips_get_the_expected_decisions() {
     if !have_ffmpeg() {
         return;
     }
-    let r = eval_slip(&fixtures().join("slip_set"), "baseline", |_| {}).unwrap();
+    let r = eval_slip(&fixtures().join("slip_set"), "baseline", &default_models_dir(), |_| {}).unwrap();
     let by_grasp = |g: &str| r.results.iter().find(|v| v.grasp == g).unwrap();
     // A box held still (stable): no alarm. A box sliding out (slip): the alarm fires early.
     assert_eq!(by_grasp("g01").predicted, "stable", "{:?}", by_grasp("g01"));
@@ -94,29 +94,45 @@ fn the_detector_never_reads_frames_from_the_future() {
     let dir = tempfile::tempdir().unwrap();
     let settings = GraspSettings::default();
     let settle = Duration::from_millis(200);
-    let full = run_video(&video, "baseline", &settings, settle).unwrap();
-    assert_eq!(full.per_frame.len(), 40);
-    for k in [10usize, 16, 25] {
-        let cut = dir.path().join(format!("first{k}.avi"));
-        let ok = Command::new("ffmpeg")
-            .args(["-v", "error", "-y", "-i"])
-            .arg(&video)
-            .args(["-frames:v", &k.to_string(), "-c", "copy"])
-            .arg(&cut)
-            .status()
-            .unwrap();
-        assert!(ok.success());
-        let part = run_video(&cut, "baseline", &settings, settle).unwrap();
-        assert_eq!(part.per_frame.len(), k);
-        assert_eq!(part.per_frame[..], full.per_frame[..k], "decisions up to frame {k} changed with the future");
+    let cuts: Vec<(usize, PathBuf)> = [10usize, 16, 25]
+        .into_iter()
+        .map(|k| {
+            let cut = dir.path().join(format!("first{k}.avi"));
+            let ok = Command::new("ffmpeg")
+                .args(["-v", "error", "-y", "-i"])
+                .arg(&video)
+                .args(["-frames:v", &k.to_string(), "-c", "copy"])
+                .arg(&cut)
+                .status()
+                .unwrap();
+            assert!(ok.success());
+            (k, cut)
+        })
+        .collect();
+    for name in DETECTORS {
+        // One detector for every run, as `eval slip` does: each video starts it afresh.
+        let mut detectors = perception(name, &default_models_dir()).unwrap();
+        let full = run_video(&video, &mut detectors, &settings, settle).unwrap();
+        assert_eq!(full.per_frame.len(), 40);
+        for (k, cut) in &cuts {
+            let part = run_video(cut, &mut detectors, &settings, settle).unwrap();
+            assert_eq!(part.per_frame.len(), *k);
+            assert_eq!(
+                part.per_frame[..],
+                full.per_frame[..*k],
+                "{name}: decisions up to frame {k} changed with the future"
+            );
+        }
+        if *name == "baseline" {
+            // The slip event itself falls inside the window the prefixes cover.
+            assert!(full.per_frame.iter().any(|d| d.2));
+        }
     }
-    // The slip event itself falls inside the window the prefixes cover.
-    assert!(full.per_frame.iter().any(|d| d.2));
 }
 
 #[test]
 fn eval_touch_scores_contact_against_the_untouched_gel() {
-    let r = eval_touch(&fixtures().join("touch_set"), "baseline").unwrap();
+    let r = eval_touch(&fixtures().join("touch_set"), "baseline", &default_models_dir()).unwrap();
     let v = serde_json::to_value(&r).unwrap();
     for k in ["images", "accuracy", "precision", "recall", "ms_per_frame_median"] {
         assert!(v.get(k).is_some(), "missing {k}: {v}");
@@ -129,18 +145,20 @@ fn eval_touch_scores_contact_against_the_untouched_gel() {
 fn unreadable_files_and_unknown_detectors_are_named() {
     let t = tempfile::tempdir().unwrap();
     std::fs::write(t.path().join("touch.csv"), "image,label,reference\nmissing.png,none,missing.png\n").unwrap();
-    let e = eval_touch(t.path(), "baseline").unwrap_err().to_string();
+    let e = eval_touch(t.path(), "baseline", &default_models_dir()).unwrap_err().to_string();
     assert!(e.contains("missing.png"), "{e}");
     std::fs::write(t.path().join("broken.png"), b"not a png").unwrap();
     std::fs::write(t.path().join("touch.csv"), "image,label,reference\nbroken.png,none,broken.png\n").unwrap();
-    let e = eval_touch(t.path(), "baseline").unwrap_err().to_string();
+    let e = eval_touch(t.path(), "baseline", &default_models_dir()).unwrap_err().to_string();
     assert!(e.contains("broken.png") && e.contains("not a readable image"), "{e}");
-    let e = eval_slip(&fixtures().join("slip_set"), "timesformer-xl", |_| {}).unwrap_err().to_string();
+    let e = eval_slip(&fixtures().join("slip_set"), "timesformer-xl", &default_models_dir(), |_| {})
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("timesformer-xl") && e.contains("baseline"), "{e}");
     if have_ffmpeg() {
         std::fs::write(t.path().join("grasps.csv"), "object,grasp,label,camera_0\nmug,g01,slip,mug/g01/camera_0.avi\n")
             .unwrap();
-        let e = eval_slip(t.path(), "baseline", |_| {}).unwrap_err().to_string();
+        let e = eval_slip(t.path(), "baseline", &default_models_dir(), |_| {}).unwrap_err().to_string();
         assert!(e.contains("mug/g01/camera_0.avi"), "{e}");
     }
 }

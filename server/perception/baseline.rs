@@ -58,6 +58,10 @@ impl TouchDetector for DiffTouch {
         "diff-baseline"
     }
 
+    fn needs_reference(&self) -> bool {
+        true
+    }
+
     fn set_reference(&mut self, reference: &Frame) {
         self.reference.clear();
         self.reference.extend(Self::samples(reference));

@@ -5,16 +5,22 @@
 //! baselines of [`baseline`] without the control thread noticing.
 
 pub mod baseline;
+pub mod detector_set;
 pub mod features;
 pub mod gate;
 pub mod model;
+pub mod preprocess;
 
 use crate::sensor::Frame;
+pub use detector_set::{DetectorSet, Fallback};
 pub use gate::Hysteresis;
 
-/// Decides contact against a no-contact reference image.
+/// Decides contact in a frame, against a no-contact reference image where the detector needs one.
 pub trait TouchDetector: Send {
     fn name(&self) -> &'static str;
+    /// Whether the detector compares with the untouched gel of [`set_reference`](Self::set_reference);
+    /// one that rates each frame on its own ignores the reference.
+    fn needs_reference(&self) -> bool;
     /// The gel as it looks untouched; called at the start of each grasp.
     fn set_reference(&mut self, reference: &Frame);
     /// Probability (0–1) that something touches the gel in `frame`.
@@ -74,6 +80,11 @@ impl Perception {
         self.slip_gate.reset();
     }
 
+    /// Whether the touch detector needs an untouched reference (see [`Perception::reset`]).
+    pub fn touch_needs_reference(&self) -> bool {
+        self.touch.needs_reference()
+    }
+
     /// The touch probability of a single frame against the reference (no gating, no history).
     pub fn touch_probability(&mut self, frame: &Frame) -> f32 {
         self.touch.touch_probability(frame)
@@ -102,7 +113,7 @@ impl Perception {
 }
 
 /// The logistic sigmoid of a logit.
-pub(crate) fn logistic_free_sigmoid(z: f32) -> f32 {
+pub(crate) fn sigmoid(z: f32) -> f32 {
     1.0 / (1.0 + (-z).exp())
 }
 

@@ -1,0 +1,170 @@
+//! The detector pairs by name, and the one place that builds a [`Perception`] from a name and a
+//! models folder — for the live service (`perception.detector`) and `sixthfinger eval`
+//! (`--detector`) alike.
+//!
+//! | name | touch | slip |
+//! |---|---|---|
+//! | `baseline` | [`DiffTouch`] | [`MarkerFlowSlip`] |
+//! | `model` | [`LearnedTouch`] (`touch.onnx`) | [`LearnedSlip`] (`slip.onnx`) |
+//! | `timesformer` | [`LearnedTouch`] (`touch.onnx`) | [`WindowSlip`] (`slip_timesformer.onnx` + `.json`) |
+//!
+//! A model file that is missing is replaced by the baseline detector, and [`Built::fallbacks`]
+//! says so; a file that is there but does not load is an error naming it.
+
+use super::baseline::{DiffTouch, MarkerFlowSlip};
+use super::model::{LearnedSlip, LearnedTouch, ModelError, WindowSlip};
+use super::{Perception, SlipDetector, TouchDetector};
+use std::path::{Path, PathBuf};
+
+/// File of the touch model in the models folder.
+pub const TOUCH_MODEL: &str = "touch.onnx";
+/// File of the feature-GRU slip model.
+pub const SLIP_GRU_MODEL: &str = "slip.onnx";
+/// File of the clip slip model; its sidecar is the same name with `.json`.
+pub const SLIP_WINDOW_MODEL: &str = "slip_timesformer.onnx";
+
+/// Which touch and slip detectors run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DetectorSet {
+    /// The non-learned baselines, tuned on the simulator.
+    Baseline,
+    /// The touch CNN and the feature GRU.
+    Model,
+    /// The touch CNN and the clip transformer.
+    Timesformer,
+}
+
+/// The detector sets by name, in [`DetectorSet`] order.
+pub const NAMES: [&str; 3] = ["baseline", "model", "timesformer"];
+
+impl DetectorSet {
+    pub const ALL: [DetectorSet; 3] = [DetectorSet::Baseline, DetectorSet::Model, DetectorSet::Timesformer];
+
+    pub fn name(self) -> &'static str {
+        NAMES[self as usize]
+    }
+
+    /// Builds the detectors, loading (and trying once) the models they need from `models_dir`.
+    pub fn build(self, models_dir: &Path) -> Result<Built, ModelError> {
+        let mut fallbacks = Vec::new();
+        let perception = match self {
+            DetectorSet::Baseline => Perception::baseline(),
+            DetectorSet::Model => Perception::new(
+                touch(models_dir, &mut fallbacks)?,
+                slip(models_dir, SLIP_GRU_MODEL, LearnedSlip::load, &mut fallbacks)?,
+            ),
+            DetectorSet::Timesformer => Perception::new(
+                touch(models_dir, &mut fallbacks)?,
+                slip(models_dir, SLIP_WINDOW_MODEL, WindowSlip::load, &mut fallbacks)?,
+            ),
+        };
+        Ok(Built { perception, fallbacks })
+    }
+}
+
+/// The touch model of `dir` if it is there, else the baseline (noted in `fallbacks`).
+fn touch(dir: &Path, fallbacks: &mut Vec<Fallback>) -> Result<Box<dyn TouchDetector>, ModelError> {
+    let path = dir.join(TOUCH_MODEL);
+    if path.exists() {
+        return Ok(Box::new(LearnedTouch::load(&path)?));
+    }
+    let baseline = DiffTouch::new();
+    fallbacks.push(Fallback { missing: path, instead: baseline.name() });
+    Ok(Box::new(baseline))
+}
+
+/// The slip model `file` of `dir` if it is there, else the baseline (noted in `fallbacks`).
+fn slip<M: SlipDetector + 'static>(
+    dir: &Path,
+    file: &str,
+    load: fn(&Path) -> Result<M, ModelError>,
+    fallbacks: &mut Vec<Fallback>,
+) -> Result<Box<dyn SlipDetector>, ModelError> {
+    let path = dir.join(file);
+    if path.exists() {
+        return Ok(Box::new(load(&path)?));
+    }
+    let baseline = MarkerFlowSlip::new();
+    fallbacks.push(Fallback { missing: path, instead: baseline.name() });
+    Ok(Box::new(baseline))
+}
+
+/// A [`Perception`] and what had to replace a missing model.
+pub struct Built {
+    pub perception: Perception,
+    pub fallbacks: Vec<Fallback>,
+}
+
+/// A model file that was not there, and the baseline detector that runs instead.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Fallback {
+    pub missing: PathBuf,
+    pub instead: &'static str,
+}
+
+impl std::fmt::Display for Fallback {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} not found: falling back to {}", self.missing.display(), self.instead)
+    }
+}
+
+/// A name that is not a detector set.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("unknown detector \"{0}\": available are {names}", names = NAMES.join(", "))]
+pub struct UnknownDetectorSet(pub String);
+
+impl std::str::FromStr for DetectorSet {
+    type Err = UnknownDetectorSet;
+    fn from_str(s: &str) -> Result<DetectorSet, UnknownDetectorSet> {
+        DetectorSet::ALL.into_iter().find(|d| d.name() == s).ok_or_else(|| UnknownDetectorSet(s.to_string()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_parse_back_and_an_unknown_one_lists_the_choices() {
+        for d in DetectorSet::ALL {
+            assert_eq!(d.name().parse::<DetectorSet>(), Ok(d));
+        }
+        let e = "gru".parse::<DetectorSet>().unwrap_err().to_string();
+        assert_eq!(e, "unknown detector \"gru\": available are baseline, model, timesformer");
+    }
+
+    #[test]
+    fn missing_models_fall_back_to_the_baselines_and_say_which_file() {
+        let empty = tempfile::tempdir().unwrap();
+        for (set, slip_file) in [(DetectorSet::Model, SLIP_GRU_MODEL), (DetectorSet::Timesformer, SLIP_WINDOW_MODEL)] {
+            let built = set.build(empty.path()).unwrap();
+            assert_eq!(built.perception.names(), ("diff-baseline", "marker-flow-baseline"));
+            let notes: Vec<String> = built.fallbacks.iter().map(|f| f.to_string()).collect();
+            assert_eq!(
+                notes,
+                [
+                    format!("{} not found: falling back to diff-baseline", empty.path().join(TOUCH_MODEL).display()),
+                    format!(
+                        "{} not found: falling back to marker-flow-baseline",
+                        empty.path().join(slip_file).display()
+                    ),
+                ]
+            );
+        }
+        assert!(DetectorSet::Baseline.build(empty.path()).unwrap().fallbacks.is_empty());
+    }
+
+    #[test]
+    fn a_model_file_that_does_not_load_is_an_error_naming_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let touch = dir.path().join(TOUCH_MODEL);
+        std::fs::write(&touch, "this is not an ONNX file\n").unwrap();
+        let e = DetectorSet::Model.build(dir.path()).err().expect("a broken touch.onnx is refused").to_string();
+        assert!(e.contains(&touch.display().to_string()), "{e}");
+        std::fs::remove_file(&touch).unwrap();
+        // A clip model without its sidecar cannot know its clip: the sidecar is named.
+        std::fs::write(dir.path().join(SLIP_WINDOW_MODEL), "not ONNX either").unwrap();
+        let e = DetectorSet::Timesformer.build(dir.path()).err().expect("no sidecar").to_string();
+        assert!(e.contains("slip_timesformer.json"), "{e}");
+    }
+}

@@ -1,0 +1,87 @@
+//! The learned detectors, ONNX files run through tract: each is loaded, optimised and tried once
+//! at start-up (so a wrong file fails then, naming itself, not at the first grasp), then run frame
+//! by frame on the control thread.
+//!
+//! | detector | file | input | state between frames |
+//! |---|---|---|---|
+//! | [`LearnedTouch`] `touch-cnn` | `touch.onnx` | `image` [1,3,48,64]: 5×5 block means (and, if the file has it, `reference`: the same of the untouched gel) | the reference |
+//! | [`LearnedSlip`] `slip-gru` | `slip.onnx` | `features` [1,1,12], `state` [1,1,16] | the GRU's hidden state |
+//! | [`WindowSlip`] `slip-timesformer` | `slip_timesformer.onnx` + `.json` | `clip` [1,T,3,H,W]: block means minus the reference's | a ring of past frames |
+//!
+//! Each outputs one `logit` [1,1]; the probability is its logistic sigmoid.
+//!
+//! The touch and clip detectors refill input tensors allocated at load (shared with tract by `Arc`,
+//! not copied) and keep the clip's past frames in a ring allocated at load; the GRU builds its two
+//! tiny inputs per frame. tract itself allocates its intermediate tensors on every run (a plan
+//! keeps no state between calls), which we do not control.
+
+mod slip_gru;
+mod slip_window;
+mod touch_cnn;
+
+pub use slip_gru::{LearnedSlip, HIDDEN};
+pub use slip_window::{WindowSlip, WindowSpec};
+pub use touch_cnn::{LearnedTouch, TOUCH_BLOCK};
+
+use std::path::Path;
+use std::sync::Arc;
+use tract_onnx::prelude::*;
+
+type Plan = Arc<TypedRunnableModel<TypedModel>>;
+
+/// A model file that cannot be used: which file, and what is wrong with it.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot load the model {path}: {why}")]
+pub struct ModelError {
+    pub path: String,
+    pub why: String,
+}
+
+impl ModelError {
+    pub(crate) fn new(path: &Path, why: impl std::fmt::Display) -> ModelError {
+        ModelError { path: path.display().to_string(), why: why.to_string() }
+    }
+}
+
+/// The inputs a model file may declare: (name, f32 shape) in order.
+type Signature<'a> = &'a [(&'a str, &'a [usize])];
+
+/// Loads the ONNX file `path`, checks that its inputs are one of `signatures` (by name, in
+/// order), fixes their shapes, and optimises it for running. Returns the plan and which
+/// signature it has.
+fn load_plan(path: &Path, signatures: &[Signature]) -> Result<(Plan, usize), ModelError> {
+    if !path.exists() {
+        return Err(ModelError::new(path, "no such file"));
+    }
+    let err = |e: TractError| ModelError::new(path, format!("{e:#}"));
+    let mut model = tract_onnx::onnx().model_for_path(path).map_err(err)?;
+    let names: Vec<String> =
+        model.input_outlets().map_err(err)?.iter().map(|o| model.node(o.node).name.clone()).collect();
+    let Some(which) = signatures.iter().position(|s| s.iter().map(|(n, _)| *n).eq(names.iter().map(String::as_str)))
+    else {
+        let expected: Vec<String> =
+            signatures.iter().map(|s| format!("{:?}", s.iter().map(|(n, _)| *n).collect::<Vec<_>>())).collect();
+        return Err(ModelError::new(path, format!("its inputs are {names:?}; expected {}", expected.join(" or "))));
+    };
+    for (k, (_, shape)) in signatures[which].iter().enumerate() {
+        model = model.with_input_fact(k, f32::fact(shape.iter().copied()).into()).map_err(err)?;
+    }
+    let plan = model.into_optimized().and_then(|m| m.into_runnable()).map_err(err)?;
+    Ok((Arc::new(plan), which))
+}
+
+/// Runs `plan` on `inputs` and returns its one logit. The inputs are shared with tract for the
+/// run, not copied: after it, the caller's `Arc`s are unique again and refilled in place.
+fn run_logit(plan: &Plan, inputs: &[&Arc<Tensor>]) -> TractResult<f32> {
+    let out = plan.run(inputs.iter().map(|t| TValue::Const(Arc::clone(t))).collect())?;
+    logit_of(&out)
+}
+
+/// The first output of a run, which must be the `logit` [1,1].
+fn logit_of(out: &[TValue]) -> TractResult<f32> {
+    let logit = out.first().ok_or_else(|| TractError::msg("the model has no output"))?;
+    if logit.shape() != [1, 1] {
+        return Err(TractError::msg(format!("logit has shape {:?}; expected [1, 1]", logit.shape())));
+    }
+    Ok(logit.as_slice::<f32>()?[0])
+}

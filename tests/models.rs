@@ -1,0 +1,104 @@
+//! The shipped models (`models/`, trained by `models/train/`) through tract, as the service and
+//! `eval` run them: each loads with the declared shapes; the slip GRU gives what PyTorch gave at
+//! export; the touch model tells a pressed gel from an untouched one.
+
+use sixthfinger::eval::{eval_touch, load_frame};
+use sixthfinger::perception::features::FEATURES;
+use sixthfinger::perception::model::{LearnedSlip, LearnedTouch, WindowSlip};
+use sixthfinger::perception::{DetectorSet, TouchDetector};
+use std::path::{Path, PathBuf};
+
+fn models() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("models")
+}
+
+fn fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/gelsight")
+}
+
+#[test]
+fn tract_reproduces_pytorch_frame_by_frame() {
+    let mut model = LearnedSlip::load(&models().join("slip.onnx")).unwrap();
+    let csv = std::fs::read_to_string(models().join("slip.reference.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(lines.next().unwrap().split(',').count(), FEATURES + 1);
+    let mut n = 0;
+    for line in lines {
+        let v: Vec<f32> = line.split(',').map(|x| x.parse().unwrap()).collect();
+        let features: [f32; FEATURES] = v[..FEATURES].try_into().unwrap();
+        let (logit, next) = model.step(&features).unwrap();
+        assert_eq!(next.shape(), [1, 1, 16]);
+        model.set_state(next);
+        let p = 1.0 / (1.0 + (-logit).exp());
+        assert!((p - v[FEATURES]).abs() < 1e-3, "frame {n}: tract {p}, PyTorch {}", v[FEATURES]);
+        n += 1;
+    }
+    assert_eq!(n, 60);
+}
+
+#[test]
+fn a_missing_model_is_a_clear_error() {
+    let e = LearnedSlip::load(Path::new("/nonexistent/slip.onnx")).err().unwrap().to_string();
+    assert_eq!(e, "cannot load the model /nonexistent/slip.onnx: no such file");
+    let e = LearnedTouch::load(Path::new("/nonexistent/touch.onnx")).err().unwrap().to_string();
+    assert!(e.contains("/nonexistent/touch.onnx"), "{e}");
+    let e = WindowSlip::load(Path::new("/nonexistent/slip_timesformer.onnx")).err().unwrap().to_string();
+    assert!(e.contains("/nonexistent/slip_timesformer.json") && e.contains("sidecar"), "{e}");
+}
+
+#[test]
+fn the_touch_model_tells_the_pressed_gel_from_the_untouched() {
+    // Loading runs the model once on blank images and checks the [1,1] logit.
+    let mut touch = LearnedTouch::load(&models().join("touch.onnx")).unwrap();
+    // Frames 0 and 150 of one video: the gel before contact, and the box pressed in.
+    let untouched = load_frame(&fixtures().join("untouched.png")).unwrap();
+    let contact = load_frame(&fixtures().join("touch_set/contact.png")).unwrap();
+    if touch.needs_reference() {
+        assert_eq!(touch.touch_probability(&contact), 0.0, "no reference yet (before the first Start): no touch");
+        touch.set_reference(&untouched);
+    }
+    let (none, pressed) = (touch.touch_probability(&untouched), touch.touch_probability(&contact));
+    assert!(none < 0.5 && pressed > 0.5, "untouched gel rated {none}, the box pressed in rated {pressed}");
+    // Nothing else is kept between frames.
+    assert_eq!(touch.touch_probability(&untouched), none);
+}
+
+#[test]
+fn eval_touch_with_the_model_needs_the_reference_column_only_if_the_model_has_that_input() {
+    let t = tempfile::tempdir().unwrap();
+    let (untouched, contact) = (fixtures().join("untouched.png"), fixtures().join("touch_set/contact.png"));
+    let csv = format!("image,label\n{},none\n{},contact\n", untouched.display(), contact.display());
+    std::fs::write(t.path().join("touch.csv"), csv).unwrap();
+    let with_reference = fixtures().join("touch_set");
+    if LearnedTouch::load(&models().join("touch.onnx")).unwrap().needs_reference() {
+        let e = eval_touch(t.path(), "model", &models()).unwrap_err().to_string();
+        assert!(e.contains("touch-cnn") && e.contains("add a `reference` column"), "{e}");
+        let r = eval_touch(&with_reference, "model", &models()).unwrap();
+        assert_eq!((r.images, r.detector.as_str()), (2, "model"));
+        assert_eq!((r.accuracy, r.precision, r.recall), (1.0, 1.0, 1.0));
+    } else {
+        // A single-frame model: `image,label` is enough, and a reference column is ignored.
+        for dataset in [t.path(), &with_reference] {
+            let r = eval_touch(dataset, "model", &models()).unwrap();
+            assert_eq!((r.images, r.detector.as_str()), (2, "model"));
+            assert_eq!((r.accuracy, r.precision, r.recall), (1.0, 1.0, 1.0));
+        }
+    }
+    // The baseline compares with the untouched gel: it says what the file lacks.
+    let e = eval_touch(t.path(), "baseline", &models()).unwrap_err().to_string();
+    assert!(e.contains("diff-baseline") && e.contains("add a `reference` column"), "{e}");
+}
+
+#[test]
+fn every_detector_set_builds_from_the_shipped_models_without_falling_back() {
+    for set in [DetectorSet::Baseline, DetectorSet::Model] {
+        let built = set.build(&models()).unwrap_or_else(|e| panic!("{}: {e}", set.name()));
+        assert!(built.fallbacks.is_empty(), "{}: {:?}", set.name(), built.fallbacks);
+        let expected = match set {
+            DetectorSet::Baseline => ("diff-baseline", "marker-flow-baseline"),
+            DetectorSet::Model => ("touch-cnn", "slip-gru"),
+            DetectorSet::Timesformer => unreachable!(),
+        };
+        assert_eq!(built.perception.names(), expected);
+    }
+}
