@@ -99,9 +99,33 @@ fn build_hardware(config: &Config) -> anyhow::Result<Hardware> {
     Ok(Hardware { source, actuator, sim: Some(sim), virtual_servo })
 }
 
+/// The detectors of `perception.detector`, built once at start-up (before any hardware is
+/// touched, so a broken model file stops the service at once). Logs which run and what fell back.
+fn build_perception(config: &Config) -> anyhow::Result<Perception> {
+    let set = config.detectors();
+    let choice = String::from(config.perception.detector);
+    let built = set.build(&config.perception.models_dir).with_context(|| {
+        format!(
+            "cannot set up the `{}` detectors (perception.detector = \"{choice}\"): fix the model file, \
+             or remove it to run the baseline detector instead",
+            set.name()
+        )
+    })?;
+    for f in &built.fallbacks {
+        tracing::warn!("perception: {f}");
+    }
+    let (touch, slip) = built.perception.names();
+    tracing::info!(
+        "perception: `{}` detectors (perception.detector = \"{choice}\"): touch {touch}, slip {slip}",
+        set.name()
+    );
+    Ok(built.perception)
+}
+
 /// Validates `config` and starts everything; returns once the server listens.
 pub async fn start(config: Config) -> anyhow::Result<Running> {
     config.validate()?;
+    let perception = build_perception(&config)?;
     let db_path = config.database_path();
     let store =
         Store::open(&db_path).await.with_context(|| format!("cannot open the database {}", db_path.display()))?;
@@ -121,7 +145,7 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
     let (records_tx, records_rx) = tokio::sync::mpsc::unbounded_channel();
     let control = control::spawn(ControlSetup {
         hardware: build_hardware(&config)?,
-        perception: Perception::baseline(),
+        perception,
         settings: settings.clone(),
         config: config.control.clone(),
         next_grasp_id: store.next_grasp_id().await?,

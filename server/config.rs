@@ -2,6 +2,7 @@
 //! start-up so that a wrong value stops the service with the key and the reason.
 
 use crate::control::settings::GraspSettings;
+use crate::perception::DetectorSet;
 use crate::units::Milliamps;
 use serde::{Deserialize, Serialize};
 use std::net::SocketAddr;
@@ -19,6 +20,7 @@ pub struct Config {
     /// Start-up values of the therapist's grasp settings (later changes are kept in the database).
     pub grasp: GraspSettings,
     pub safety: SafetyConfig,
+    pub perception: PerceptionConfig,
     pub sim: SimConfig,
     pub gelsight: GelSightConfig,
     pub replay: ReplayConfig,
@@ -160,6 +162,68 @@ impl Default for ControlConfig {
             release_timeout_ms: 3000,
             contact_lost_ms: 300,
             sensor_timeout_ms: 500,
+        }
+    }
+}
+
+/// Which touch and slip detectors the service runs, and where their models are.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PerceptionConfig {
+    /// "auto", or a detector set: "baseline", "model", "timesformer" (see [`DetectorChoice`]).
+    pub detector: DetectorChoice,
+    /// Folder of touch.onnx, slip.onnx and slip_timesformer.onnx (with its .json). A relative
+    /// path is resolved against the working directory of the process; an installation names an
+    /// absolute one. A missing model falls back to its baseline, with a warning.
+    pub models_dir: PathBuf,
+}
+
+impl Default for PerceptionConfig {
+    fn default() -> Self {
+        PerceptionConfig { detector: DetectorChoice::Auto, models_dir: PathBuf::from("models") }
+    }
+}
+
+/// `perception.detector`: a [`DetectorSet`] by name, or "auto".
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub enum DetectorChoice {
+    /// The baselines with the simulated sensor, `model` with a GelSight Mini or a replayed
+    /// recording: the models were trained on real GelSight frames, not on the simulator's
+    /// renderings, and the simulated closed-loop tests are tuned to the baselines.
+    #[default]
+    Auto,
+    Fixed(DetectorSet),
+}
+
+impl DetectorChoice {
+    /// The detector set for `sensor`.
+    pub fn resolve(self, sensor: SensorKind) -> DetectorSet {
+        match (self, sensor) {
+            (DetectorChoice::Fixed(set), _) => set,
+            (DetectorChoice::Auto, SensorKind::Sim) => DetectorSet::Baseline,
+            (DetectorChoice::Auto, SensorKind::Gelsight | SensorKind::Replay) => DetectorSet::Model,
+        }
+    }
+}
+
+impl TryFrom<String> for DetectorChoice {
+    type Error = String;
+    fn try_from(s: String) -> Result<Self, String> {
+        if s == "auto" {
+            return Ok(DetectorChoice::Auto);
+        }
+        s.parse().map(DetectorChoice::Fixed).map_err(|_| {
+            format!("unknown detector \"{s}\": use auto, {}", crate::perception::detector_set::NAMES.join(", "))
+        })
+    }
+}
+
+impl From<DetectorChoice> for String {
+    fn from(c: DetectorChoice) -> String {
+        match c {
+            DetectorChoice::Auto => "auto".into(),
+            DetectorChoice::Fixed(set) => set.name().into(),
         }
     }
 }
@@ -311,6 +375,11 @@ impl Config {
         self.server.data_dir.join(&self.recording.dir)
     }
 
+    /// The detector set the service runs: `perception.detector`, with "auto" resolved for the sensor.
+    pub fn detectors(&self) -> DetectorSet {
+        self.perception.detector.resolve(self.hardware.sensor)
+    }
+
     /// The database file, resolved against the data dir.
     pub fn database_path(&self) -> PathBuf {
         self.server.data_dir.join(&self.server.database)
@@ -426,6 +495,13 @@ impl Config {
                  (needs libclang; see README)",
             ));
         }
+        if self.perception.models_dir.as_os_str().is_empty() {
+            return Err(invalid(
+                "perception.models_dir",
+                "\"\"",
+                "must name the folder of the model files, e.g. \"models\" or \"/usr/local/share/sixthfinger/models\"",
+            ));
+        }
         if !(1..=100).contains(&self.stream.jpeg_quality) {
             return Err(invalid("stream.jpeg_quality", self.stream.jpeg_quality, "must be between 1 and 100"));
         }
@@ -482,6 +558,22 @@ mod tests {
         let c = Config::from_file(path).unwrap();
         c.validate().unwrap();
         assert_eq!(toml::to_string(&c).unwrap(), toml::to_string(&Config::default()).unwrap());
+    }
+
+    #[test]
+    fn the_detector_is_one_of_the_named_choices_and_auto_follows_the_sensor() {
+        let e = Config::from_toml("[perception]\ndetector = \"gru\"\n").unwrap_err();
+        assert!(e.contains("detector") && e.contains("use auto, baseline, model, timesformer"), "{e}");
+        let c = Config::from_toml("[perception]\ndetector = \"timesformer\"\n").unwrap();
+        assert_eq!(c.detectors(), DetectorSet::Timesformer);
+        let mut c = Config::default();
+        assert_eq!(c.detectors(), DetectorSet::Baseline, "the simulator runs the baselines");
+        for sensor in [SensorKind::Gelsight, SensorKind::Replay] {
+            c.hardware.sensor = sensor;
+            assert_eq!(c.detectors(), DetectorSet::Model, "{sensor:?} runs the models");
+        }
+        let c = Config::from_toml("[perception]\nmodels_dir = \"\"\n").unwrap();
+        assert!(c.validate().unwrap_err().to_string().contains("perception.models_dir"));
     }
 
     #[test]

@@ -203,6 +203,14 @@ async fn dashboard_streams_and_runs_a_grasp(kind: Kind) {
     b.goto(&s.url("/")).await;
     b.until(10.0, "idle shown", &state_is("idle")).await;
     b.until(10.0, "first frames", "return window.sixthfinger.framesReceived > 5").await;
+    // Which detectors rate the frames, under their bars: the baselines with the simulator.
+    b.until(
+        3.0,
+        "detector names shown",
+        "return document.querySelector('#touch-detector').textContent === 'diff-baseline' \
+         && document.querySelector('#slip-detector').textContent === 'marker-flow-baseline'",
+    )
+    .await;
 
     // Frame rate reaching the browser, over three seconds.
     let f0 = b.js("return window.sixthfinger.framesReceived").await.as_f64().unwrap();

@@ -1,7 +1,11 @@
 //! The shipped models (`models/`, trained by `models/train/`) through tract, as the service and
 //! `eval` run them: each loads with the declared shapes; the slip GRU gives what PyTorch gave at
 //! export; the touch model tells a pressed gel from an untouched one.
+//! A missing model falls back to its baseline and says so; a broken one stops start-up, named.
 
+mod common;
+
+use sixthfinger::config::{Config, DetectorChoice};
 use sixthfinger::eval::{eval_touch, load_frame};
 use sixthfinger::perception::features::FEATURES;
 use sixthfinger::perception::model::{LearnedSlip, LearnedTouch, WindowSlip};
@@ -101,4 +105,49 @@ fn every_detector_set_builds_from_the_shipped_models_without_falling_back() {
         };
         assert_eq!(built.perception.names(), expected);
     }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_service_runs_the_models_it_is_told_to_and_falls_back_without_them() {
+    let with_models = common::start_with(|c| {
+        c.perception.detector = DetectorChoice::Fixed(DetectorSet::Model);
+        c.perception.models_dir = models();
+    })
+    .await;
+    let t = with_models.wait_for(3.0, "a frame", |t| t["frame_seq"].is_u64()).await;
+    assert_eq!((t["touch_detector"].as_str(), t["slip_detector"].as_str()), (Some("touch-cnn"), Some("slip-gru")));
+    with_models.stop().await;
+
+    let empty = tempfile::tempdir().unwrap();
+    let without = common::start_with(|c| {
+        c.perception.detector = DetectorChoice::Fixed(DetectorSet::Model);
+        c.perception.models_dir = empty.path().to_path_buf();
+    })
+    .await;
+    let t = without.state().await;
+    assert_eq!(
+        (t["touch_detector"].as_str(), t["slip_detector"].as_str()),
+        (Some("diff-baseline"), Some("marker-flow-baseline")),
+        "no model files: the baselines run"
+    );
+    without.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_broken_model_file_stops_start_up_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let models = dir.path().join("models");
+    std::fs::create_dir(&models).unwrap();
+    std::fs::write(models.join("touch.onnx"), "not a model, a text file\n").unwrap();
+    let mut config = Config::default();
+    config.server.bind = "127.0.0.1:0".parse().unwrap();
+    config.server.data_dir = dir.path().join("data");
+    config.perception.detector = DetectorChoice::Fixed(DetectorSet::Model);
+    config.perception.models_dir = models.clone();
+    let e = match sixthfinger::app::start(config).await {
+        Ok(_) => panic!("started with a broken touch.onnx"),
+        Err(e) => format!("{e:#}"),
+    };
+    assert!(e.contains(&models.join("touch.onnx").display().to_string()), "{e}");
+    assert!(e.contains("perception.detector"), "{e}");
 }

@@ -274,6 +274,8 @@ function renderProbabilities(t) {
   const s = t.settings ?? ui.settings ?? {};
   renderBar("touch", t.touch, s.touch_threshold);
   renderBar("slip", t.slip, s.slip_threshold);
+  setText($("touch-detector"), t.touch_detector ?? "–");
+  setText($("slip-detector"), t.slip_detector ?? "–");
 }
 
 function renderBar(name, p, threshold) {
