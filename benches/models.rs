@@ -1,0 +1,135 @@
+//! Per-frame cost of every touch and slip detector on real GelSight Mini frames, preprocessing
+//! included: the 40 frames of the slip fixture (`tests/fixtures/gelsight/slip_set`, a box sliding
+//! out, decoded by ffmpeg) streamed 10 times, each pass starting afresh as a grasp's Start does
+//! (the reset itself untimed), against a plain copy of a frame in the same run.
+//!
+//! Run: `taskset -c 0 cargo bench --bench models` (one core, as the control thread has). The
+//! control thread has 10 ms per tick and a new frame every 40 ms.
+
+#[path = "common/timing.rs"]
+mod timing;
+use timing::times_ms;
+
+use sixthfinger::perception::baseline::{DiffTouch, MarkerFlowSlip};
+use sixthfinger::perception::model::{LearnedSlip, LearnedTouch, ModelError, WindowSlip, TOUCH_BLOCK};
+use sixthfinger::perception::preprocess::block_mean;
+use sixthfinger::perception::{SlipDetector, TouchDetector};
+use sixthfinger::sensor::import::VideoFrames;
+use sixthfinger::sensor::{Frame, FRAME_HEIGHT, FRAME_WIDTH};
+use std::hint::black_box;
+use std::path::Path;
+use std::time::Instant;
+
+const PASSES: usize = 10;
+
+fn main() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let frames = decode(&root.join("tests/fixtures/gelsight/slip_set/blue_box/g02/camera_2.avi"));
+    let models = root.join("models");
+    let n = frames.len() * PASSES;
+    println!("{} real 320×240 frames × {PASSES} passes, per frame, one thread", frames.len());
+
+    let mut out = vec![0u8; frames[0].rgb.len()];
+    let mut i = 0;
+    let copy = times_ms(n, || {
+        out.copy_from_slice(black_box(&frames[i % frames.len()].rgb));
+        i += 1;
+    });
+    let copy_median = copy[copy.len() / 2];
+    row("baseline: copying one frame", &copy, copy_median);
+
+    let mut means = vec![0f32; 3 * (240 / TOUCH_BLOCK) * (320 / TOUCH_BLOCK)];
+    let mut i = 0;
+    let pre = times_ms(n, || {
+        block_mean(black_box(&frames[i % frames.len()]), TOUCH_BLOCK, &mut means).unwrap();
+        i += 1;
+    });
+    row("5×5 block means (the models' input)", &pre, copy_median);
+
+    let mut diff = DiffTouch::new();
+    row(
+        "touch diff-baseline",
+        &stream(&frames, &mut diff, |d, f| d.set_reference(f), |d, f| d.touch_probability(f)),
+        copy_median,
+    );
+    match LearnedTouch::load(&models.join("touch.onnx")) {
+        Ok(mut cnn) => row(
+            "touch touch-cnn (block means + CNN)",
+            &stream(&frames, &mut cnn, |d, f| d.set_reference(f), |d, f| d.touch_probability(f)),
+            copy_median,
+        ),
+        Err(e) => skipped("touch-cnn", e),
+    }
+    let mut flow = MarkerFlowSlip::new();
+    row(
+        "slip marker-flow-baseline",
+        &stream(&frames, &mut flow, |d, _| d.reset(), |d, f| d.slip_probability(f)),
+        copy_median,
+    );
+    match LearnedSlip::load(&models.join("slip.onnx")) {
+        Ok(mut gru) => row(
+            "slip slip-gru (features + GRU step)",
+            &stream(&frames, &mut gru, |d, _| d.reset(), |d, f| d.slip_probability(f)),
+            copy_median,
+        ),
+        Err(e) => skipped("slip-gru", e),
+    }
+    match WindowSlip::load(&models.join("slip_timesformer.onnx")) {
+        Ok(mut clip) => {
+            let s = clip.spec();
+            let label = format!("slip slip-timesformer ({}×{} clip, block {})", s.frames, s.stride, s.block);
+            row(&label, &stream(&frames, &mut clip, |d, _| d.reset(), |d, f| d.slip_probability(f)), copy_median)
+        }
+        Err(e) => skipped("slip-timesformer", e),
+    }
+}
+
+/// The fixture video's frames.
+fn decode(video: &Path) -> Vec<Frame> {
+    let mut v = VideoFrames::open(video).expect("the fixture video opens (is ffmpeg installed?)");
+    let mut rgb = vec![0u8; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
+    let mut frames = Vec::new();
+    while v.next_into(&mut rgb).expect("the fixture video decodes") {
+        let seq = frames.len() as u64;
+        frames.push(Frame {
+            seq,
+            captured: Instant::now(),
+            width: FRAME_WIDTH,
+            height: FRAME_HEIGHT,
+            rgb: rgb.clone(),
+            truth: None,
+        });
+    }
+    frames
+}
+
+/// Per-frame times (ms, sorted) of [`PASSES`] passes over `frames`: `start` on the first frame
+/// of each pass (untimed), then `rate` on every frame (timed).
+fn stream<D>(
+    frames: &[Frame],
+    detector: &mut D,
+    start: impl Fn(&mut D, &Frame),
+    rate: impl Fn(&mut D, &Frame) -> f32,
+) -> Vec<f64> {
+    let mut ms = Vec::with_capacity(frames.len() * PASSES);
+    for _ in 0..PASSES {
+        start(detector, &frames[0]);
+        for f in frames {
+            let t = Instant::now();
+            black_box(rate(detector, black_box(f)));
+            ms.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    ms.sort_by(f64::total_cmp);
+    ms
+}
+
+fn row(name: &str, sorted_ms: &[f64], copy_median: f64) {
+    let at = |q: f64| sorted_ms[((sorted_ms.len() - 1) as f64 * q).round() as usize];
+    let median = at(0.5);
+    println!("  {name:<48} median {median:7.3} ms   p99 {:7.3} ms   ({:.0}× the copy)", at(0.99), median / copy_median);
+}
+
+fn skipped(name: &str, e: ModelError) {
+    println!("  {name:<48} skipped: {e}");
+}
