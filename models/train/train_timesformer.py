@@ -1,0 +1,228 @@
+"""The paper-like slip model: a small TimeSformer (divided space-time attention) over a window of
+recent frames, streamed frame by frame, with an ablation over its size like the seed paper's
+Table I. Evaluated exactly like train_slip.py: 4-fold cross-validation split by object, the live
+contact gate, slip gate and settle time; a video is `slip` if a slip event fires.
+
+Input per frame (server/perception/preprocess.rs): the 320x240 frame averaged over 5x5 blocks
+(48x64x3, /255) minus the same of the reference (the first frame of the grasp). The window holds
+`frames` such images `stride` frames apart, ending at the current frame; positions before the
+first frame are zeros (the reference itself). Labels are per video, so training is
+multiple-instance: a soft maximum of the window logits over the frames in contact.
+
+Usage:
+  python models/train/train_timesformer.py --clips target/train/clips --features target/train/features.csv \
+      [--config short-window] [--ablation [CONFIG ...]] [--export models/slip_timesformer.onnx] [--json F]
+"""
+
+import argparse
+import json
+import math
+import os
+import random
+import sys
+import time
+
+import numpy as np
+import torch
+from torch import nn
+
+sys.path.insert(0, os.path.dirname(__file__))
+from train_slip import SEED, bootstrap, contact_gate, first_alarm, grasp_metrics, load, metrics  # noqa: E402
+
+CONFIGS = {
+    # name: frames, stride, patch, dim, depth, heads
+    "base": dict(frames=8, stride=3, patch=8, dim=32, depth=2, heads=2),
+    "short-window": dict(frames=4, stride=6, patch=8, dim=32, depth=2, heads=2),
+    "wide": dict(frames=8, stride=3, patch=8, dim=64, depth=2, heads=4),
+    "shallow": dict(frames=8, stride=3, patch=8, dim=32, depth=1, heads=2),
+    "coarse": dict(frames=8, stride=3, patch=16, dim=32, depth=2, heads=2),
+}
+H, W = 48, 64
+WINDOWS_PER_VIDEO = 32
+EPOCHS = 5
+
+
+def layer_norm(x, w, b):
+    # Written out (not nn.LayerNorm) so that the exported graph is plain arithmetic.
+    m = x.mean(-1, keepdim=True)
+    v = ((x - m) ** 2).mean(-1, keepdim=True)
+    return (x - m) / torch.sqrt(v + 1e-5) * w + b
+
+
+class Attention(nn.Module):
+    def __init__(self, dim, heads):
+        super().__init__()
+        self.heads = heads
+        self.qkv = nn.Linear(dim, 3 * dim)
+        self.out = nn.Linear(dim, dim)
+        self.ln_w = nn.Parameter(torch.ones(dim))
+        self.ln_b = nn.Parameter(torch.zeros(dim))
+
+    def forward(self, x):  # x [B, N, D]; attends over N
+        b, n, d = x.shape
+        h = self.heads
+        q, k, v = self.qkv(layer_norm(x, self.ln_w, self.ln_b)).reshape(b, n, 3, h, d // h).permute(2, 0, 3, 1, 4)
+        a = torch.softmax(q @ k.transpose(-1, -2) / math.sqrt(d // h), -1)
+        return x + self.out((a @ v).transpose(1, 2).reshape(b, n, d))
+
+
+class Block(nn.Module):
+    """Divided space-time attention: time (each patch over the window), then space (within each
+    frame), then an MLP."""
+
+    def __init__(self, dim, heads):
+        super().__init__()
+        self.time = Attention(dim, heads)
+        self.space = Attention(dim, heads)
+        self.ln_w = nn.Parameter(torch.ones(dim))
+        self.ln_b = nn.Parameter(torch.zeros(dim))
+        self.mlp = nn.Sequential(nn.Linear(dim, 2 * dim), nn.ReLU(), nn.Linear(2 * dim, dim))
+
+    def forward(self, x):  # [B, T, P, D]
+        b, t, p, d = x.shape
+        x = self.time(x.transpose(1, 2).reshape(b * p, t, d)).reshape(b, p, t, d).transpose(1, 2)
+        x = self.space(x.reshape(b * t, p, d)).reshape(b, t, p, d)
+        return x + self.mlp(layer_norm(x, self.ln_w, self.ln_b))
+
+
+class TimeSformer(nn.Module):
+    def __init__(self, frames, stride, patch, dim, depth, heads):
+        super().__init__()
+        self.frames, self.patch = frames, patch
+        self.embed = nn.Conv2d(3, dim, patch, stride=patch)
+        p = (H // patch) * (W // patch)
+        self.pos = nn.Parameter(torch.zeros(1, 1, p, dim))
+        self.time_pos = nn.Parameter(torch.zeros(1, frames, 1, dim))
+        nn.init.normal_(self.pos, std=0.02)
+        nn.init.normal_(self.time_pos, std=0.02)
+        self.blocks = nn.ModuleList(Block(dim, heads) for _ in range(depth))
+        self.ln_w = nn.Parameter(torch.ones(dim))
+        self.ln_b = nn.Parameter(torch.zeros(dim))
+        self.head = nn.Linear(dim, 1)
+
+    def forward(self, clip):  # [B, T, 3, H, W], differences against the reference
+        b, t = clip.shape[:2]
+        x = self.embed(clip.reshape(b * t, 3, H, W) * 8.0)
+        x = x.flatten(2).transpose(1, 2).reshape(b, t, -1, x.shape[1]) + self.pos + self.time_pos
+        for blk in self.blocks:
+            x = blk(x)
+        # The newest frame's tokens, pooled, decide.
+        return self.head(layer_norm(x[:, -1].mean(1), self.ln_w, self.ln_b))
+
+
+def load_clips(clips_dir, keys):
+    index = {(v["object"], v["grasp"], v["camera"]): v["file"] for v in json.load(open(f"{clips_dir}/index.json"))}
+    out = {}
+    for k in keys:
+        a = np.load(f"{clips_dir}/{index[k]}").astype(np.float32) / (25.0 * 255.0)
+        out[k] = torch.from_numpy(a - a[0])  # against the reference: the grasp's first frame
+    return out
+
+
+def windows(diff, ends, frames, stride):
+    """[len(ends), T, 3, H, W]: for each end frame, the window of `frames` frames `stride` apart."""
+    offs = torch.arange(frames - 1, -1, -1) * stride
+    idx = torch.as_tensor(ends)[:, None] - offs[None, :]
+    x = diff[idx.clamp(min=0)]
+    x[idx < 0] = 0.0
+    return x
+
+
+def probabilities(model, diff, cfg, batch=256):
+    with torch.no_grad():
+        ends = np.arange(len(diff))
+        out = [torch.sigmoid(model(windows(diff, ends[i:i + batch], cfg["frames"], cfg["stride"]))[:, 0])
+               for i in range(0, len(ends), batch)]
+    return torch.cat(out).numpy()
+
+
+def train(cfg, data, clips):
+    torch.manual_seed(SEED)
+    model = TimeSformer(**cfg)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=1e-2)
+    bce = nn.BCEWithLogitsLoss()
+    rng = random.Random(SEED)
+    data = [d for d in data if d[2].any()]
+    for _ in range(EPOCHS):
+        rng.shuffle(data)
+        for key, y, contact in data:
+            frames_in = np.nonzero(contact)[0]
+            ends = np.sort(rng.sample(list(frames_in), min(WINDOWS_PER_VIDEO, len(frames_in))))
+            x = windows(clips[key], ends, cfg["frames"], cfg["stride"])
+            x = x * (1 + 0.2 * (torch.rand(1, 1, 3, 1, 1) - 0.5))  # sensor gain jitter
+            z = model(x)[:, 0] * 4.0
+            video = (torch.logsumexp(z, 0) - math.log(len(z))) / 4.0
+            loss = bce(video[None], torch.tensor([y]))
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    return model.eval()
+
+
+def cross_validate(name, cfg, videos, clips, folds, threshold):
+    objects = sorted({k[0] for k, _, _ in videos})
+    random.Random(SEED).shuffle(objects)
+    fold_of = {o: i % folds for i, o in enumerate(objects)}
+    rows = []
+    t0 = time.time()
+    for fold in range(folds):
+        tr = [(k, 1.0 if l == "slip" else 0.0, contact_gate(x[:, 0])) for k, l, x in videos if fold_of[k[0]] != fold]
+        model = train(cfg, tr, clips)
+        for k, label, x in videos:
+            if fold_of[k[0]] != fold:
+                continue
+            alarm = first_alarm(probabilities(model, clips[k], cfg), contact_gate(x[:, 0]), threshold)
+            rows.append({"object": k[0], "grasp": k[1], "camera": k[2], "label": label,
+                         "predicted": alarm is not None, "first_alarm_frame": alarm})
+    m = metrics(rows)
+    lo, hi = bootstrap(rows)
+    g = grasp_metrics(rows)
+    params = sum(p.numel() for p in TimeSformer(**cfg).parameters())
+    result = {"config": name, **cfg, "params": params, **{k: float(v) for k, v in m.items()},
+              "balanced_accuracy_ci95": [float(lo), float(hi)], "grasp_balanced_accuracy": float(g),
+              "train_s": time.time() - t0}
+    print(json.dumps(result), flush=True)
+    return result, rows
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--clips", required=True)
+    ap.add_argument("--features", required=True, help="eval features CSV: its contact_share drives the contact gate")
+    ap.add_argument("--config", default="short-window", choices=sorted(CONFIGS),
+                    help="the configuration to export (short-window: the best of the ablation)")
+    ap.add_argument("--ablation", nargs="*", metavar="CONFIG",
+                    help="cross-validate these configurations (all when none is named)")
+    ap.add_argument("--folds", type=int, default=4)
+    ap.add_argument("--threshold", type=float, default=0.5)
+    ap.add_argument("--export")
+    ap.add_argument("--json")
+    args = ap.parse_args()
+    random.seed(SEED)
+    np.random.seed(SEED)
+    torch.manual_seed(SEED)
+    torch.set_num_threads(int(os.environ.get("TRAIN_THREADS", "1")))
+    _, videos = load(args.features)
+    clips = load_clips(args.clips, [k for k, _, _ in videos])
+    names = [args.config] if args.ablation is None else (args.ablation or sorted(CONFIGS))
+    results = []
+    for n in names:
+        if n not in CONFIGS:
+            sys.exit(f"unknown configuration {n}; choose from {', '.join(sorted(CONFIGS))}")
+        results.append(cross_validate(n, CONFIGS[n], videos, clips, args.folds, args.threshold)[0])
+    if args.json:
+        json.dump(results, open(args.json, "w"), indent=1)
+    if args.export:
+        cfg = CONFIGS[args.config]
+        model = train(cfg, [(k, 1.0 if l == "slip" else 0.0, contact_gate(x[:, 0])) for k, l, x in videos], clips)
+        x = torch.zeros(1, cfg["frames"], 3, H, W)
+        torch.onnx.export(model, x, args.export, input_names=["clip"], output_names=["logit"],
+                          opset_version=17, dynamo=False)
+        with open(args.export.replace(".onnx", ".json"), "w") as f:
+            json.dump({"frames": cfg["frames"], "stride": cfg["stride"], "block": 5}, f)
+            f.write("\n")
+        print(f"wrote {args.export}")
+
+
+if __name__ == "__main__":
+    main()
