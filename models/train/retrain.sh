@@ -7,7 +7,8 @@
 #
 # Needs python3 (venv) and ffmpeg. Seeded: a rerun on the same data gives the same numbers.
 # The cross-validation results go to target/train/*.json; the model card quotes them.
-# CPU only, about 45 minutes on 2 cores (TRAIN_THREADS=2 uses both for the transformer).
+# CPU only: about 25 minutes on 2 cores without the transformer ablation, about 2 hours with it
+# (drop --ablation below to skip it; TRAIN_THREADS=2 gives the transformer both cores).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 dataset=${1:-../shared/data/gelsight-mini-slip}
