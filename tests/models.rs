@@ -1,16 +1,22 @@
 //! The shipped models (`models/`, trained by `models/train/`) through tract, as the service and
 //! `eval` run them: each loads with the declared shapes; the slip GRU gives what PyTorch gave at
-//! export; the touch model tells a pressed gel from an untouched one.
+//! export; the clip model never reads a later frame; the touch model needs no reference image.
 //! A missing model falls back to its baseline and says so; a broken one stops start-up, named.
 
 mod common;
+#[path = "common/ffmpeg.rs"]
+mod ffmpeg;
 
+use ffmpeg::have_ffmpeg;
 use sixthfinger::config::{Config, DetectorChoice};
 use sixthfinger::eval::{eval_touch, load_frame};
 use sixthfinger::perception::features::FEATURES;
 use sixthfinger::perception::model::{LearnedSlip, LearnedTouch, WindowSlip};
-use sixthfinger::perception::{DetectorSet, TouchDetector};
+use sixthfinger::perception::{DetectorSet, SlipDetector, TouchDetector};
+use sixthfinger::sensor::import::VideoFrames;
+use sixthfinger::sensor::{Frame, FRAME_HEIGHT, FRAME_WIDTH};
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 fn models() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("models")
@@ -18,6 +24,25 @@ fn models() -> PathBuf {
 
 fn fixtures() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/gelsight")
+}
+
+/// The first `n` frames of a fixture video, decoded by ffmpeg.
+fn video_frames(video: &Path, n: usize) -> Vec<Frame> {
+    let mut frames = VideoFrames::open(video).unwrap();
+    let mut out = Vec::new();
+    let mut rgb = vec![0; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
+    while out.len() < n && frames.next_into(&mut rgb).unwrap() {
+        let seq = out.len() as u64;
+        out.push(Frame {
+            seq,
+            captured: Instant::now(),
+            width: FRAME_WIDTH,
+            height: FRAME_HEIGHT,
+            rgb: rgb.clone(),
+            truth: None,
+        });
+    }
+    out
 }
 
 #[test]
@@ -68,6 +93,29 @@ fn the_touch_model_tells_the_pressed_gel_from_the_untouched() {
 }
 
 #[test]
+fn the_clip_model_never_reads_a_later_frame() {
+    if !have_ffmpeg() {
+        return;
+    }
+    let mut slip = WindowSlip::load(&models().join("slip_timesformer.onnx")).unwrap();
+    let spec = slip.spec();
+    assert!(spec.frames >= 1 && spec.stride >= 1 && spec.block >= 1, "{spec:?}");
+    let frames = video_frames(&fixtures().join("slip_set/blue_box/g02/camera_2.avi"), 40);
+    assert_eq!(frames.len(), 40);
+    let stream = |slip: &mut WindowSlip, frames: &[Frame]| -> Vec<f32> {
+        slip.reset();
+        frames.iter().map(|f| slip.slip_probability(f)).collect()
+    };
+    let full = stream(&mut slip, &frames);
+    let first20 = stream(&mut slip, &frames[..20]);
+    assert_eq!(first20[..], full[..20], "the first 20 frames' ratings changed with the frames after them");
+    let mut fresh = WindowSlip::load(&models().join("slip_timesformer.onnx")).unwrap();
+    assert_eq!(stream(&mut fresh, &frames[..20]), first20, "a reset detector rates as a new one");
+    assert!(full.iter().all(|p| (0.0..=1.0).contains(p)), "{full:?}");
+    assert!(full.windows(2).any(|w| w[0] != w[1]), "the ratings follow the frames: {full:?}");
+}
+
+#[test]
 fn eval_touch_with_the_model_needs_the_reference_column_only_if_the_model_has_that_input() {
     let t = tempfile::tempdir().unwrap();
     let (untouched, contact) = (fixtures().join("untouched.png"), fixtures().join("touch_set/contact.png"));
@@ -95,13 +143,13 @@ fn eval_touch_with_the_model_needs_the_reference_column_only_if_the_model_has_th
 
 #[test]
 fn every_detector_set_builds_from_the_shipped_models_without_falling_back() {
-    for set in [DetectorSet::Baseline, DetectorSet::Model] {
+    for set in DetectorSet::ALL {
         let built = set.build(&models()).unwrap_or_else(|e| panic!("{}: {e}", set.name()));
         assert!(built.fallbacks.is_empty(), "{}: {:?}", set.name(), built.fallbacks);
         let expected = match set {
             DetectorSet::Baseline => ("diff-baseline", "marker-flow-baseline"),
             DetectorSet::Model => ("touch-cnn", "slip-gru"),
-            DetectorSet::Timesformer => unreachable!(),
+            DetectorSet::Timesformer => ("touch-cnn", "slip-timesformer"),
         };
         assert_eq!(built.perception.names(), expected);
     }

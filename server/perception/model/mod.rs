@@ -47,9 +47,13 @@ impl ModelError {
 type Signature<'a> = &'a [(&'a str, &'a [usize])];
 
 /// Loads the ONNX file `path`, checks that its inputs are one of `signatures` (by name, in
-/// order), fixes their shapes, and optimises it for running. Returns the plan and which
-/// signature it has.
-fn load_plan(path: &Path, signatures: &[Signature]) -> Result<(Plan, usize), ModelError> {
+/// order), fixes their shapes, optimises it and tries it once with `check(plan, signature)`.
+/// Returns the plan and which signature the file has.
+fn load_plan(
+    path: &Path,
+    signatures: &[Signature],
+    check: impl Fn(&Plan, usize) -> TractResult<()>,
+) -> Result<(Plan, usize), ModelError> {
     if !path.exists() {
         return Err(ModelError::new(path, "no such file"));
     }
@@ -66,14 +70,44 @@ fn load_plan(path: &Path, signatures: &[Signature]) -> Result<(Plan, usize), Mod
     for (k, (_, shape)) in signatures[which].iter().enumerate() {
         model = model.with_input_fact(k, f32::fact(shape.iter().copied()).into()).map_err(err)?;
     }
-    let plan = model.into_optimized().and_then(|m| m.into_runnable()).map_err(err)?;
-    Ok((Arc::new(plan), which))
+    let optimised = model.into_optimized().map_err(err)?;
+    let plan = Arc::new(without_unicast_kernels(optimised).into_runnable().map_err(err)?);
+    check(&plan, which).map_err(err)?;
+    Ok((plan, which))
+}
+
+/// tract 0.21's optimised kernel for element-wise ops on operands of one shape (`OptBinUnicast`)
+/// indexes past its 4-value scratch buffer on some graphs: our clip transformer's written-out
+/// layer norm ([1,1,32] × [1,1,32]) panics there, and 0.23.10 has the same code. Every such node
+/// runs tract's generic element-wise op instead: the same arithmetic (the clip model's logits
+/// agree with the unoptimised plan's to 1e-6), a few microseconds slower on these small tensors.
+fn without_unicast_kernels(mut model: TypedModel) -> TypedModel {
+    use tract_onnx::tract_core::ops::binary::{OptBinUnicast, TypedBinOp};
+    for node in model.nodes_mut() {
+        if let Some(unicast) = node.op_as::<OptBinUnicast>() {
+            node.op = Box::new(TypedBinOp(unicast.binop.clone(), None));
+        }
+    }
+    model
+}
+
+/// Runs `plan`, a panic inside tract becoming an error: a model must not take the control thread
+/// down with it.
+fn run(plan: &Plan, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| plan.run(inputs))).unwrap_or_else(|panic| {
+        let why = panic
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| panic.downcast_ref::<&str>().copied())
+            .unwrap_or("no message");
+        Err(TractError::msg(format!("tract panicked: {why}")))
+    })
 }
 
 /// Runs `plan` on `inputs` and returns its one logit. The inputs are shared with tract for the
 /// run, not copied: after it, the caller's `Arc`s are unique again and refilled in place.
 fn run_logit(plan: &Plan, inputs: &[&Arc<Tensor>]) -> TractResult<f32> {
-    let out = plan.run(inputs.iter().map(|t| TValue::Const(Arc::clone(t))).collect())?;
+    let out = run(plan, inputs.iter().map(|t| TValue::Const(Arc::clone(t))).collect())?;
     logit_of(&out)
 }
 

@@ -24,15 +24,16 @@ impl LearnedSlip {
     /// Loads and optimises `path` (inputs `features` [1,1,12] and `state` [1,1,16]; outputs
     /// `logit` [1,1] and `next_state` [1,1,16]).
     pub fn load(path: &Path) -> Result<LearnedSlip, ModelError> {
-        let (plan, _) = load_plan(path, &[&[("features", &[1, 1, FEATURES]), ("state", &[1, 1, HIDDEN])]])?;
-        let mut s = LearnedSlip { plan, features: SlipFeatures::new(), state: zero_state(), fresh: true };
         // One step on zeros checks the declared output shapes now, not at the first grasp.
-        let (_, next) = s.step(&[0.0; FEATURES]).map_err(|e| ModelError::new(path, format!("{e:#}")))?;
-        if next.shape() != [1, 1, HIDDEN] {
-            return Err(ModelError::new(path, format!("next_state has shape {:?}", next.shape())));
-        }
-        s.state = zero_state();
-        Ok(s)
+        let check = |plan: &Plan, _| {
+            let (_, next) = step(plan, &[0.0; FEATURES], &zero_state())?;
+            match next.shape() {
+                [1, 1, HIDDEN] => Ok(()),
+                other => Err(TractError::msg(format!("next_state has shape {other:?}; expected [1, 1, {HIDDEN}]"))),
+            }
+        };
+        let (plan, _) = load_plan(path, &[&[("features", &[1, 1, FEATURES]), ("state", &[1, 1, HIDDEN])]], check)?;
+        Ok(LearnedSlip { plan, features: SlipFeatures::new(), state: zero_state(), fresh: true })
     }
 
     /// Carries `state` into the next [`step`](Self::step).
@@ -42,12 +43,16 @@ impl LearnedSlip {
 
     /// One GRU step: the slip logit of this frame and the next hidden state.
     pub fn step(&self, features: &[f32; FEATURES]) -> TractResult<(f32, Tensor)> {
-        let x = Tensor::from_shape(&[1, 1, FEATURES], features)?;
-        let out = self.plan.run(tvec!(x.into(), self.state.clone().into()))?;
-        let logit = super::logit_of(&out)?;
-        let next = out.get(1).ok_or_else(|| TractError::msg("the model has no next_state output"))?;
-        Ok((logit, next.clone().into_tensor()))
+        step(&self.plan, features, &self.state)
     }
+}
+
+fn step(plan: &Plan, features: &[f32; FEATURES], state: &Tensor) -> TractResult<(f32, Tensor)> {
+    let x = Tensor::from_shape(&[1, 1, FEATURES], features)?;
+    let out = super::run(plan, tvec!(x.into(), state.clone().into()))?;
+    let logit = super::logit_of(&out)?;
+    let next = out.get(1).ok_or_else(|| TractError::msg("the model has no next_state output"))?;
+    Ok((logit, next.clone().into_tensor()))
 }
 
 fn zero_state() -> Tensor {

@@ -137,12 +137,10 @@ impl WindowSlip {
         let spec = WindowSpec::read(&sidecar_path(path))?;
         let (rows, cols) = block_grid(FRAME_WIDTH, FRAME_HEIGHT, spec.block).map_err(|e| ModelError::new(path, e))?;
         let shape = [1, spec.frames, 3, rows, cols];
-        let (plan, _) = load_plan(path, &[&[("clip", &shape)]])?;
-        let window = ClipWindow::new(spec, FRAME_WIDTH, FRAME_HEIGHT).map_err(|e| ModelError::new(path, e))?;
         let input = Arc::new(Tensor::zero::<f32>(&shape).map_err(|e| ModelError::new(path, e))?);
-        let slip = WindowSlip { plan, window, input };
-        run_logit(&slip.plan, &[&slip.input]).map_err(|e| ModelError::new(path, format!("{e:#}")))?;
-        Ok(slip)
+        let (plan, _) = load_plan(path, &[&[("clip", &shape)]], |plan, _| run_logit(plan, &[&input]).map(drop))?;
+        let window = ClipWindow::new(spec, FRAME_WIDTH, FRAME_HEIGHT).map_err(|e| ModelError::new(path, e))?;
+        Ok(WindowSlip { plan, window, input })
     }
 
     pub fn spec(&self) -> WindowSpec {

@@ -7,7 +7,7 @@
 //! - `image` and `reference`: the frame against the untouched gel taken at Start (the block
 //!   means of the reference, the same preprocessing), as the baseline compares.
 
-use super::{load_plan, run_logit, ModelError, Plan};
+use super::{load_plan, run_logit, ModelError, Plan, Signature};
 use crate::perception::preprocess::{block_grid, block_mean};
 use crate::perception::{sigmoid, TouchDetector};
 use crate::sensor::{Frame, FRAME_HEIGHT, FRAME_WIDTH};
@@ -33,14 +33,14 @@ impl LearnedTouch {
         let (rows, cols) =
             block_grid(FRAME_WIDTH, FRAME_HEIGHT, TOUCH_BLOCK).expect("the working frame is whole 5×5 blocks");
         let shape = [1, 3, rows, cols];
-        let (plan, which) = load_plan(path, &[&[("image", &shape)], &[("image", &shape), ("reference", &shape)]])?;
         let zeros = || Tensor::zero::<f32>(&shape).map(Arc::new).map_err(|e| ModelError::new(path, e));
-        let mut touch = LearnedTouch { plan, image: zeros()?, reference: None };
-        if which == 1 {
-            touch.reference = Some((zeros()?, false));
-        }
-        touch.run().map_err(|e| ModelError::new(path, format!("{e:#}")))?;
-        Ok(touch)
+        let (image, reference) = (zeros()?, zeros()?);
+        let signatures: [Signature; 2] = [&[("image", &shape)], &[("image", &shape), ("reference", &shape)]];
+        let (plan, which) = load_plan(path, &signatures, |plan, which| {
+            let inputs: &[&Arc<Tensor>] = if which == 0 { &[&image] } else { &[&image, &reference] };
+            run_logit(plan, inputs).map(drop)
+        })?;
+        Ok(LearnedTouch { plan, image, reference: (which == 1).then_some((reference, false)) })
     }
 
     /// The touch logit of `frame`.
