@@ -49,6 +49,12 @@ def layer_norm(x, w, b):
     return (x - m) / torch.sqrt(v + 1e-5) * w + b
 
 
+def softmax(x):
+    # Written out too: tract's Softmax op runs row by row and cost 12 of 18 ms per frame.
+    e = torch.exp(x - x.max(-1, keepdim=True).values)
+    return e / e.sum(-1, keepdim=True)
+
+
 class Attention(nn.Module):
     def __init__(self, dim, heads):
         super().__init__()
@@ -62,7 +68,7 @@ class Attention(nn.Module):
         b, n, d = x.shape
         h = self.heads
         q, k, v = self.qkv(layer_norm(x, self.ln_w, self.ln_b)).reshape(b, n, 3, h, d // h).permute(2, 0, 3, 1, 4)
-        a = torch.softmax(q @ k.transpose(-1, -2) / math.sqrt(d // h), -1)
+        a = softmax(q @ k.transpose(-1, -2) / math.sqrt(d // h))
         return x + self.out((a @ v).transpose(1, 2).reshape(b, n, d))
 
 
