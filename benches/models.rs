@@ -15,7 +15,7 @@ use sixthfinger::perception::model::{LearnedSlip, LearnedTouch, ModelError, Wind
 use sixthfinger::perception::preprocess::block_mean;
 use sixthfinger::perception::{SlipDetector, TouchDetector};
 use sixthfinger::sensor::import::VideoFrames;
-use sixthfinger::sensor::{Frame, FRAME_HEIGHT, FRAME_WIDTH};
+use sixthfinger::sensor::Frame;
 use std::hint::black_box;
 use std::path::Path;
 use std::time::Instant;
@@ -87,20 +87,7 @@ fn main() {
 /// The fixture video's frames.
 fn decode(video: &Path) -> Vec<Frame> {
     let mut v = VideoFrames::open(video).expect("the fixture video opens (is ffmpeg installed?)");
-    let mut rgb = vec![0u8; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
-    let mut frames = Vec::new();
-    while v.next_into(&mut rgb).expect("the fixture video decodes") {
-        let seq = frames.len() as u64;
-        frames.push(Frame {
-            seq,
-            captured: Instant::now(),
-            width: FRAME_WIDTH,
-            height: FRAME_HEIGHT,
-            rgb: rgb.clone(),
-            truth: None,
-        });
-    }
-    frames
+    v.read_frames(usize::MAX).expect("the fixture video decodes")
 }
 
 /// Per-frame times (ms, sorted) of [`PASSES`] passes over `frames`: `start` on the first frame

@@ -14,9 +14,8 @@ use sixthfinger::perception::features::FEATURES;
 use sixthfinger::perception::model::{LearnedSlip, LearnedTouch, WindowSlip};
 use sixthfinger::perception::{DetectorSet, SlipDetector, TouchDetector};
 use sixthfinger::sensor::import::VideoFrames;
-use sixthfinger::sensor::{Frame, FRAME_HEIGHT, FRAME_WIDTH};
+use sixthfinger::sensor::Frame;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 fn models() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("models")
@@ -28,21 +27,7 @@ fn fixtures() -> PathBuf {
 
 /// The first `n` frames of a fixture video, decoded by ffmpeg.
 fn video_frames(video: &Path, n: usize) -> Vec<Frame> {
-    let mut frames = VideoFrames::open(video).unwrap();
-    let mut out = Vec::new();
-    let mut rgb = vec![0; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
-    while out.len() < n && frames.next_into(&mut rgb).unwrap() {
-        let seq = out.len() as u64;
-        out.push(Frame {
-            seq,
-            captured: Instant::now(),
-            width: FRAME_WIDTH,
-            height: FRAME_HEIGHT,
-            rgb: rgb.clone(),
-            truth: None,
-        });
-    }
-    out
+    VideoFrames::open(video).unwrap().read_frames(n).unwrap()
 }
 
 #[test]

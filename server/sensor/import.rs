@@ -176,6 +176,25 @@ impl VideoFrames {
         Ok(true)
     }
 
+    /// Up to `limit` frames as owned [`Frame`]s (seq from 0), for tests and benchmarks that want a
+    /// short clip in memory; the streaming paths use [`next_into`](Self::next_into).
+    pub fn read_frames(&mut self, limit: usize) -> Result<Vec<Frame>, ImportError> {
+        let mut out = Vec::new();
+        let mut rgb = vec![0; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
+        while out.len() < limit && self.next_into(&mut rgb)? {
+            let seq = out.len() as u64;
+            out.push(Frame {
+                seq,
+                captured: Instant::now(),
+                width: FRAME_WIDTH,
+                height: FRAME_HEIGHT,
+                rgb: rgb.clone(),
+                truth: None,
+            });
+        }
+        Ok(out)
+    }
+
     /// After the last frame: checks that ffmpeg decoded the whole video; returns the frame count.
     pub fn finish(mut self) -> Result<u64, ImportError> {
         let mut stderr = String::new();
