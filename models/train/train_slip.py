@@ -46,6 +46,21 @@ def load(path):
     return names, [(k, meta[k], np.asarray(videos[k], dtype=np.float32)) for k in keys]
 
 
+def seed_everything(threads):
+    """Seeds every generator the training uses and fixes torch's thread count."""
+    random.seed(SEED)
+    np.random.seed(SEED)
+    torch.manual_seed(SEED)
+    torch.set_num_threads(threads)
+
+
+def object_folds(objects, folds):
+    """Object -> fold, the same for every script: the sorted objects shuffled with the seed."""
+    order = sorted(set(objects))
+    random.Random(SEED).shuffle(order)
+    return {o: i % folds for i, o in enumerate(order)}
+
+
 def contact_gate(share):
     """The live contact decision per frame (Hysteresis(2, 3) of the touch baseline)."""
     on, up, down, out = False, 0, 0, []
@@ -172,14 +187,9 @@ def main():
     ap.add_argument("--export")
     ap.add_argument("--json")
     args = ap.parse_args()
-    random.seed(SEED)
-    np.random.seed(SEED)
-    torch.manual_seed(SEED)
-    torch.set_num_threads(2)
+    seed_everything(2)
     names, videos = load(args.features)
-    objects = sorted({k[0] for k, _, _ in videos})
-    random.Random(SEED).shuffle(objects)
-    fold_of = {o: i % args.folds for i, o in enumerate(objects)}
+    fold_of = object_folds([k[0] for k, _, _ in videos], args.folds)
     rows = []
     for fold in range(args.folds):
         tr = [v for v in videos if fold_of[v[0][0]] != fold]

@@ -27,7 +27,8 @@ import torch
 from torch import nn
 
 sys.path.insert(0, os.path.dirname(__file__))
-from train_slip import SEED, bootstrap, contact_gate, first_alarm, grasp_metrics, load, metrics  # noqa: E402
+from train_slip import (SEED, bootstrap, contact_gate, first_alarm, grasp_metrics, load, metrics,  # noqa: E402
+                        object_folds, seed_everything)
 
 CONFIGS = {
     # name: frames, stride, patch, dim, depth, heads
@@ -166,9 +167,7 @@ def train(cfg, data, clips):
 
 
 def cross_validate(name, cfg, videos, clips, folds, threshold):
-    objects = sorted({k[0] for k, _, _ in videos})
-    random.Random(SEED).shuffle(objects)
-    fold_of = {o: i % folds for i, o in enumerate(objects)}
+    fold_of = object_folds([k[0] for k, _, _ in videos], folds)
     rows = []
     t0 = time.time()
     for fold in range(folds):
@@ -204,10 +203,7 @@ def main():
     ap.add_argument("--export")
     ap.add_argument("--json")
     args = ap.parse_args()
-    random.seed(SEED)
-    np.random.seed(SEED)
-    torch.manual_seed(SEED)
-    torch.set_num_threads(int(os.environ.get("TRAIN_THREADS", "1")))
+    seed_everything(int(os.environ.get("TRAIN_THREADS", "1")))
     _, videos = load(args.features)
     clips = load_clips(args.clips, [k for k, _, _ in videos])
     names = [args.config] if args.ablation is None else (args.ablation or sorted(CONFIGS))

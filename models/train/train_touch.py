@@ -20,14 +20,17 @@ Usage:
 
 import argparse
 import json
-import random
+import os
+import sys
 from collections import defaultdict
 
 import numpy as np
 import torch
 from torch import nn
 
-SEED = 7
+sys.path.insert(0, os.path.dirname(__file__))
+from train_slip import SEED, object_folds, seed_everything  # noqa: E402
+
 STEADY, PRESSED = 6.0, 30.0
 NONE_FRAMES = 5
 
@@ -117,17 +120,12 @@ def main():
     ap.add_argument("--export")
     ap.add_argument("--json")
     args = ap.parse_args()
-    random.seed(SEED)
-    np.random.seed(SEED)
-    torch.manual_seed(SEED)
-    torch.set_num_threads(1)
+    seed_everything(1)
     frames, used = labelled_frames(args.clips)
     objects = sorted({f[0] for f in frames})
     print(f"{used} videos qualify; {len(frames)} frames from {len(objects)} objects "
           f"({sum(f[3] < 0.5 for f in frames)} none, {sum(f[3] > 0.5 for f in frames)} contact)")
-    order = list(objects)
-    random.Random(SEED).shuffle(order)
-    fold_of = {o: i % args.folds for i, o in enumerate(order)}
+    fold_of = object_folds(objects, args.folds)
     pred, ys, objs = [], [], []
     for fold in range(args.folds):
         tr = [f for f in frames if fold_of[f[0]] != fold]
