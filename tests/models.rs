@@ -100,6 +100,48 @@ fn the_clip_model_never_reads_a_later_frame() {
     assert!(full.windows(2).any(|w| w[0] != w[1]), "the ratings follow the frames: {full:?}");
 }
 
+/// Whether this thread's AVX registers have their upper halves in use (XINUSE bit 2, read by
+/// `xgetbv` with ECX = 1), or `None` where the CPU cannot say.
+#[cfg(target_arch = "x86_64")]
+fn avx_upper_in_use() -> Option<bool> {
+    #[target_feature(enable = "xsave")]
+    unsafe fn xinuse() -> u64 {
+        std::arch::x86_64::_xgetbv(1)
+    }
+    // XGETBV with ECX = 1 exists where CPUID.(EAX = 0DH, ECX = 1):EAX bit 2 is set.
+    let xgetbv1 = std::arch::x86_64::__cpuid_count(0xD, 1).eax & (1 << 2) != 0;
+    if !(is_x86_feature_detected!("xsave") && is_x86_feature_detected!("avx") && xgetbv1) {
+        return None;
+    }
+    // SAFETY: the CPU has XSAVE and XGETBV with ECX = 1 (checked above).
+    Some(unsafe { xinuse() } & (1 << 2) != 0)
+}
+
+/// tract's assembly kernels leave the AVX registers' upper halves set, which makes every later
+/// call into glibc's maths routines on that thread many times slower (45× for `expf` here):
+/// each model run must leave them cleared.
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn every_model_run_leaves_the_avx_upper_state_clear() {
+    let Some(_) = avx_upper_in_use() else {
+        eprintln!("this CPU cannot report its AVX register state (XGETBV 1): nothing to check");
+        return;
+    };
+    let frame = load_frame(&fixtures().join("touch_set/contact.png")).unwrap();
+    let untouched = load_frame(&fixtures().join("untouched.png")).unwrap();
+    let mut touch = LearnedTouch::load(&models().join("touch.onnx")).unwrap();
+    touch.set_reference(&untouched);
+    let p = touch.touch_probability(&frame);
+    assert_eq!(avx_upper_in_use(), Some(false), "after the touch model (p = {p})");
+    let gru = LearnedSlip::load(&models().join("slip.onnx")).unwrap();
+    let (logit, _) = gru.step(&[0.5; FEATURES]).unwrap();
+    assert_eq!(avx_upper_in_use(), Some(false), "after the slip GRU (logit {logit})");
+    let mut clip = WindowSlip::load(&models().join("slip_timesformer.onnx")).unwrap();
+    clip.reset();
+    let p = clip.slip_probability(&frame);
+    assert_eq!(avx_upper_in_use(), Some(false), "after the clip model (p = {p})");
+}
+
 #[test]
 fn eval_touch_with_the_model_needs_the_reference_column_only_if_the_model_has_that_input() {
     let t = tempfile::tempdir().unwrap();

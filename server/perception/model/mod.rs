@@ -92,9 +92,12 @@ fn without_unicast_kernels(mut model: TypedModel) -> TypedModel {
 }
 
 /// Runs `plan`, a panic inside tract becoming an error: a model must not take the control thread
-/// down with it.
+/// down with it. Afterwards the upper halves of the AVX registers are cleared again (see
+/// [`clear_upper_avx_state`]).
 fn run(plan: &Plan, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
-    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| plan.run(inputs))).unwrap_or_else(|panic| {
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| plan.run(inputs)));
+    clear_upper_avx_state();
+    result.unwrap_or_else(|panic| {
         let why = panic
             .downcast_ref::<String>()
             .map(String::as_str)
@@ -102,6 +105,27 @@ fn run(plan: &Plan, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
             .unwrap_or("no message");
         Err(TractError::msg(format!("tract panicked: {why}")))
     })
+}
+
+/// tract-linalg 0.21's x86-64 assembly kernels (matrix products, sigmoid, tanh) return with the
+/// upper halves of the AVX registers still set: they never issue `vzeroupper`. Until something
+/// clears them, every call from this thread's ordinary (SSE-encoded) code into glibc's AVX maths
+/// routines pays a register-state penalty on each call. Measured on this project's x86-64
+/// machine: `expf` over 18 432 values took 3.7 ms instead of 0.08 ms, 45× slower, and the slip
+/// features call `hypotf`, `atan2f` and `logf` every frame. `vzeroupper` costs a few cycles.
+pub(crate) fn clear_upper_avx_state() {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx") {
+        // SAFETY: the CPU has AVX (checked just above), and between two statements no value of
+        // ours lives in the registers' upper halves, which are all vzeroupper changes.
+        unsafe { zero_upper() }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn zero_upper() {
+    std::arch::x86_64::_mm256_zeroupper();
 }
 
 /// Runs `plan` on `inputs` and returns its one logit. The inputs are shared with tract for the
