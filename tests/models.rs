@@ -1,7 +1,8 @@
 //! The shipped models (`models/`, trained by `models/train/`) through tract, as the service and
-//! `eval` run them: each loads with the declared shapes; the slip GRU gives what PyTorch gave at
-//! export; the clip model never reads a later frame; the touch model needs no reference image.
-//! A missing model falls back to its baseline and says so; a broken one stops start-up, named.
+//! `eval` run them: each loads with the declared shapes; the slip GRU and the clip model give what
+//! PyTorch gave at export; the clip model never reads a later frame; the touch model needs no
+//! reference image. A missing model falls back to its baseline and says so; a broken one stops
+//! start-up, named.
 
 mod common;
 #[path = "common/ffmpeg.rs"]
@@ -75,6 +76,24 @@ fn the_touch_model_tells_the_pressed_gel_from_the_untouched() {
     assert!(none < 0.5 && pressed > 0.5, "untouched gel rated {none}, the box pressed in rated {pressed}");
     // Nothing else is kept between frames.
     assert_eq!(touch.touch_probability(&untouched), none);
+}
+
+#[test]
+fn tract_streams_the_clip_model_as_pytorch_did() {
+    if !have_ffmpeg() {
+        return;
+    }
+    // What PyTorch made of each frame of this clip at export (train_timesformer.py).
+    let csv = std::fs::read_to_string(models().join("slip_timesformer.reference.csv")).unwrap();
+    let expected: Vec<f32> = csv.lines().skip(1).map(|l| l.split(',').nth(1).unwrap().parse().unwrap()).collect();
+    let frames = video_frames(&fixtures().join("slip_set/blue_box/g02/camera_2.avi"), 40);
+    assert_eq!((frames.len(), expected.len()), (40, 40));
+    let mut slip = WindowSlip::load(&models().join("slip_timesformer.onnx")).unwrap();
+    slip.reset();
+    for (n, (frame, want)) in frames.iter().zip(&expected).enumerate() {
+        let p = slip.slip_probability(frame);
+        assert!((p - want).abs() < 1e-3, "frame {n}: tract {p}, PyTorch {want}");
+    }
 }
 
 #[test]

@@ -36,6 +36,7 @@ CONFIGS = {
     "short-window": dict(frames=4, stride=6, patch=8, dim=32, depth=2, heads=2),
     "wide": dict(frames=8, stride=3, patch=8, dim=64, depth=2, heads=4),
     "shallow": dict(frames=8, stride=3, patch=8, dim=32, depth=1, heads=2),
+    "short-shallow": dict(frames=4, stride=6, patch=8, dim=32, depth=1, heads=2),
     "coarse": dict(frames=8, stride=3, patch=16, dim=32, depth=2, heads=2),
 }
 H, W = 48, 64
@@ -51,8 +52,14 @@ def layer_norm(x, w, b):
 
 
 def softmax(x):
-    # Written out too: tract's Softmax op runs row by row and cost 12 of 18 ms per frame.
-    e = torch.exp(x - x.max(-1, keepdim=True).values)
+    # Written out too: tract's Softmax op runs row by row and cost 12 of 18 ms per frame. And no
+    # Exp node: tract evaluates Exp with libm's expf from plain (SSE) code right after its AVX
+    # matrix kernels, which leave the AVX upper state set, and there each expf is ~45x slower
+    # (the four Exp nodes took 9 of 15 ms per frame in a per-node profile). For z <= 0,
+    # exp(z) = sigmoid(z) / sigmoid(-z) is the same function, accurate to float rounding (the
+    # denominator stays in [0.5, 1)), and tract runs Sigmoid with its own vectorised kernel.
+    z = x - x.max(-1, keepdim=True).values
+    e = torch.sigmoid(z) / torch.sigmoid(-z)
     return e / e.sum(-1, keepdim=True)
 
 
@@ -224,6 +231,23 @@ def main():
             json.dump({"frames": cfg["frames"], "stride": cfg["stride"], "block": 5}, f)
             f.write("\n")
         print(f"wrote {args.export}")
+        write_reference(model, cfg, args.export.replace(".onnx", ".reference.csv"))
+
+
+# The parity check of tests/models.rs: what PyTorch makes of each frame of this fixture clip (a
+# box sliding out, 40 frames), streamed as live; tract must give the same.
+FIXTURE = os.path.join(os.path.dirname(__file__), "../../tests/fixtures/gelsight/slip_set/blue_box/g02/camera_2.avi")
+
+
+def write_reference(model, cfg, path):
+    from prepare_clips import block_sums, decode
+    a = block_sums(decode(FIXTURE)).astype(np.float32) / (25.0 * 255.0)
+    p = probabilities(model, torch.from_numpy(a - a[0]), cfg)
+    with open(path, "w") as f:
+        f.write("frame,probability\n")
+        for i, v in enumerate(p):
+            f.write(f"{i},{v:.6f}\n")
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":
