@@ -1,0 +1,98 @@
+"""Would fusing the two learned slip models help? Cross-validates the feature GRU (train_slip.py)
+and the clip transformer (train_timesformer.py, `short-window`) on the same object-held-out folds,
+keeps both models' per-frame probabilities on the held-out videos, and scores each model alone and
+a few fusions of the two, all through the live gates (contact gate, slip gate, settle time).
+
+The GRU folds run first, exactly as train_slip.py runs them (same seed, same order), and the
+transformer folds as train_timesformer.py does, so the two single-model rows reproduce those
+scripts' figures. The fusions (mean, minimum, maximum of the two probabilities) are all scored on
+the same folds: picking the best of them here is itself a choice made on the test folds, so read a
+small gain as no gain.
+
+Usage:
+  python models/train/fuse_slip.py --clips target/train/clips --features target/train/features.csv [--json F]
+"""
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+import torch
+
+sys.path.insert(0, os.path.dirname(__file__))
+from train_slip import (SlipGRU, bootstrap, contact_gate, first_alarm, grasp_metrics, load, metrics,  # noqa: E402
+                        object_folds, probabilities, seed_everything, train)
+import train_timesformer as tsf  # noqa: E402
+
+FUSIONS = {
+    "feature GRU alone": lambda g, t: g,
+    "clip transformer alone": lambda g, t: t,
+    "mean of the two": lambda g, t: (g + t) / 2,
+    "both (minimum)": np.minimum,
+    "either (maximum)": np.maximum,
+}
+
+
+def gru_probabilities(names, videos, fold_of, folds):
+    """Per-frame GRU probabilities on each video, from the fold that held it out."""
+    out = {}
+    for fold in range(folds):
+        tr = [v for v in videos if fold_of[v[0][0]] != fold]
+        model = SlipGRU(len(names))
+        allx = np.concatenate([x for _, _, x in tr])
+        model.mean.copy_(torch.from_numpy(allx.mean(0)))
+        model.std.copy_(torch.from_numpy(allx.std(0) + 1e-3))
+        train(model, [(x, 1.0 if label == "slip" else 0.0, contact_gate(x[:, 0])) for _, label, x in tr])
+        for k, _, x in videos:
+            if fold_of[k[0]] == fold:
+                out[k] = probabilities(model, x)
+    return out
+
+
+def clip_probabilities(videos, clips, fold_of, folds, cfg):
+    out = {}
+    for fold in range(folds):
+        tr = [(k, 1.0 if l == "slip" else 0.0, contact_gate(x[:, 0])) for k, l, x in videos if fold_of[k[0]] != fold]
+        model = tsf.train(cfg, tr, clips)
+        for k, _, _ in videos:
+            if fold_of[k[0]] == fold:
+                out[k] = tsf.probabilities(model, clips[k], cfg)
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--clips", required=True)
+    ap.add_argument("--features", required=True)
+    ap.add_argument("--config", default="short-window", choices=sorted(tsf.CONFIGS))
+    ap.add_argument("--folds", type=int, default=4)
+    ap.add_argument("--threshold", type=float, default=0.5)
+    ap.add_argument("--json")
+    args = ap.parse_args()
+    seed_everything(2)
+    names, videos = load(args.features)
+    fold_of = object_folds([k[0] for k, _, _ in videos], args.folds)
+    gru = gru_probabilities(names, videos, fold_of, args.folds)
+    clips = tsf.load_clips(args.clips, [k for k, _, _ in videos])
+    clip = clip_probabilities(videos, clips, fold_of, args.folds, tsf.CONFIGS[args.config])
+    results = []
+    for name, fuse in FUSIONS.items():
+        rows = []
+        for k, label, x in videos:
+            alarm = first_alarm(fuse(gru[k], clip[k]), contact_gate(x[:, 0]), args.threshold)
+            rows.append({"object": k[0], "grasp": k[1], "camera": k[2], "label": label,
+                         "predicted": alarm is not None, "first_alarm_frame": alarm})
+        m = metrics(rows)
+        lo, hi = bootstrap(rows)
+        r = {"fusion": name, **{k: float(v) for k, v in m.items()}, "balanced_accuracy_ci95": [float(lo), float(hi)],
+             "grasp_balanced_accuracy": float(grasp_metrics(rows))}
+        print(json.dumps(r), flush=True)
+        results.append(r)
+    if args.json:
+        json.dump(results, open(args.json, "w"), indent=1)
+
+
+if __name__ == "__main__":
+    main()
