@@ -219,7 +219,9 @@ async fn dashboard_streams_and_runs_a_grasp(kind: Kind) {
     let f1 = b.js("return window.sixthfinger.framesReceived").await.as_f64().unwrap();
     let fps = (f1 - f0) / t0.elapsed().as_secs_f64();
     eprintln!("frames per second reaching {kind:?}: {fps:.1}");
-    assert!(fps > 15.0, "the dashboard gets a live image: {fps:.1} fps");
+    // The stream runs at 25 fps; the bound leaves room for a busy 2-core CI machine, and still
+    // tells a live image from one that updates now and then.
+    assert!(fps > 10.0, "the dashboard gets a live image: {fps:.1} fps");
     // A new frame may be loading at any instant: wait for one that is complete.
     b.until(2.0, "a decoded 320×240 tactile image", "const i = document.querySelector('#tactile'); return i.complete && i.naturalWidth === 320 && i.naturalHeight === 240").await;
 

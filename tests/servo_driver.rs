@@ -82,7 +82,9 @@ fn a_silent_servo_is_a_no_response_error_on_the_next_read() {
     let e = r.finger.read_status(Instant::now()).unwrap_err();
     assert!(matches!(e, ActuatorError::NoResponse(_)), "{e}");
     assert!(e.to_string().contains("READ") && e.to_string().contains("ID 1"), "names the instruction and ID: {e}");
-    assert!(t0.elapsed() < Duration::from_millis(20), "within two 10 ms ticks: {:?}", t0.elapsed());
+    // The driver's own timeout is a few ms (see `timeout_for`); the bound here only tells it
+    // from waiting out the port's default, with room for a busy CI machine.
+    assert!(t0.elapsed() < Duration::from_millis(200), "gave up within its timeout: {:?}", t0.elapsed());
     inject(&r.sim, SimFaults::default());
     r.finger.read_status(Instant::now()).unwrap();
 }

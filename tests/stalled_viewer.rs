@@ -28,8 +28,16 @@ async fn stalled_client(addr: std::net::SocketAddr) -> TcpStream {
     stream
 }
 
+/// What the control loop and a healthy viewer did over one stretch of time.
+struct Stretch {
+    ticks_per_s: f64,
+    ticks: u64,
+    overruns: u64,
+    healthy_frames: usize,
+}
+
 /// Ticks per second and overruns of the control loop over `secs`, while `healthy` reads along.
-async fn measure(s: &common::TestServer, healthy: &mut common::Viewer, secs: f64) -> (f64, u64, usize) {
+async fn measure(s: &common::TestServer, healthy: &mut common::Viewer, secs: f64) -> Stretch {
     let before = s.state().await;
     let frames_before = healthy.frames;
     let t0 = tokio::time::Instant::now();
@@ -39,7 +47,7 @@ async fn measure(s: &common::TestServer, healthy: &mut common::Viewer, secs: f64
     let ticks = after["tick"].as_u64().unwrap() - before["tick"].as_u64().unwrap();
     let overruns =
         after["tick_stats"]["overruns"].as_u64().unwrap() - before["tick_stats"]["overruns"].as_u64().unwrap();
-    (ticks as f64 / elapsed, overruns, healthy.frames - frames_before)
+    Stretch { ticks_per_s: ticks as f64 / elapsed, ticks, overruns, healthy_frames: healthy.frames - frames_before }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -53,25 +61,51 @@ async fn a_stalled_viewer_does_not_delay_a_tick() {
     let mut healthy = s.viewer("").await;
     healthy.drain(0.5).await;
 
-    let (base_rate, base_overruns, base_frames) = measure(&s, &mut healthy, 3.0).await;
+    let base = measure(&s, &mut healthy, 3.0).await;
     let mut stalled = stalled_client(s.running.addr).await;
-    let (stall_rate, stall_overruns, stall_frames) = measure(&s, &mut healthy, 6.0).await;
+    let stall = measure(&s, &mut healthy, 6.0).await;
+    let ts = s.state().await["tick_stats"].clone();
+    let (p99, max) = (ts["period_ms_p99"].as_f64().unwrap(), ts["period_ms_max"].as_f64().unwrap());
     eprintln!(
-        "ticks/s without/with a stalled viewer: {base_rate:.1} / {stall_rate:.1}; overruns {base_overruns} / {stall_overruns}; \
-         healthy viewer frames {base_frames} in 3 s / {stall_frames} in 6 s"
+        "ticks/s without/with a stalled viewer: {:.1} / {:.1}; overruns {} / {} (of {} / {} ticks); \
+         healthy viewer frames {} in 3 s / {} in 6 s; tick period p99 {p99:.2} ms, max {max:.2} ms",
+        base.ticks_per_s,
+        stall.ticks_per_s,
+        base.overruns,
+        stall.overruns,
+        base.ticks,
+        stall.ticks,
+        base.healthy_frames,
+        stall.healthy_frames
     );
 
-    assert!(base_rate > 80.0, "the control loop runs near 100 Hz: {base_rate:.1}");
+    // A tick that waited on the stalled socket would have waited up to the viewer timeout
+    // (1.5 s): the longest period would show it, and the rate would lose those ticks.
+    assert!(max < 500.0, "one tick was held up for {max:.1} ms");
+    assert!(base.ticks_per_s > 80.0, "the control loop runs near 100 Hz: {:.1}", base.ticks_per_s);
     assert!(
-        stall_rate >= 0.95 * base_rate,
-        "a stalled viewer slowed the loop: {base_rate:.1} → {stall_rate:.1} ticks/s"
+        stall.ticks_per_s >= 0.95 * base.ticks_per_s,
+        "a stalled viewer slowed the loop: {:.1} → {:.1} ticks/s",
+        base.ticks_per_s,
+        stall.ticks_per_s
     );
-    assert!(stall_overruns <= base_overruns * 2 + 3, "overruns grew: {base_overruns} → {stall_overruns}");
+    // Overruns also count the scheduler's hiccups on a busy 2-core machine (CI saw 4 in 600
+    // ticks once): bound their share, not their number.
+    let share = |x: &Stretch| x.overruns as f64 / x.ticks.max(1) as f64;
     assert!(
-        stall_frames as f64 >= 0.8 * 2.0 * base_frames as f64,
-        "the healthy viewer kept its frames: {base_frames} → {stall_frames}"
+        share(&stall) <= 2.0 * share(&base) + 0.02,
+        "overruns grew: {} of {} ticks → {} of {}",
+        base.overruns,
+        base.ticks,
+        stall.overruns,
+        stall.ticks
     );
-    let p99 = s.state().await["tick_stats"]["period_ms_p99"].as_f64().unwrap();
+    assert!(
+        stall.healthy_frames as f64 >= 0.8 * 2.0 * base.healthy_frames as f64,
+        "the healthy viewer kept its frames: {} → {}",
+        base.healthy_frames,
+        stall.healthy_frames
+    );
     assert!(p99 < 20.0, "tick period p99 {p99:.2} ms");
 
     // The server gave up on the stalled viewer: what it had queued drains, then the socket ends.

@@ -11,6 +11,9 @@ pub struct TickStats {
     /// Time between the starts of consecutive ticks.
     pub period_ms_median: f64,
     pub period_ms_p99: f64,
+    /// The longest period in the window: one tick held up (say, by a blocked call) shows here
+    /// even where it is too rare to move the p99.
+    pub period_ms_max: f64,
     /// Time a tick spends working (the rest of the period it sleeps).
     pub busy_ms_median: f64,
     pub busy_ms_p99: f64,
@@ -62,10 +65,12 @@ impl TickRecorder {
 
     pub fn stats(&mut self) -> TickStats {
         let (pm, p99) = quantiles(&self.periods, &mut self.scratch);
+        let pmax = self.periods.iter().copied().fold(0.0, f64::max);
         let (bm, b99) = quantiles(&self.busy, &mut self.scratch);
         TickStats {
             period_ms_median: pm,
             period_ms_p99: p99,
+            period_ms_max: pmax,
             busy_ms_median: bm,
             busy_ms_p99: b99,
             overruns: self.overruns,
@@ -99,6 +104,7 @@ mod tests {
         let s = r.stats();
         assert_eq!(s.period_ms_median, 50.0);
         assert_eq!(s.period_ms_p99, 99.0);
+        assert_eq!(s.period_ms_max, 100.0);
         assert_eq!(s.busy_ms_median, 1.0);
     }
 

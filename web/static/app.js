@@ -294,7 +294,7 @@ function renderBar(name, p, threshold) {
 function renderFooter(t) {
   const ts = t.tick_stats;
   if (ts) {
-    setText($("tick-period"), `${ts.period_ms_median.toFixed(1)} / ${ts.period_ms_p99.toFixed(1)} ms (median/p99)`);
+    setText($("tick-period"), `${ts.period_ms_median.toFixed(1)} / ${ts.period_ms_p99.toFixed(1)} / ${ts.period_ms_max.toFixed(1)} ms (median/p99/max)`);
     setText($("tick-busy"), `${ts.busy_ms_median.toFixed(2)} / ${ts.busy_ms_p99.toFixed(2)} ms`);
     setText($("tick-overruns"), String(ts.overruns));
     $("tick-overruns").classList.toggle("warn", ts.overruns > 0);
