@@ -19,11 +19,10 @@ import os
 import sys
 
 import numpy as np
-import torch
 
 sys.path.insert(0, os.path.dirname(__file__))
-from train_slip import (SlipGRU, bootstrap, contact_gate, first_alarm, grasp_metrics, load, metrics,  # noqa: E402
-                        object_folds, probabilities, seed_everything, train)
+from train_slip import (bootstrap, contact_gate, first_alarm, fit, grasp_metrics, load, metrics,  # noqa: E402
+                        object_folds, probabilities, seed_everything)
 import train_timesformer as tsf  # noqa: E402
 
 FUSIONS = {
@@ -39,12 +38,7 @@ def gru_probabilities(names, videos, fold_of, folds):
     """Per-frame GRU probabilities on each video, from the fold that held it out."""
     out = {}
     for fold in range(folds):
-        tr = [v for v in videos if fold_of[v[0][0]] != fold]
-        model = SlipGRU(len(names))
-        allx = np.concatenate([x for _, _, x in tr])
-        model.mean.copy_(torch.from_numpy(allx.mean(0)))
-        model.std.copy_(torch.from_numpy(allx.std(0) + 1e-3))
-        train(model, [(x, 1.0 if label == "slip" else 0.0, contact_gate(x[:, 0])) for _, label, x in tr])
+        model = fit(len(names), [v for v in videos if fold_of[v[0][0]] != fold])
         for k, _, x in videos:
             if fold_of[k[0]] == fold:
                 out[k] = probabilities(model, x)

@@ -140,6 +140,17 @@ def train(model, data, epochs=60, lr=5e-3, batch=32):
             opt.step()
 
 
+def fit(n_features, videos):
+    """A GRU trained on `videos` ((key, label, features) triples), its input normalised by their
+    frames: one fold's model, or the exported one."""
+    model = SlipGRU(n_features)
+    allx = np.concatenate([x for _, _, x in videos])
+    model.mean.copy_(torch.from_numpy(allx.mean(0)))
+    model.std.copy_(torch.from_numpy(allx.std(0) + 1e-3))
+    train(model, [(x, 1.0 if label == "slip" else 0.0, contact_gate(x[:, 0])) for _, label, x in videos])
+    return model
+
+
 def probabilities(model, x):
     with torch.no_grad():
         logits, _ = model(torch.from_numpy(x)[None])
@@ -194,12 +205,7 @@ def main():
     for fold in range(args.folds):
         tr = [v for v in videos if fold_of[v[0][0]] != fold]
         te = [v for v in videos if fold_of[v[0][0]] == fold]
-        model = SlipGRU(len(names))
-        allx = np.concatenate([x for _, _, x in tr])
-        model.mean.copy_(torch.from_numpy(allx.mean(0)))
-        model.std.copy_(torch.from_numpy(allx.std(0) + 1e-3))
-        data = [(x, 1.0 if label == "slip" else 0.0, contact_gate(x[:, 0])) for _, label, x in tr]
-        train(model, data)
+        model = fit(len(names), tr)
         fold_rows = []
         for (obj, grasp, camera), label, x in te:
             alarm = first_alarm(probabilities(model, x), contact_gate(x[:, 0]), args.threshold)
@@ -219,11 +225,7 @@ def main():
             json.dump({**{k: float(v) for k, v in m.items()}, "grasp_balanced_accuracy": float(g),
                        "balanced_accuracy_ci95": [float(lo), float(hi)], "results": rows}, f, indent=1, default=str)
     if args.export:
-        model = SlipGRU(len(names))
-        allx = np.concatenate([x for _, _, x in videos])
-        model.mean.copy_(torch.from_numpy(allx.mean(0)))
-        model.std.copy_(torch.from_numpy(allx.std(0) + 1e-3))
-        train(model, [(x, 1.0 if label == "slip" else 0.0, contact_gate(x[:, 0])) for _, label, x in videos])
+        model = fit(len(names), videos)
         model.eval()
         x = torch.zeros(1, 1, len(names))
         h = torch.zeros(1, 1, model.gru.hidden_size)
