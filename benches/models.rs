@@ -11,7 +11,7 @@ mod timing;
 use timing::times_ms;
 
 use sixthfinger::perception::baseline::{DiffTouch, MarkerFlowSlip};
-use sixthfinger::perception::model::{LearnedSlip, LearnedTouch, ModelError, WindowSlip, TOUCH_BLOCK};
+use sixthfinger::perception::model::{FusedSlip, LearnedSlip, LearnedTouch, ModelError, WindowSlip, TOUCH_BLOCK};
 use sixthfinger::perception::preprocess::block_mean;
 use sixthfinger::perception::{SlipDetector, TouchDetector};
 use sixthfinger::sensor::import::VideoFrames;
@@ -81,6 +81,16 @@ fn main() {
             row(&label, &stream(&frames, &mut clip, |d, _| d.reset(), |d, f| d.slip_probability(f)), copy_median)
         }
         Err(e) => skipped("slip-timesformer", e),
+    }
+    match LearnedSlip::load(&models.join("slip.onnx"))
+        .and_then(|gru| Ok(FusedSlip::new(gru, WindowSlip::load(&models.join("slip_timesformer.onnx"))?)))
+    {
+        Ok(mut fused) => row(
+            "slip slip-fused (GRU and clip model, mean)",
+            &stream(&frames, &mut fused, |d, _| d.reset(), |d, f| d.slip_probability(f)),
+            copy_median,
+        ),
+        Err(e) => skipped("slip-fused", e),
     }
 }
 

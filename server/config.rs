@@ -170,7 +170,8 @@ impl Default for ControlConfig {
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PerceptionConfig {
-    /// "auto", or a detector set: "baseline", "model", "timesformer" (see [`DetectorChoice`]).
+    /// "auto", or a detector set: "baseline", "model", "timesformer", "fused" (see
+    /// [`DetectorChoice`]).
     pub detector: DetectorChoice,
     /// Folder of touch.onnx, slip.onnx and slip_timesformer.onnx (with its .json). A relative
     /// path is resolved against the working directory of the process; an installation names an
@@ -188,9 +189,11 @@ impl Default for PerceptionConfig {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(try_from = "String", into = "String")]
 pub enum DetectorChoice {
-    /// The baselines with the simulated sensor, `model` with a GelSight Mini or a replayed
+    /// The baselines with the simulated sensor, `fused` with a GelSight Mini or a replayed
     /// recording: the models were trained on real GelSight frames, not on the simulator's
-    /// renderings, and the simulated closed-loop tests are tuned to the baselines.
+    /// renderings, and the simulated closed-loop tests are tuned to the baselines. Of the
+    /// learned sets, `fused` had the best cross-validated balanced accuracy and the fewest false
+    /// alarms (models/MODEL_CARD.md), at about 4 ms per frame.
     #[default]
     Auto,
     Fixed(DetectorSet),
@@ -202,7 +205,7 @@ impl DetectorChoice {
         match (self, sensor) {
             (DetectorChoice::Fixed(set), _) => set,
             (DetectorChoice::Auto, SensorKind::Sim) => DetectorSet::Baseline,
-            (DetectorChoice::Auto, SensorKind::Gelsight | SensorKind::Replay) => DetectorSet::Model,
+            (DetectorChoice::Auto, SensorKind::Gelsight | SensorKind::Replay) => DetectorSet::Fused,
         }
     }
 }
@@ -563,14 +566,14 @@ mod tests {
     #[test]
     fn the_detector_is_one_of_the_named_choices_and_auto_follows_the_sensor() {
         let e = Config::from_toml("[perception]\ndetector = \"gru\"\n").unwrap_err();
-        assert!(e.contains("detector") && e.contains("use auto, baseline, model, timesformer"), "{e}");
+        assert!(e.contains("detector") && e.contains("use auto, baseline, model, timesformer, fused"), "{e}");
         let c = Config::from_toml("[perception]\ndetector = \"timesformer\"\n").unwrap();
         assert_eq!(c.detectors(), DetectorSet::Timesformer);
         let mut c = Config::default();
         assert_eq!(c.detectors(), DetectorSet::Baseline, "the simulator runs the baselines");
         for sensor in [SensorKind::Gelsight, SensorKind::Replay] {
             c.hardware.sensor = sensor;
-            assert_eq!(c.detectors(), DetectorSet::Model, "{sensor:?} runs the models");
+            assert_eq!(c.detectors(), DetectorSet::Fused, "{sensor:?} runs the models");
         }
         let c = Config::from_toml("[perception]\nmodels_dir = \"\"\n").unwrap();
         assert!(c.validate().unwrap_err().to_string().contains("perception.models_dir"));

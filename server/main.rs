@@ -87,8 +87,8 @@ struct EvalArgs {
     #[arg(long, value_name = "DIR")]
     dataset: PathBuf,
     /// Which detectors: the non-learned baselines, the touch CNN with the feature GRU (model),
-    /// or the touch CNN with the clip transformer (timesformer). A missing model file falls
-    /// back to its baseline, with a warning.
+    /// with the clip transformer (timesformer), or with the mean of both slip models (fused).
+    /// A missing model file falls back to its baseline, with a warning.
     #[arg(long, value_name = "NAME", default_value = "baseline",
           value_parser = clap::builder::PossibleValuesParser::new(sixthfinger::eval::DETECTORS.iter().copied()))]
     detector: String,

@@ -12,7 +12,7 @@ use ffmpeg::have_ffmpeg;
 use sixthfinger::config::{Config, DetectorChoice};
 use sixthfinger::eval::{eval_touch, load_frame};
 use sixthfinger::perception::features::FEATURES;
-use sixthfinger::perception::model::{LearnedSlip, LearnedTouch, WindowSlip};
+use sixthfinger::perception::model::{FusedSlip, LearnedSlip, LearnedTouch, WindowSlip};
 use sixthfinger::perception::{DetectorSet, SlipDetector, TouchDetector};
 use sixthfinger::sensor::import::VideoFrames;
 use sixthfinger::sensor::Frame;
@@ -196,8 +196,52 @@ fn every_detector_set_builds_from_the_shipped_models_without_falling_back() {
             DetectorSet::Baseline => ("diff-baseline", "marker-flow-baseline"),
             DetectorSet::Model => ("touch-cnn", "slip-gru"),
             DetectorSet::Timesformer => ("touch-cnn", "slip-timesformer"),
+            DetectorSet::Fused => ("touch-cnn", "slip-fused"),
         };
         assert_eq!(built.perception.names(), expected);
+    }
+}
+
+#[test]
+fn the_fused_detector_rates_a_frame_with_the_mean_of_the_two_slip_models() {
+    if !have_ffmpeg() {
+        return;
+    }
+    let frames = video_frames(&fixtures().join("slip_set/blue_box/g02/camera_2.avi"), 40);
+    let mut gru = LearnedSlip::load(&models().join("slip.onnx")).unwrap();
+    let mut clip = WindowSlip::load(&models().join("slip_timesformer.onnx")).unwrap();
+    let mut fused = FusedSlip::new(
+        LearnedSlip::load(&models().join("slip.onnx")).unwrap(),
+        WindowSlip::load(&models().join("slip_timesformer.onnx")).unwrap(),
+    );
+    for d in [&mut gru as &mut dyn SlipDetector, &mut clip, &mut fused] {
+        d.reset();
+    }
+    let mut apart = 0usize;
+    for (n, f) in frames.iter().enumerate() {
+        let (g, c) = (gru.slip_probability(f), clip.slip_probability(f));
+        let p = fused.slip_probability(f);
+        assert!((p - (g + c) / 2.0).abs() < 1e-6, "frame {n}: fused {p}, GRU {g}, clip {c}");
+        apart += usize::from((g - c).abs() > 0.05);
+    }
+    // The two models disagree on some frames, so the mean is neither of them.
+    assert!(apart > 0, "the two slip models agreed on every frame");
+}
+
+#[test]
+fn the_fused_set_runs_the_slip_model_that_is_there_when_the_other_is_missing() {
+    for (present, missing, alone) in [
+        (&["slip.onnx"][..], "slip_timesformer.onnx", "slip-gru"),
+        (&["slip_timesformer.onnx", "slip_timesformer.json"], "slip.onnx", "slip-timesformer"),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        for file in ["touch.onnx"].iter().chain(present) {
+            std::fs::copy(models().join(file), dir.path().join(file)).unwrap();
+        }
+        let built = DetectorSet::Fused.build(dir.path()).unwrap();
+        assert_eq!(built.perception.names(), ("touch-cnn", alone));
+        let notes: Vec<String> = built.fallbacks.iter().map(|f| f.to_string()).collect();
+        assert_eq!(notes, [format!("{} not found: falling back to {alone}", dir.path().join(missing).display())]);
     }
 }
 

@@ -7,12 +7,14 @@
 //! | `baseline` | [`DiffTouch`] | [`MarkerFlowSlip`] |
 //! | `model` | [`LearnedTouch`] (`touch.onnx`) | [`LearnedSlip`] (`slip.onnx`) |
 //! | `timesformer` | [`LearnedTouch`] (`touch.onnx`) | [`WindowSlip`] (`slip_timesformer.onnx` + `.json`) |
+//! | `fused` | [`LearnedTouch`] (`touch.onnx`) | [`FusedSlip`]: the mean of the two slip models |
 //!
-//! A model file that is missing is replaced by the baseline detector, and [`Built::fallbacks`]
-//! says so; a file that is there but does not load is an error naming it.
+//! A model file that is missing is replaced by the baseline detector (for `fused`, by the other
+//! slip model while that one is there), and [`Built::fallbacks`] says so; a file that is there
+//! but does not load is an error naming it.
 
 use super::baseline::{DiffTouch, MarkerFlowSlip};
-use super::model::{LearnedSlip, LearnedTouch, ModelError, WindowSlip};
+use super::model::{FusedSlip, LearnedSlip, LearnedTouch, ModelError, WindowSlip};
 use super::{Perception, SlipDetector, TouchDetector};
 use std::path::{Path, PathBuf};
 
@@ -32,13 +34,16 @@ pub enum DetectorSet {
     Model,
     /// The touch CNN and the clip transformer.
     Timesformer,
+    /// The touch CNN and the mean of the feature GRU and the clip transformer.
+    Fused,
 }
 
 /// The detector sets by name, in [`DetectorSet`] order.
-pub const NAMES: [&str; 3] = ["baseline", "model", "timesformer"];
+pub const NAMES: [&str; 4] = ["baseline", "model", "timesformer", "fused"];
 
 impl DetectorSet {
-    pub const ALL: [DetectorSet; 3] = [DetectorSet::Baseline, DetectorSet::Model, DetectorSet::Timesformer];
+    pub const ALL: [DetectorSet; 4] =
+        [DetectorSet::Baseline, DetectorSet::Model, DetectorSet::Timesformer, DetectorSet::Fused];
 
     pub fn name(self) -> &'static str {
         NAMES[self as usize]
@@ -57,6 +62,9 @@ impl DetectorSet {
                 touch(models_dir, &mut fallbacks)?,
                 slip(models_dir, SLIP_WINDOW_MODEL, WindowSlip::load, &mut fallbacks)?,
             ),
+            DetectorSet::Fused => {
+                Perception::new(touch(models_dir, &mut fallbacks)?, fused(models_dir, &mut fallbacks)?)
+            }
         };
         Ok(Built { perception, fallbacks })
     }
@@ -87,6 +95,25 @@ fn slip<M: SlipDetector + 'static>(
     let baseline = MarkerFlowSlip::new();
     fallbacks.push(Fallback { missing: path, instead: baseline.name() });
     Ok(Box::new(baseline))
+}
+
+/// Both slip models of `dir`, fused; with one missing, the other alone; with neither, the
+/// baseline (each missing file noted in `fallbacks`).
+fn fused(dir: &Path, fallbacks: &mut Vec<Fallback>) -> Result<Box<dyn SlipDetector>, ModelError> {
+    let (gru, clip) = (dir.join(SLIP_GRU_MODEL), dir.join(SLIP_WINDOW_MODEL));
+    let alone = |missing: PathBuf, detector: Box<dyn SlipDetector>, fallbacks: &mut Vec<Fallback>| {
+        fallbacks.push(Fallback { missing, instead: detector.name() });
+        Ok(detector)
+    };
+    match (gru.exists(), clip.exists()) {
+        (true, true) => Ok(Box::new(FusedSlip::new(LearnedSlip::load(&gru)?, WindowSlip::load(&clip)?))),
+        (true, false) => alone(clip, Box::new(LearnedSlip::load(&gru)?), fallbacks),
+        (false, true) => alone(gru, Box::new(WindowSlip::load(&clip)?), fallbacks),
+        (false, false) => {
+            let baseline = slip(dir, SLIP_GRU_MODEL, LearnedSlip::load, fallbacks)?;
+            alone(clip, baseline, fallbacks)
+        }
+    }
 }
 
 /// A [`Perception`] and what had to replace a missing model.
@@ -130,26 +157,26 @@ mod tests {
             assert_eq!(d.name().parse::<DetectorSet>(), Ok(d));
         }
         let e = "gru".parse::<DetectorSet>().unwrap_err().to_string();
-        assert_eq!(e, "unknown detector \"gru\": available are baseline, model, timesformer");
+        assert_eq!(e, "unknown detector \"gru\": available are baseline, model, timesformer, fused");
     }
 
     #[test]
     fn missing_models_fall_back_to_the_baselines_and_say_which_file() {
         let empty = tempfile::tempdir().unwrap();
-        for (set, slip_file) in [(DetectorSet::Model, SLIP_GRU_MODEL), (DetectorSet::Timesformer, SLIP_WINDOW_MODEL)] {
+        let note = |file: &str, instead: &str| {
+            format!("{} not found: falling back to {instead}", empty.path().join(file).display())
+        };
+        for (set, slip_files) in [
+            (DetectorSet::Model, &[SLIP_GRU_MODEL][..]),
+            (DetectorSet::Timesformer, &[SLIP_WINDOW_MODEL]),
+            (DetectorSet::Fused, &[SLIP_GRU_MODEL, SLIP_WINDOW_MODEL]),
+        ] {
             let built = set.build(empty.path()).unwrap();
             assert_eq!(built.perception.names(), ("diff-baseline", "marker-flow-baseline"));
             let notes: Vec<String> = built.fallbacks.iter().map(|f| f.to_string()).collect();
-            assert_eq!(
-                notes,
-                [
-                    format!("{} not found: falling back to diff-baseline", empty.path().join(TOUCH_MODEL).display()),
-                    format!(
-                        "{} not found: falling back to marker-flow-baseline",
-                        empty.path().join(slip_file).display()
-                    ),
-                ]
-            );
+            let mut expected = vec![note(TOUCH_MODEL, "diff-baseline")];
+            expected.extend(slip_files.iter().map(|f| note(f, "marker-flow-baseline")));
+            assert_eq!(notes, expected, "{}", set.name());
         }
         assert!(DetectorSet::Baseline.build(empty.path()).unwrap().fallbacks.is_empty());
     }

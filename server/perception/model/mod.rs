@@ -8,17 +8,21 @@
 //! | [`LearnedSlip`] `slip-gru` | `slip.onnx` | `features` [1,1,12], `state` [1,1,16] | the GRU's hidden state |
 //! | [`WindowSlip`] `slip-timesformer` | `slip_timesformer.onnx` + `.json` | `clip` [1,T,3,H,W]: block means minus the reference's | a ring of past frames |
 //!
-//! Each outputs one `logit` [1,1]; the probability is its logistic sigmoid.
+//! Each outputs one `logit` [1,1]; the probability is its logistic sigmoid. [`FusedSlip`]
+//! `slip-fused` runs both slip models on every frame and rates it with the mean of their
+//! probabilities.
 //!
 //! The touch and clip detectors refill input tensors allocated at load (shared with tract by `Arc`,
 //! not copied) and keep the clip's past frames in a ring allocated at load; the GRU builds its two
 //! tiny inputs per frame. tract itself allocates its intermediate tensors on every run (a plan
 //! keeps no state between calls), which we do not control.
 
+mod slip_fused;
 mod slip_gru;
 mod slip_window;
 mod touch_cnn;
 
+pub use slip_fused::FusedSlip;
 pub use slip_gru::{LearnedSlip, HIDDEN};
 pub use slip_window::{WindowSlip, WindowSpec};
 pub use touch_cnn::{LearnedTouch, TOUCH_BLOCK};
@@ -111,9 +115,11 @@ fn run(plan: &Plan, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
 /// upper halves of the AVX registers still set: they never issue `vzeroupper`. Until something
 /// clears them, every call from this thread's ordinary (SSE-encoded) code into glibc's AVX maths
 /// routines pays a register-state penalty on each call. Measured on this project's x86-64
-/// machine: `expf` over 18 432 values took 3.7 ms instead of 0.08 ms, 45× slower, and the slip
-/// features call `hypotf`, `atan2f` and `logf` every frame. `vzeroupper` costs a few cycles.
-pub(crate) fn clear_upper_avx_state() {
+/// machine: `expf` over 18 432 values took 3.7 ms instead of 0.08 ms, 45× slower. Our own
+/// per-frame code measured no different with or without the clearing (the slip features' maths
+/// runs between model runs); it is cleared so that no later code on the control thread pays for
+/// tract's kernels. `vzeroupper` costs a few cycles.
+fn clear_upper_avx_state() {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx") {
         // SAFETY: the CPU has AVX (checked just above), and between two statements no value of

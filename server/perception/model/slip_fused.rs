@@ -1,0 +1,42 @@
+//! The fused slip detector: the mean of the feature GRU's and the clip transformer's
+//! probabilities, frame by frame. Both see every frame, each with its own history.
+//!
+//! Why the mean: cross-validated on the same object-held-out folds (`models/train/fuse_slip.py`),
+//! it had the best balanced accuracy of the rows and fewer false alarms than either model alone;
+//! see `models/MODEL_CARD.md` for the figures and how little they say with 150 grasps.
+
+use super::{LearnedSlip, WindowSlip};
+use crate::perception::SlipDetector;
+use crate::sensor::Frame;
+
+pub struct FusedSlip {
+    gru: LearnedSlip,
+    clip: WindowSlip,
+}
+
+impl FusedSlip {
+    pub fn new(gru: LearnedSlip, clip: WindowSlip) -> FusedSlip {
+        FusedSlip { gru, clip }
+    }
+
+    /// The two probabilities of `frame`: the GRU's and the clip transformer's.
+    pub fn both(&mut self, frame: &Frame) -> (f32, f32) {
+        (self.gru.slip_probability(frame), self.clip.slip_probability(frame))
+    }
+}
+
+impl SlipDetector for FusedSlip {
+    fn name(&self) -> &'static str {
+        "slip-fused"
+    }
+
+    fn reset(&mut self) {
+        self.gru.reset();
+        self.clip.reset();
+    }
+
+    fn slip_probability(&mut self, frame: &Frame) -> f32 {
+        let (gru, clip) = self.both(frame);
+        0.5 * (gru + clip)
+    }
+}
