@@ -193,7 +193,7 @@ pub enum DetectorChoice {
     /// recording: the models were trained on real GelSight frames, not on the simulator's
     /// renderings, and the simulated closed-loop tests are tuned to the baselines. Of the
     /// learned sets, `fused` had the best cross-validated balanced accuracy and the fewest false
-    /// alarms (models/MODEL_CARD.md), at about 4 ms per frame.
+    /// alarms (models/MODEL_CARD.md), at 4–7 ms per frame.
     #[default]
     Auto,
     Fixed(DetectorSet),

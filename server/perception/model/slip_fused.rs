@@ -18,11 +18,6 @@ impl FusedSlip {
     pub fn new(gru: LearnedSlip, clip: WindowSlip) -> FusedSlip {
         FusedSlip { gru, clip }
     }
-
-    /// The two probabilities of `frame`: the GRU's and the clip transformer's.
-    pub fn both(&mut self, frame: &Frame) -> (f32, f32) {
-        (self.gru.slip_probability(frame), self.clip.slip_probability(frame))
-    }
 }
 
 impl SlipDetector for FusedSlip {
@@ -36,7 +31,6 @@ impl SlipDetector for FusedSlip {
     }
 
     fn slip_probability(&mut self, frame: &Frame) -> f32 {
-        let (gru, clip) = self.both(frame);
-        0.5 * (gru + clip)
+        0.5 * (self.gru.slip_probability(frame) + self.clip.slip_probability(frame))
     }
 }
