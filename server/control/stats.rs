@@ -56,17 +56,9 @@ impl TickRecorder {
         self.next = (self.next + 1) % WINDOW;
     }
 
-    /// Forget the window (e.g. after start-up, whose first ticks are not representative).
-    pub fn clear(&mut self) {
-        self.periods.clear();
-        self.busy.clear();
-        self.next = 0;
-    }
-
     pub fn stats(&mut self) -> TickStats {
-        let (pm, p99) = quantiles(&self.periods, &mut self.scratch);
-        let pmax = self.periods.iter().copied().fold(0.0, f64::max);
-        let (bm, b99) = quantiles(&self.busy, &mut self.scratch);
+        let (pm, p99, pmax) = quantiles(&self.periods, &mut self.scratch);
+        let (bm, b99, _) = quantiles(&self.busy, &mut self.scratch);
         TickStats {
             period_ms_median: pm,
             period_ms_p99: p99,
@@ -79,16 +71,16 @@ impl TickRecorder {
     }
 }
 
-/// Median and 99th percentile (nearest rank).
-fn quantiles(values: &[f64], scratch: &mut Vec<f64>) -> (f64, f64) {
+/// Median, 99th percentile (nearest rank) and maximum.
+fn quantiles(values: &[f64], scratch: &mut Vec<f64>) -> (f64, f64, f64) {
     if values.is_empty() {
-        return (0.0, 0.0);
+        return (0.0, 0.0, 0.0);
     }
     scratch.clear();
     scratch.extend_from_slice(values);
     scratch.sort_unstable_by(f64::total_cmp);
     let at = |q: f64| scratch[((q * scratch.len() as f64).ceil() as usize).clamp(1, scratch.len()) - 1];
-    (at(0.5), at(0.99))
+    (at(0.5), at(0.99), scratch[scratch.len() - 1])
 }
 
 #[cfg(test)]
@@ -117,6 +109,8 @@ mod tests {
         for _ in 0..WINDOW {
             r.record(Duration::from_millis(10), Duration::ZERO);
         }
-        assert_eq!(r.stats().period_ms_p99, 10.0);
+        let s = r.stats();
+        assert_eq!(s.period_ms_p99, 10.0);
+        assert_eq!(s.period_ms_max, 10.0, "the 50 ms ticks have left the window");
     }
 }
