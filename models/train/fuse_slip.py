@@ -11,6 +11,7 @@ small gain as no gain.
 
 Usage:
   python models/train/fuse_slip.py --clips target/train/clips --features target/train/features.csv [--json F]
+      [--probabilities target/train/fusion_probabilities.npz]
 """
 
 import argparse
@@ -22,7 +23,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(__file__))
 from train_slip import (bootstrap, contact_gate, first_alarm, fit, grasp_metrics, load, metrics,  # noqa: E402
-                        object_folds, probabilities, seed_everything)
+                        object_folds, probabilities, result_row, seed_everything, target)
 import train_timesformer as tsf  # noqa: E402
 
 FUSIONS = {
@@ -48,12 +49,23 @@ def gru_probabilities(names, videos, fold_of, folds):
 def clip_probabilities(videos, clips, fold_of, folds, cfg):
     out = {}
     for fold in range(folds):
-        tr = [(k, 1.0 if l == "slip" else 0.0, contact_gate(x[:, 0])) for k, l, x in videos if fold_of[k[0]] != fold]
+        tr = [(k, *target(l, x)) for k, l, x in videos if fold_of[k[0]] != fold]
         model = tsf.train(cfg, tr, clips)
         for k, _, _ in videos:
             if fold_of[k[0]] == fold:
                 out[k] = tsf.probabilities(model, clips[k], cfg)
     return out
+
+
+def save_probabilities(path, videos, fold_of, gru, clip):
+    """One entry per video and model, keyed "object/grasp/camera/model", plus each video's fold."""
+    arrays = {}
+    for k, _, _ in videos:
+        name = "/".join(k)
+        arrays[f"{name}/gru"] = gru[k]
+        arrays[f"{name}/clip"] = clip[k]
+        arrays[f"{name}/fold"] = np.asarray(fold_of[k[0]])
+    np.savez_compressed(path, **arrays)
 
 
 def main():
@@ -64,6 +76,8 @@ def main():
     ap.add_argument("--folds", type=int, default=4)
     ap.add_argument("--threshold", type=float, default=0.5)
     ap.add_argument("--json")
+    ap.add_argument("--probabilities", metavar="NPZ",
+                    help="also keep both models' held-out per-frame probabilities here (for calibrate_slip.py)")
     args = ap.parse_args()
     seed_everything(2)
     names, videos = load(args.features)
@@ -71,13 +85,14 @@ def main():
     gru = gru_probabilities(names, videos, fold_of, args.folds)
     clips = tsf.load_clips(args.clips, [k for k, _, _ in videos])
     clip = clip_probabilities(videos, clips, fold_of, args.folds, tsf.CONFIGS[args.config])
+    if args.probabilities:
+        save_probabilities(args.probabilities, videos, fold_of, gru, clip)
     results = []
     for name, fuse in FUSIONS.items():
         rows = []
         for k, label, x in videos:
             alarm = first_alarm(fuse(gru[k], clip[k]), contact_gate(x[:, 0]), args.threshold)
-            rows.append({"object": k[0], "grasp": k[1], "camera": k[2], "label": label,
-                         "predicted": alarm is not None, "first_alarm_frame": alarm})
+            rows.append(result_row(k, label, alarm))
         m = metrics(rows)
         lo, hi = bootstrap(rows)
         r = {"fusion": name, **{k: float(v) for k, v in m.items()}, "balanced_accuracy_ci95": [float(lo), float(hi)],

@@ -99,6 +99,19 @@ def first_alarm(prob, contact, threshold):
     return None
 
 
+def target(label, x):
+    """What a video teaches: its label as 1/0, and the live contact gate per frame (only frames in
+    contact can carry it). `x` is the video's feature rows; column 0 is the contact share."""
+    return 1.0 if label == "slip" else 0.0, contact_gate(x[:, 0])
+
+
+def result_row(key, label, alarm):
+    """One held-out video's result, the shape of `sixthfinger eval slip`'s `results`."""
+    obj, grasp, camera = key
+    return {"object": obj, "grasp": grasp, "camera": camera, "label": label,
+            "predicted": alarm is not None, "first_alarm_frame": alarm}
+
+
 class SlipGRU(nn.Module):
     def __init__(self, n_features, hidden=16):
         super().__init__()
@@ -147,7 +160,7 @@ def fit(n_features, videos):
     allx = np.concatenate([x for _, _, x in videos])
     model.mean.copy_(torch.from_numpy(allx.mean(0)))
     model.std.copy_(torch.from_numpy(allx.std(0) + 1e-3))
-    train(model, [(x, 1.0 if label == "slip" else 0.0, contact_gate(x[:, 0])) for _, label, x in videos])
+    train(model, [(x, *target(label, x)) for _, label, x in videos])
     return model
 
 
@@ -207,10 +220,9 @@ def main():
         te = [v for v in videos if fold_of[v[0][0]] == fold]
         model = fit(len(names), tr)
         fold_rows = []
-        for (obj, grasp, camera), label, x in te:
+        for key, label, x in te:
             alarm = first_alarm(probabilities(model, x), contact_gate(x[:, 0]), args.threshold)
-            fold_rows.append({"object": obj, "grasp": grasp, "camera": camera, "label": label,
-                              "predicted": alarm is not None, "first_alarm_frame": alarm})
+            fold_rows.append(result_row(key, label, alarm))
         m = metrics(fold_rows)
         print(f"fold {fold}: {len(te)} videos, held-out objects {sorted({r['object'] for r in fold_rows})}")
         print(f"  balanced {m['balanced_accuracy']:.3f} recall {m['slip_recall']:.3f} false alarms {m['false_alarm_rate']:.3f}")

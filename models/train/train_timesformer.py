@@ -28,7 +28,7 @@ from torch import nn
 
 sys.path.insert(0, os.path.dirname(__file__))
 from train_slip import (SEED, bootstrap, contact_gate, first_alarm, grasp_metrics, load, metrics,  # noqa: E402
-                        object_folds, seed_everything)
+                        object_folds, result_row, seed_everything, target)
 
 CONFIGS = {
     # name: frames, stride, patch, dim, depth, heads
@@ -38,6 +38,9 @@ CONFIGS = {
     "shallow": dict(frames=8, stride=3, patch=8, dim=32, depth=1, heads=2),
     "short-shallow": dict(frames=4, stride=6, patch=8, dim=32, depth=1, heads=2),
     "coarse": dict(frames=8, stride=3, patch=16, dim=32, depth=2, heads=2),
+    # As short-window, but each window frame minus the window's oldest frame instead of minus the
+    # reference: motion over the last ~0.7 s only, blind to a reference that was already pressed.
+    "short-motion": dict(frames=4, stride=6, patch=8, dim=32, depth=2, heads=2, against="window"),
 }
 H, W = 48, 64
 WINDOWS_PER_VIDEO = 32
@@ -100,7 +103,7 @@ class Block(nn.Module):
 
 
 class TimeSformer(nn.Module):
-    def __init__(self, frames, stride, patch, dim, depth, heads):
+    def __init__(self, frames, stride, patch, dim, depth, heads, against="reference"):
         super().__init__()
         self.frames, self.patch = frames, patch
         self.embed = nn.Conv2d(3, dim, patch, stride=patch)
@@ -133,19 +136,23 @@ def load_clips(clips_dir, keys):
     return out
 
 
-def windows(diff, ends, frames, stride):
-    """[len(ends), T, 3, H, W]: for each end frame, the window of `frames` frames `stride` apart."""
-    offs = torch.arange(frames - 1, -1, -1) * stride
+def windows(diff, ends, cfg):
+    """[len(ends), T, 3, H, W]: for each end frame, the window of cfg's `frames` frames `stride`
+    apart, each minus the reference (`diff` already is), or with `against="window"` minus the
+    window's oldest frame."""
+    offs = torch.arange(cfg["frames"] - 1, -1, -1) * cfg["stride"]
     idx = torch.as_tensor(ends)[:, None] - offs[None, :]
     x = diff[idx.clamp(min=0)]
     x[idx < 0] = 0.0
+    if cfg.get("against", "reference") == "window":
+        x = x - x[:, :1]
     return x
 
 
 def probabilities(model, diff, cfg, batch=256):
     with torch.no_grad():
         ends = np.arange(len(diff))
-        out = [torch.sigmoid(model(windows(diff, ends[i:i + batch], cfg["frames"], cfg["stride"]))[:, 0])
+        out = [torch.sigmoid(model(windows(diff, ends[i:i + batch], cfg))[:, 0])
                for i in range(0, len(ends), batch)]
     return torch.cat(out).numpy()
 
@@ -162,7 +169,7 @@ def train(cfg, data, clips):
         for key, y, contact in data:
             frames_in = np.nonzero(contact)[0]
             ends = np.sort(rng.sample(list(frames_in), min(WINDOWS_PER_VIDEO, len(frames_in))))
-            x = windows(clips[key], ends, cfg["frames"], cfg["stride"])
+            x = windows(clips[key], ends, cfg)
             x = x * (1 + 0.2 * (torch.rand(1, 1, 3, 1, 1) - 0.5))  # sensor gain jitter
             z = model(x)[:, 0] * 4.0
             video = (torch.logsumexp(z, 0) - math.log(len(z))) / 4.0
@@ -178,14 +185,13 @@ def cross_validate(name, cfg, videos, clips, folds, threshold):
     rows = []
     t0 = time.time()
     for fold in range(folds):
-        tr = [(k, 1.0 if l == "slip" else 0.0, contact_gate(x[:, 0])) for k, l, x in videos if fold_of[k[0]] != fold]
+        tr = [(k, *target(l, x)) for k, l, x in videos if fold_of[k[0]] != fold]
         model = train(cfg, tr, clips)
         for k, label, x in videos:
             if fold_of[k[0]] != fold:
                 continue
             alarm = first_alarm(probabilities(model, clips[k], cfg), contact_gate(x[:, 0]), threshold)
-            rows.append({"object": k[0], "grasp": k[1], "camera": k[2], "label": label,
-                         "predicted": alarm is not None, "first_alarm_frame": alarm})
+            rows.append(result_row(k, label, alarm))
     m = metrics(rows)
     lo, hi = bootstrap(rows)
     g = grasp_metrics(rows)
@@ -223,7 +229,7 @@ def main():
         json.dump(results, open(args.json, "w"), indent=1)
     if args.export:
         cfg = CONFIGS[args.config]
-        model = train(cfg, [(k, 1.0 if l == "slip" else 0.0, contact_gate(x[:, 0])) for k, l, x in videos], clips)
+        model = train(cfg, [(k, *target(l, x)) for k, l, x in videos], clips)
         x = torch.zeros(1, cfg["frames"], 3, H, W)
         torch.onnx.export(model, x, args.export, input_names=["clip"], output_names=["logit"],
                           opset_version=17, dynamo=False)
