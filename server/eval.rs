@@ -4,7 +4,8 @@
 //! Slip: every camera video of `grasps.csv` is streamed at its frame rate through [`Perception`]
 //! with the reference taken from its first frame (as the controller takes it at Start). A slip
 //! event counts once the contact has lasted the controller's settle time (the controller watches
-//! for slip only from Holding on). A video is predicted `slip` if such an event fires; a grasp is
+//! for slip only from Holding on); a slip that began while it settled counts at the end of the
+//! settle time, where the controller starts acting on it. A video is predicted `slip` if such an event fires; a grasp is
 //! `slip` if any of its cameras fired. Nothing looks ahead: a decision at frame k depends only on
 //! frames 0..=k (`tests/eval.rs` checks it), and the clip length is never used.
 
@@ -93,6 +94,8 @@ pub struct StreamingSlip<'a> {
     slip_threshold: f32,
     settle_frames: u64,
     contact_frames: u64,
+    /// The slip episode going on has counted.
+    counted: bool,
     started: bool,
 }
 
@@ -104,6 +107,7 @@ impl<'a> StreamingSlip<'a> {
             slip_threshold: settings.slip_threshold,
             settle_frames: (settle.as_secs_f64() * fps).ceil() as u64,
             contact_frames: 0,
+            counted: false,
             started: false,
         }
     }
@@ -116,7 +120,10 @@ impl<'a> StreamingSlip<'a> {
         }
         let p = self.perception.process(frame, self.touch_threshold, self.slip_threshold);
         self.contact_frames = if p.in_contact { self.contact_frames + 1 } else { 0 };
-        let counts = p.slip_onset && self.contact_frames > self.settle_frames;
+        // As the controller, which acts on slip from Holding on: an episode counts once, at its
+        // onset or, for one that began while the grip settled, at the end of the settle time.
+        let counts = p.slipping && self.contact_frames > self.settle_frames && !self.counted;
+        self.counted = p.slipping && (self.counted || counts);
         (p.in_contact, p.slipping, counts)
     }
 }
@@ -385,4 +392,76 @@ pub fn dump_features(dataset: &Path, out: &Path, mut progress: impl FnMut(&Path)
     }
     w.flush().map_err(io)?;
     Ok(n)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::perception::{SlipDetector, TouchDetector};
+
+    /// Probabilities recorded beforehand, replayed one per frame: the gates under test see exactly
+    /// these.
+    struct Replayed {
+        probabilities: Vec<f32>,
+        next: usize,
+    }
+
+    impl Replayed {
+        fn take(&mut self) -> f32 {
+            let p = self.probabilities[self.next.min(self.probabilities.len() - 1)];
+            self.next += 1;
+            p
+        }
+    }
+
+    impl TouchDetector for Replayed {
+        fn name(&self) -> &'static str {
+            "replayed-touch"
+        }
+        fn needs_reference(&self) -> bool {
+            false
+        }
+        fn set_reference(&mut self, _: &Frame) {}
+        fn touch_probability(&mut self, _: &Frame) -> f32 {
+            self.take()
+        }
+    }
+
+    impl SlipDetector for Replayed {
+        fn name(&self) -> &'static str {
+            "replayed-slip"
+        }
+        fn reset(&mut self) {}
+        fn slip_probability(&mut self, _: &Frame) -> f32 {
+            self.take()
+        }
+    }
+
+    /// The frames at which a counted slip event fires, for touch and slip probabilities per frame.
+    fn counted(touch: &[f32], slip: &[f32]) -> Vec<usize> {
+        let replay = |p: &[f32]| Replayed { probabilities: p.to_vec(), next: 0 };
+        let mut perception = Perception::new(Box::new(replay(touch)), Box::new(replay(slip)));
+        let mut stream =
+            StreamingSlip::new(&mut perception, &GraspSettings::default(), Duration::from_millis(200), 25.0);
+        let frame = Frame { seq: 0, captured: Instant::now(), width: 4, height: 4, rgb: vec![0; 48], truth: None };
+        (0..touch.len()).filter(|_| stream.push(&frame).2).collect()
+    }
+
+    #[test]
+    fn a_slip_counts_once_past_the_settle_time_even_if_it_began_before() {
+        let touch = [1.0; 30];
+        // In contact from frame 1 (2 frames up); settled after 5 more. A slip from frame 2 on is
+        // on (2 frames up) at frame 3, inside the settle time: it counts when the grip settles,
+        // at the first frame with more than 5 frames of contact, and only once.
+        let mut slip = [0.0; 30];
+        slip[2..20].fill(0.9);
+        assert_eq!(counted(&touch, &slip), vec![6]);
+        // A second slip after the first has ended (3 frames down) is a second event, at its onset.
+        slip[25..].fill(0.9);
+        assert_eq!(counted(&touch, &slip), vec![6, 26]);
+        // A slip that starts after the settle time counts at its onset.
+        let mut late = [0.0; 30];
+        late[10..].fill(0.9);
+        assert_eq!(counted(&touch, &late), vec![11]);
+    }
 }

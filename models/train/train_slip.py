@@ -78,23 +78,24 @@ def contact_gate(share):
 
 
 def first_alarm(prob, contact, threshold):
-    """The first frame where a counted slip event fires, or None (mirrors eval::StreamingSlip)."""
+    """The first frame where a counted slip event fires, or None (mirrors eval::StreamingSlip): the
+    first frame past the settle time at which the slip gate is on, as the controller acts on a
+    slip from Holding on, also one that began while it settled."""
     slipping, up, down, contact_frames = False, 0, 0, 0
     for t, (p, c) in enumerate(zip(prob, contact)):
         contact_frames = contact_frames + 1 if c else 0
         if not c:
             slipping, up, down = False, 0, 0
             continue
-        onset = False
         if not slipping:
             up = up + 1 if p >= threshold else 0
             if up >= 2:
-                slipping, down, onset = True, 0, True
+                slipping, down = True, 0
         else:
             down = down + 1 if p < 0.6 * threshold else 0
             if down >= 3:
                 slipping, up = False, 0
-        if onset and contact_frames > SETTLE_FRAMES:
+        if slipping and contact_frames > SETTLE_FRAMES:
             return t
     return None
 
