@@ -22,8 +22,8 @@ import sys
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(__file__))
-from train_slip import (bootstrap, contact_gate, first_alarm, fit, grasp_metrics, load, metrics,  # noqa: E402
-                        object_folds, probabilities, result_row, seed_everything, target)
+from train_slip import (contact_gate, first_alarm, fit, load, object_folds, probabilities,  # noqa: E402
+                        result_row, scored, seed_everything, target)
 import train_timesformer as tsf  # noqa: E402
 
 FUSIONS = {
@@ -93,10 +93,7 @@ def main():
         for k, label, x in videos:
             alarm = first_alarm(fuse(gru[k], clip[k]), contact_gate(x[:, 0]), args.threshold)
             rows.append(result_row(k, label, alarm))
-        m = metrics(rows)
-        lo, hi = bootstrap(rows)
-        r = {"fusion": name, **{k: float(v) for k, v in m.items()}, "balanced_accuracy_ci95": [float(lo), float(hi)],
-             "grasp_balanced_accuracy": float(grasp_metrics(rows))}
+        r = {"fusion": name, **scored(rows)}
         print(json.dumps(r), flush=True)
         results.append(r)
     if args.json:

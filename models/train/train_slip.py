@@ -204,6 +204,14 @@ def bootstrap(rows, n=1000):
     return np.percentile(values, [2.5, 97.5])
 
 
+def scored(rows):
+    """The pooled metrics of result rows, with the bootstrap interval and the grasp-level score."""
+    m = metrics(rows)
+    lo, hi = bootstrap(rows)
+    return {**{k: float(v) for k, v in m.items()}, "balanced_accuracy_ci95": [float(lo), float(hi)],
+            "grasp_balanced_accuracy": float(grasp_metrics(rows))}
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--features", required=True)
