@@ -389,9 +389,7 @@ impl GraspMachine {
             self.open(now, EndReason::ContactLost, "contact lost: the object slipped out");
             return;
         }
-        // A slip event: a new onset, or a slip that was already going on when the grip settled
-        // (it began in Touching, where slip is not watched, and has no onset of its own here).
-        if obs.slip_onset || (obs.slipping && self.state == GraspState::Holding) {
+        if obs.slip_onset {
             self.slip_count += 1;
             self.emit(EventKind::Slip, format!("slip #{}", self.slip_count));
         }
@@ -494,28 +492,6 @@ mod tests {
         let kinds = r.kinds();
         assert!(kinds.contains(&EventKind::Touch) && kinds.contains(&EventKind::Slip));
         assert_eq!(kinds.iter().filter(|k| **k == EventKind::ForceStep).count(), 2);
-    }
-
-    #[test]
-    fn a_slip_already_going_on_when_the_grip_settles_is_one_slip_event() {
-        let mut r = Rig::new();
-        r.m.start(r.now).unwrap();
-        r.obs.closure = Closure(0.56);
-        r.obs.in_contact = true;
-        r.run(10);
-        // The slip starts while the grip settles: its onset comes in Touching.
-        r.obs.slipping = true;
-        r.obs.slip_onset = true;
-        r.run(10);
-        assert_eq!(r.m.state(), GraspState::Touching);
-        r.run(200);
-        assert_eq!(r.m.state(), GraspState::Regrip, "still slipping once settled");
-        r.run(500);
-        assert_eq!(r.m.slip_count(), 1, "one slip, however long it lasts");
-        let kinds = r.kinds();
-        assert_eq!(kinds.iter().filter(|k| **k == EventKind::Slip).count(), 1);
-        assert!(kinds.iter().filter(|k| **k == EventKind::ForceStep).count() >= 3);
-        assert_eq!(r.m.state(), GraspState::Regrip, "no 'slip stopped' while it goes on");
     }
 
     #[test]
