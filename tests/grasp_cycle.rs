@@ -78,6 +78,14 @@ async fn pouring_into_a_held_cup_raises_the_grip_until_it_holds() {
     assert_eq!(code, 409, "one trial per grasp: {again}");
 
     let (_, detail) = s.get(&format!("/api/v1/grasps/{grasp_id}")).await;
+    // Regrip ends once per slip: "slip stopped" only when a frame says so, not between frames.
+    let stopped = detail["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["message"].as_str().is_some_and(|m| m.contains("slip stopped")))
+        .count();
+    assert!(stopped as i64 <= trial["slip_count"].as_i64().unwrap(), "{stopped} 'slip stopped' for {trial}");
     let kinds: Vec<&str> = detail["events"].as_array().unwrap().iter().map(|e| e["kind"].as_str().unwrap()).collect();
     for k in ["touch", "slip", "force_step", "state"] {
         assert!(kinds.contains(&k), "stored event log has {k}: {kinds:?}");

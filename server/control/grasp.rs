@@ -108,8 +108,12 @@ pub struct MachineEvent {
 pub struct Observation {
     pub now: Instant,
     pub in_contact: bool,
+    /// Slip is going on (debounced), as of the newest frame.
     pub slipping: bool,
+    /// A new slip episode starts at the newest frame (true on its tick only).
     pub slip_onset: bool,
+    /// When the newest frame, the one `slipping` judges, was captured.
+    pub seen_at: Instant,
     pub closure: Closure,
     pub present_current: Milliamps,
 }
@@ -159,6 +163,7 @@ pub struct GraspMachine {
     policy: ForcePolicy,
     timing: Timing,
     fault: Option<String>,
+    /// When the frame that prompted the last grip step was captured.
     last_raise: Option<Instant>,
     last_contact: Instant,
     at_cap_reported: bool,
@@ -389,15 +394,20 @@ impl GraspMachine {
             self.open(now, EndReason::ContactLost, "contact lost: the object slipped out");
             return;
         }
-        if obs.slip_onset {
+        // A slip event: a new onset, or a slip that was already going on when the grip settled
+        // (it began in Touching, where slip is not watched, and has no onset of its own here).
+        if obs.slip_onset || (obs.slipping && self.state == GraspState::Holding) {
             self.slip_count += 1;
             self.emit(EventKind::Slip, format!("slip #{}", self.slip_count));
         }
         if obs.slipping {
             self.enter(GraspState::Regrip, now, "slip");
-            if let Some(next) = self.policy.on_slip(self.goal.current, self.last_raise, now) {
+            // The refractory time runs on the frames' clock: the next step waits for a frame
+            // captured that long after the one that prompted the last step. Between frames
+            // the slip state is the newest frame's, which cannot show what the last step did.
+            if let Some(next) = self.policy.on_slip(self.goal.current, self.last_raise, obs.seen_at) {
                 self.goal.current = next;
-                self.last_raise = Some(now);
+                self.last_raise = Some(obs.seen_at);
                 self.emit(EventKind::ForceStep, format!("grip raised to {next}"));
             } else if self.goal.current >= self.policy.cap && !self.at_cap_reported {
                 self.at_cap_reported = true;
@@ -406,7 +416,7 @@ impl GraspMachine {
                     format!("slipping at the force cap {}: consider releasing", self.policy.cap),
                 );
             }
-        } else if self.state == GraspState::Regrip && self.policy.ready(self.last_raise, now) {
+        } else if self.state == GraspState::Regrip && self.policy.ready(self.last_raise, obs.seen_at) {
             self.enter(GraspState::Holding, now, "slip stopped");
         }
     }
@@ -427,6 +437,11 @@ mod tests {
         m: GraspMachine,
         now: Instant,
         obs: Observation,
+        /// A new frame every this many 10 ms ticks (the observation's slip state holds between).
+        ticks_per_frame: u32,
+        /// How long before the tick that sees it each frame was captured.
+        frame_age: Duration,
+        tick: u32,
     }
 
     impl Rig {
@@ -437,15 +452,27 @@ mod tests {
                 in_contact: false,
                 slipping: false,
                 slip_onset: false,
+                seen_at: now,
                 closure: Closure(0.0),
                 present_current: Milliamps(0),
             };
-            Rig { m: GraspMachine::new(GraspSettings::default(), timing(), now), now, obs }
+            Rig {
+                m: GraspMachine::new(GraspSettings::default(), timing(), now),
+                now,
+                obs,
+                ticks_per_frame: 1,
+                frame_age: Duration::ZERO,
+                tick: 0,
+            }
         }
         fn run(&mut self, ms: u64) {
             for _ in 0..ms / 10 {
                 self.now += 10 * MS;
                 self.obs.now = self.now;
+                self.tick += 1;
+                if self.tick % self.ticks_per_frame == 0 {
+                    self.obs.seen_at = self.now - self.frame_age;
+                }
                 self.m.tick(&self.obs);
                 self.obs.slip_onset = false;
             }
@@ -492,6 +519,57 @@ mod tests {
         let kinds = r.kinds();
         assert!(kinds.contains(&EventKind::Touch) && kinds.contains(&EventKind::Slip));
         assert_eq!(kinds.iter().filter(|k| **k == EventKind::ForceStep).count(), 2);
+    }
+
+    #[test]
+    fn a_slip_already_going_on_when_the_grip_settles_is_one_slip_event() {
+        let mut r = Rig::new();
+        r.m.start(r.now).unwrap();
+        r.obs.closure = Closure(0.56);
+        r.obs.in_contact = true;
+        r.run(10);
+        // The slip starts while the grip settles: its onset comes in Touching.
+        r.obs.slipping = true;
+        r.obs.slip_onset = true;
+        r.run(10);
+        assert_eq!(r.m.state(), GraspState::Touching);
+        r.run(200);
+        assert_eq!(r.m.state(), GraspState::Regrip, "still slipping once settled");
+        r.run(500);
+        assert_eq!(r.m.slip_count(), 1, "one slip, however long it lasts");
+        let kinds = r.kinds();
+        assert_eq!(kinds.iter().filter(|k| **k == EventKind::Slip).count(), 1);
+        assert!(kinds.iter().filter(|k| **k == EventKind::ForceStep).count() >= 3);
+        assert_eq!(r.m.state(), GraspState::Regrip, "no 'slip stopped' while it goes on");
+    }
+
+    #[test]
+    fn a_step_waits_for_a_frame_taken_once_the_last_step_had_time_to_act() {
+        let mut r = Rig::new();
+        r.ticks_per_frame = 4; // 25 fps on a 10 ms tick
+        r.frame_age = 12 * MS; // captured, rendered, then seen at the next tick
+        r.m.start(r.now).unwrap();
+        r.obs.closure = Closure(0.56);
+        r.obs.in_contact = true;
+        r.run(40);
+        r.run(200);
+        assert_eq!(r.m.state(), GraspState::Holding);
+        r.run(30);
+        r.obs.slipping = true;
+        r.obs.slip_onset = true;
+        r.run(10); // a frame tick
+        assert_eq!(r.m.goal().current, Milliamps(600), "the first step at once");
+        // 150 ms later the newest frame was captured 120 ms after the one that prompted the step.
+        r.run(150);
+        assert_eq!(r.m.goal().current, Milliamps(600), "a frame from before the step had time to act");
+        // The next frame was captured 160 ms after it, though only 148 ms after the step.
+        r.run(10);
+        assert_eq!(r.m.goal().current, Milliamps(700), "the first frame 150 ms on");
+        assert_eq!(r.m.state(), GraspState::Regrip, "no 'slip stopped' between frames");
+        let states = r.kinds().into_iter().filter(|k| *k == EventKind::State).count();
+        r.run(400);
+        assert_eq!(r.m.goal().current, Milliamps(900));
+        assert_eq!(r.kinds().into_iter().filter(|k| *k == EventKind::State).count(), 0, "after {states} changes");
     }
 
     #[test]

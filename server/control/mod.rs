@@ -354,8 +354,13 @@ impl Controller {
         let obs = Observation {
             now,
             in_contact: self.percept.in_contact,
-            slipping: self.percept.slipping && new_frame,
+            // The debounced slip state holds until the next frame says otherwise; the onset is
+            // an edge, seen on the tick its frame arrives. (Slipping only on frame ticks made a
+            // slip that went on look stopped between frames: Regrip fell back to Holding at the
+            // first frameless tick after the refractory time, and re-entered a tick later.)
+            slipping: self.percept.slipping,
             slip_onset: self.percept.slip_onset && new_frame,
+            seen_at: self.last_frame_at,
             closure: self.status.closure,
             present_current: self.status.present_current,
         };
