@@ -5,9 +5,10 @@
 //! with the reference taken from its first frame (as the controller takes it at Start). A slip
 //! event counts once the contact has lasted the controller's settle time (the controller watches
 //! for slip only from Holding on); a slip that began while it settled counts at the end of the
-//! settle time, where the controller starts acting on it. A video is predicted `slip` if such an event fires; a grasp is
-//! `slip` if any of its cameras fired. Nothing looks ahead: a decision at frame k depends only on
-//! frames 0..=k (`tests/eval.rs` checks it), and the clip length is never used.
+//! settle time, where the controller starts acting on it. A video is predicted `slip` if such an
+//! event fires; a grasp is `slip` if any of its cameras fired. Nothing looks ahead: a decision at
+//! frame k depends only on frames 0..=k (`tests/eval.rs` checks it), and the clip length is never
+//! used.
 
 use crate::control::settings::GraspSettings;
 use crate::perception::detector_set::UnknownDetectorSet;

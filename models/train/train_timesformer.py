@@ -102,8 +102,17 @@ class Block(nn.Module):
         return x + self.mlp(layer_norm(x, self.ln_w, self.ln_b))
 
 
+# Configuration keys that shape the model's input (see `windows`), not the model.
+INPUT_KEYS = ("stride", "against")
+
+
+def build(cfg):
+    """The model of a configuration."""
+    return TimeSformer(**{k: v for k, v in cfg.items() if k not in INPUT_KEYS})
+
+
 class TimeSformer(nn.Module):
-    def __init__(self, frames, stride, patch, dim, depth, heads, against="reference"):
+    def __init__(self, frames, patch, dim, depth, heads):
         super().__init__()
         self.frames, self.patch = frames, patch
         self.embed = nn.Conv2d(3, dim, patch, stride=patch)
@@ -159,7 +168,7 @@ def probabilities(model, diff, cfg, batch=256):
 
 def train(cfg, data, clips):
     torch.manual_seed(SEED)
-    model = TimeSformer(**cfg)
+    model = build(cfg)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=1e-2)
     bce = nn.BCEWithLogitsLoss()
     rng = random.Random(SEED)
@@ -195,7 +204,7 @@ def cross_validate(name, cfg, videos, clips, folds, threshold):
     m = metrics(rows)
     lo, hi = bootstrap(rows)
     g = grasp_metrics(rows)
-    params = sum(p.numel() for p in TimeSformer(**cfg).parameters())
+    params = sum(p.numel() for p in build(cfg).parameters())
     result = {"config": name, **cfg, "params": params, **{k: float(v) for k, v in m.items()},
               "balanced_accuracy_ci95": [float(lo), float(hi)], "grasp_balanced_accuracy": float(g),
               "train_s": time.time() - t0}
