@@ -13,6 +13,10 @@ one: it needs no retraining.) Two rules are tried:
 - `false alarms <= 5 %`: the lowest threshold whose false-alarm rate on the other folds is at
   most 5 % (the issue's bound), i.e. the most recall that bound allows there.
 
+The same two rules then pick the debounce too: how many frames in a row at or over the threshold
+turn the slip gate on (the live gate: 2), from 2 to 12, jointly with the threshold. A longer
+debounce rejects short bursts of high probability, at the cost of alarm latency (40 ms a frame).
+
 Usage:
   python models/train/calibrate_slip.py --features target/train/features.csv \
       --probabilities target/train/fusion_probabilities.npz [--json F]
@@ -30,22 +34,33 @@ from fuse_slip import FUSIONS  # noqa: E402
 from train_slip import contact_gate, first_alarm, load, metrics, result_row, scored  # noqa: E402
 
 THRESHOLDS = np.round(np.arange(0.20, 0.951, 0.05), 2)
-LIVE = 0.5
+ON_FRAMES = (2, 3, 4, 6, 8, 12)
+LIVE = (0.5, 2)  # threshold, frames to turn the gate on
 FALSE_ALARM_BOUND = 0.05
+STUDIES = {
+    "threshold": [(t, LIVE[1]) for t in THRESHOLDS],
+    "threshold and debounce": [(t, on) for t in THRESHOLDS for on in ON_FRAMES],
+}
 
 
-def rows_at(videos, threshold):
-    """Result rows of `videos` ((key, label, probability, gate) tuples) at one threshold."""
-    return [result_row(k, label, first_alarm(p, gate, threshold)) for k, label, p, gate in videos]
+def rows_at(videos, setting):
+    """Result rows of `videos` ((key, label, probability, gate) tuples) at one (threshold,
+    on-frames) setting."""
+    threshold, on = setting
+    return [result_row(k, label, first_alarm(p, gate, threshold, on)) for k, label, p, gate in videos]
 
 
 def pick(table, rule):
-    """The threshold `rule` picks from {threshold: metrics}."""
+    """The setting `rule` picks from {(threshold, on_frames): metrics}. Ties go to the setting
+    nearest the live one."""
+    def near(s):
+        return -abs(s[0] - LIVE[0]), -abs(s[1] - LIVE[1])
     if rule == "best balanced":
-        # Ties go to the threshold nearest the live default.
-        return max(table, key=lambda t: (round(table[t]["balanced_accuracy"], 9), -abs(t - LIVE)))
-    ok = [t for t in table if table[t]["false_alarm_rate"] <= FALSE_ALARM_BOUND]
-    return min(ok) if ok else max(table)
+        return max(table, key=lambda s: (round(table[s]["balanced_accuracy"], 9), *near(s)))
+    ok = [s for s in table if table[s]["false_alarm_rate"] <= FALSE_ALARM_BOUND]
+    if ok:  # the most recall the bound allows; among equals the lowest threshold, fewest frames
+        return max(ok, key=lambda s: (round(table[s]["slip_recall"], 9), -s[0], -s[1]))
+    return min(table, key=lambda s: (round(table[s]["false_alarm_rate"], 9), -s[0], s[1]))
 
 
 def main():
@@ -60,24 +75,28 @@ def main():
     folds = sorted(set(fold.values()))
     gates = {k: contact_gate(x[:, 0]) for k, _, x in videos}
     results = []
+    settings = sorted(set(s for grid in STUDIES.values() for s in grid))
     for name, rate in FUSIONS.items():
         rated = [(k, label, rate(saved["/".join(k) + "/gru"], saved["/".join(k) + "/clip"]), gates[k])
                  for k, label, _ in videos]
-        # Rows per fold and threshold, computed once.
-        by_fold = {f: {t: rows_at([v for v in rated if fold[v[0]] == f], t) for t in THRESHOLDS} for f in folds}
-        pooled = {t: metrics([r for f in folds for r in by_fold[f][t]]) for t in THRESHOLDS}
-        result = {"rating": name, "live_threshold": LIVE,
-                  "at_live_threshold": scored([r for f in folds for r in by_fold[f][LIVE]]),
-                  "curve": [{"threshold": float(t), **{k: float(v) for k, v in pooled[t].items()}} for t in THRESHOLDS]}
-        for rule in ("best balanced", "false alarms <= 5 %"):
-            rows, chosen = [], []
-            for f in folds:
-                others = {t: metrics([r for g in folds if g != f for r in by_fold[g][t]]) for t in THRESHOLDS}
-                t = pick(others, rule)
-                chosen.append(float(t))
-                rows += by_fold[f][t]
-            result[rule] = {"thresholds_per_fold": chosen, "threshold_on_all_folds": float(pick(pooled, rule)),
-                            **scored(rows)}
+        # Rows per fold and setting, computed once.
+        by_fold = {f: {s: rows_at([v for v in rated if fold[v[0]] == f], s) for s in settings} for f in folds}
+        pooled = {s: metrics([r for f in folds for r in by_fold[f][s]]) for s in settings}
+        result = {"rating": name, "live_threshold": LIVE[0], "live_on_frames": LIVE[1],
+                  "at_live_setting": scored([r for f in folds for r in by_fold[f][LIVE]]),
+                  "curve": [{"threshold": float(t), "on_frames": on, **{k: float(v) for k, v in pooled[(t, on)].items()}}
+                            for t, on in settings]}
+        for study, grid in STUDIES.items():
+            for rule in ("best balanced", "false alarms <= 5 %"):
+                rows, chosen = [], []
+                for f in folds:
+                    others = {s: metrics([r for g in folds if g != f for r in by_fold[g][s]]) for s in grid}
+                    s = pick(others, rule)
+                    chosen.append([float(s[0]), s[1]])
+                    rows += by_fold[f][s]
+                on_all = pick({s: pooled[s] for s in grid}, rule)
+                result[f"{study}: {rule}"] = {"per_fold": chosen, "on_all_folds": [float(on_all[0]), on_all[1]],
+                                              **scored(rows)}
         print(json.dumps({k: v for k, v in result.items() if k != "curve"}), flush=True)
         results.append(result)
     if args.json:

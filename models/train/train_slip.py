@@ -77,10 +77,11 @@ def contact_gate(share):
     return np.asarray(out)
 
 
-def first_alarm(prob, contact, threshold):
+def first_alarm(prob, contact, threshold, on_frames=2):
     """The first frame where a counted slip event fires, or None (mirrors eval::StreamingSlip): the
     first frame past the settle time at which the slip gate is on, as the controller acts on a
-    slip from Holding on, also one that began while it settled."""
+    slip from Holding on, also one that began while it settled. The live gate turns on after
+    `on_frames` = 2 frames at or over the threshold (other values are for calibrate_slip.py)."""
     slipping, up, down, contact_frames = False, 0, 0, 0
     for t, (p, c) in enumerate(zip(prob, contact)):
         contact_frames = contact_frames + 1 if c else 0
@@ -89,7 +90,7 @@ def first_alarm(prob, contact, threshold):
             continue
         if not slipping:
             up = up + 1 if p >= threshold else 0
-            if up >= 2:
+            if up >= on_frames:
                 slipping, down = True, 0
         else:
             down = down + 1 if p < 0.6 * threshold else 0
