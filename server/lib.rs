@@ -5,6 +5,8 @@
 //! Data flows one way: `sensor → perception → control → servo`; `api` and `store` observe and
 //! command through the control thread's channels. See `docs/architecture.md`.
 
+#[cfg(test)]
+mod alloc_count;
 pub mod api;
 pub mod app;
 pub mod config;

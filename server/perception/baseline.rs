@@ -288,4 +288,34 @@ mod tests {
         let firing = probs.iter().filter(|p| **p > 0.5).count();
         assert!(firing >= 15, "slip rated {probs:?} {:?}", s.last_score);
     }
+
+    #[test]
+    fn the_per_frame_path_allocates_nothing() {
+        use crate::alloc_count::allocations;
+        use crate::perception::features::SlipFeatures;
+        // Untouched, pressed, then sliding: every branch of the trackers runs.
+        let mut states = vec![ContactState::default(); 3];
+        states.extend((0..5).map(|i| pressed(0.5 + i as f64)));
+        states.extend((0..12).map(|i| ContactState {
+            normal_n: 4.0,
+            shear_n: 1.9,
+            stick_ratio: 0.0,
+            slipping: true,
+            slip_disp_m: i as f64 * 0.0008 / 2.3,
+        }));
+        let f = frames(&states);
+        let (mut touch, mut slip, mut features) = (DiffTouch::new(), MarkerFlowSlip::new(), SlipFeatures::new());
+        // A first pass sizes the buffers; the second, a new grasp, must find them big enough.
+        for pass in 0..2 {
+            touch.set_reference(&f[0]);
+            slip.reset();
+            features.reset(&f[0]);
+            for (i, frame) in f.iter().enumerate() {
+                let (_, n) = allocations(|| {
+                    (touch.touch_probability(frame), slip.slip_probability(frame), features.push(frame))
+                });
+                assert!(pass == 0 || n == 0, "frame {i} of a second grasp: {n} allocations");
+            }
+        }
+    }
 }

@@ -52,6 +52,10 @@ pub struct SlipFeatures {
     previous: Vec<[u8; 3]>,
     current: Vec<[u8; 3]>,
     last_contact: f32,
+    /// Per-frame scratch of the matched tracks: position, last step, displacement since Start.
+    pts: Vec<[f32; 2]>,
+    steps: Vec<[f32; 2]>,
+    disp: Vec<[f32; 2]>,
 }
 
 impl Default for SlipFeatures {
@@ -103,6 +107,9 @@ impl SlipFeatures {
             previous: Vec::new(),
             current: Vec::new(),
             last_contact: 0.0,
+            pts: Vec::with_capacity(256),
+            steps: Vec::with_capacity(256),
+            disp: Vec::with_capacity(256),
         }
     }
 
@@ -156,9 +163,10 @@ impl SlipFeatures {
             matched += best.is_some() as usize;
         }
 
-        let mut pts = Vec::with_capacity(self.tracks.len());
-        let mut steps = Vec::with_capacity(self.tracks.len());
-        let mut disp = Vec::with_capacity(self.tracks.len());
+        let (pts, steps, disp) = (&mut self.pts, &mut self.steps, &mut self.disp);
+        pts.clear();
+        steps.clear();
+        disp.clear();
         for t in &self.tracks {
             if let Some(s) = t.last_step {
                 pts.push(t.pos);
@@ -168,11 +176,11 @@ impl SlipFeatures {
         }
         let m = steps.len().max(1) as f32;
         let mean = |v: &[[f32; 2]]| v.iter().fold([0f32; 2], |a, q| [a[0] + q[0] / m, a[1] + q[1] / m]);
-        let common = mean(&steps);
+        let common = mean(steps);
         let mean_motion = steps.iter().map(|s| s[0].hypot(s[1])).sum::<f32>() / m;
         let mean_disp = disp.iter().map(|s| s[0].hypot(s[1])).sum::<f32>() / m;
         let (mut div, mut curl) = (0f32, 0f32);
-        for (p, d) in pts.iter().zip(&disp) {
+        for (p, d) in pts.iter().zip(disp.iter()) {
             let (rx, ry) = (p[0] - centre[0], p[1] - centre[1]);
             let r = rx.hypot(ry).max(1.0);
             div += (d[0] * rx + d[1] * ry) / r / m;
@@ -180,7 +188,7 @@ impl SlipFeatures {
         }
         let mut bins = [0f32; 8];
         let mut moving = 0f32;
-        for s in &steps {
+        for s in steps.iter() {
             if s[0].hypot(s[1]) >= MOVING_PX {
                 let a = s[1].atan2(s[0]) + std::f32::consts::PI;
                 bins[((a / std::f32::consts::TAU * 8.0) as usize).min(7)] += 1.0;
@@ -197,9 +205,9 @@ impl SlipFeatures {
             contact - self.last_contact,
             common[0].hypot(common[1]),
             mean_motion,
-            nonrigid(&pts, &steps),
+            nonrigid(pts, steps),
             mean_disp,
-            nonrigid(&pts, &disp),
+            nonrigid(pts, disp),
             div,
             curl,
             entropy,
