@@ -228,6 +228,13 @@ async fn dashboard_streams_and_runs_a_grasp(kind: Kind) {
     b.js("const o = document.querySelector('#object'); o.value = [...o.options].find(x => x.textContent.includes('water bottle')).value; o.dispatchEvent(new Event('change'));").await;
     b.click("#start").await;
     b.until(5.0, "holding shown", &state_is("holding")).await;
+    // The touch's grip change was written: the footer has both latencies.
+    b.until(
+        3.0,
+        "latency shown",
+        r"return /^decision \d+\.\d \/ \d+\.\d ms · servo \d+\.\d \/ \d+\.\d ms$/.test(document.querySelector('#latency').textContent)",
+    )
+    .await;
     let shot = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("dashboard-holding-{kind:?}.png"));
     b.screenshot(&shot).await;
     eprintln!("screenshot: {}", shot.display());

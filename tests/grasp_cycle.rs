@@ -58,6 +58,14 @@ async fn pouring_into_a_held_cup_raises_the_grip_until_it_holds() {
     assert!((1000..=1400).contains(&final_current), "grip settled at {final_current} mA");
     assert!(holding["in_contact"].as_bool().unwrap(), "the cup is still held");
     assert!(viewer.frames > 10, "frames arrive over the stream: {}", viewer.frames);
+    // The tactile path's latency from each frame's capture, as the dashboard shows it.
+    let latency = s.state().await["latency"].clone();
+    assert!(latency["frames"].as_u64().unwrap() > 10, "{latency}");
+    let decision = latency["decision_ms_median"].as_f64().unwrap();
+    assert!(decision > 0.0 && decision < 100.0, "capture → decision within a few ticks: {latency}");
+    assert!(latency["grip_changes"].as_u64().unwrap() >= 3, "the touch and two force steps at least: {latency}");
+    let servo = latency["servo_ms_median"].as_f64().unwrap();
+    assert!(servo > 0.0 && servo < 100.0, "capture → servo write within a few ticks: {latency}");
 
     let (code, _) = s.press("/api/v1/grasp/release").await;
     assert_eq!(code, 200);

@@ -22,7 +22,7 @@ use crate::units::{unix_ms_now, Closure, Milliamps};
 use grasp::{ActuatorGoal, CommandError, EndReason, EventKind, GraspMachine, GraspState, Observation, Timing};
 use serde::Serialize;
 use settings::GraspSettings;
-use stats::{TickRecorder, TickStats};
+use stats::{LatencyRecorder, LatencyStats, TickRecorder, TickStats};
 use std::sync::mpsc::{self, Receiver, SyncSender, TryRecvError, TrySendError};
 use std::sync::Arc;
 use std::thread::JoinHandle;
@@ -55,6 +55,7 @@ pub struct Telemetry {
     pub frame_seq: Option<u64>,
     pub frame_age_ms: Option<f64>,
     pub tick_stats: TickStats,
+    pub latency: LatencyStats,
     pub sensor: String,
     pub servo: String,
     pub touch_detector: &'static str,
@@ -233,6 +234,8 @@ struct Controller {
     tick: u64,
     stats: TickRecorder,
     tick_stats: TickStats,
+    latency: LatencyRecorder,
+    latency_stats: LatencyStats,
     next_grasp_id: i64,
     grasp: Option<ActiveGrasp>,
     last_frame: Option<Arc<Frame>>,
@@ -271,6 +274,8 @@ impl Controller {
             tick: 0,
             stats: TickRecorder::default(),
             tick_stats: TickStats::default(),
+            latency: LatencyRecorder::default(),
+            latency_stats: LatencyStats::default(),
             next_grasp_id: setup.next_grasp_id,
             grasp: None,
             last_frame: None,
@@ -299,6 +304,7 @@ impl Controller {
             previous = Some(start);
             if self.tick % 25 == 0 {
                 self.tick_stats = self.stats.stats();
+                self.latency_stats = self.latency.stats();
             }
             self.publish();
             if !keep_going {
@@ -367,10 +373,16 @@ impl Controller {
         // Without frames a grasp in progress is frozen: it keeps its grip (opening or squeezing
         // blind are both worse) until frames return. Releasing needs no frames and goes on.
         let blind = self.sensor_lost.is_some() && self.machine.state().is_grasping();
+        let grip = self.machine.goal().current;
         if !blind {
             self.machine.tick(&obs);
         }
+        // A grip change this tick decided (touch, force step) came from the newest frame.
+        let decided = self.machine.goal().current != grip && self.machine.state().is_grasping();
         self.apply_goal(now);
+        if decided && self.applied == Some(self.machine.goal()) {
+            self.latency.grip_change(Instant::now().saturating_duration_since(self.last_frame_at));
+        }
         self.flush(now);
         true
     }
@@ -384,7 +396,10 @@ impl Controller {
                 }
                 let s = self.machine.settings();
                 let (touch, slip) = (s.touch_threshold, s.slip_threshold);
+                let started = Instant::now();
                 self.percept = self.perception.process(&frame, touch, slip);
+                let done = Instant::now();
+                self.latency.frame(done - started, done.saturating_duration_since(frame.captured));
                 self.last_frame_at = frame.captured;
                 let frame = Arc::new(frame);
                 self.record_frame(&frame);
@@ -651,6 +666,7 @@ impl Controller {
                 .as_ref()
                 .map(|f| now.saturating_duration_since(f.captured).as_secs_f64() * 1e3),
             tick_stats: self.tick_stats,
+            latency: self.latency_stats,
             sensor: self.hw.source.name().to_string(),
             servo: self.hw.actuator.name().to_string(),
             touch_detector,

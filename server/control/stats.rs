@@ -1,4 +1,4 @@
-//! Tick timing statistics over a sliding window, computed without allocating.
+//! Tick timing and frame latency statistics over sliding windows, computed without allocating.
 
 use serde::Serialize;
 use std::time::Duration;
@@ -23,10 +23,55 @@ pub struct TickStats {
     pub samples: usize,
 }
 
-pub struct TickRecorder {
-    periods: Vec<f64>,
-    busy: Vec<f64>,
+/// The latency of the tactile path, from each frame's capture timestamp (frames in the last
+/// [`FRAME_WINDOW`]; grip changes in the last [`CHANGE_WINDOW`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct LatencyStats {
+    /// Touch and slip detection of one frame, on the control thread.
+    pub perception_ms_median: f64,
+    pub perception_ms_p99: f64,
+    /// Capture → decision: the frame's percept is ready (capture thread, hand-over, perception).
+    pub decision_ms_median: f64,
+    pub decision_ms_p99: f64,
+    /// Frames in the window.
+    pub frames: usize,
+    /// Capture → servo: a grip change the frame prompted (touch, force step) is written to the
+    /// servo. `None` until the first such change.
+    pub servo_ms_median: Option<f64>,
+    pub servo_ms_p99: Option<f64>,
+    /// Grip changes in the window.
+    pub grip_changes: usize,
+}
+
+/// The last `capacity` values, oldest overwritten first.
+struct Window {
+    values: Vec<f64>,
+    capacity: usize,
     next: usize,
+}
+
+impl Window {
+    fn new(capacity: usize) -> Window {
+        Window { values: Vec::with_capacity(capacity), capacity, next: 0 }
+    }
+
+    fn push(&mut self, v: f64) {
+        if self.values.len() < self.capacity {
+            self.values.push(v);
+        } else {
+            self.values[self.next] = v;
+        }
+        self.next = (self.next + 1) % self.capacity;
+    }
+}
+
+fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}
+
+pub struct TickRecorder {
+    periods: Window,
+    busy: Window,
     scratch: Vec<f64>,
     pub overruns: u64,
 }
@@ -34,9 +79,8 @@ pub struct TickRecorder {
 impl Default for TickRecorder {
     fn default() -> Self {
         TickRecorder {
-            periods: Vec::with_capacity(WINDOW),
-            busy: Vec::with_capacity(WINDOW),
-            next: 0,
+            periods: Window::new(WINDOW),
+            busy: Window::new(WINDOW),
             scratch: Vec::with_capacity(WINDOW),
             overruns: 0,
         }
@@ -45,20 +89,13 @@ impl Default for TickRecorder {
 
 impl TickRecorder {
     pub fn record(&mut self, period: Duration, busy: Duration) {
-        let (p, b) = (period.as_secs_f64() * 1e3, busy.as_secs_f64() * 1e3);
-        if self.periods.len() < WINDOW {
-            self.periods.push(p);
-            self.busy.push(b);
-        } else {
-            self.periods[self.next] = p;
-            self.busy[self.next] = b;
-        }
-        self.next = (self.next + 1) % WINDOW;
+        self.periods.push(ms(period));
+        self.busy.push(ms(busy));
     }
 
     pub fn stats(&mut self) -> TickStats {
-        let (pm, p99, pmax) = quantiles(&self.periods, &mut self.scratch);
-        let (bm, b99, _) = quantiles(&self.busy, &mut self.scratch);
+        let (pm, p99, pmax) = quantiles(&self.periods.values, &mut self.scratch);
+        let (bm, b99, _) = quantiles(&self.busy.values, &mut self.scratch);
         TickStats {
             period_ms_median: pm,
             period_ms_p99: p99,
@@ -66,7 +103,60 @@ impl TickRecorder {
             busy_ms_median: bm,
             busy_ms_p99: b99,
             overruns: self.overruns,
-            samples: self.periods.len(),
+            samples: self.periods.values.len(),
+        }
+    }
+}
+
+/// Frames the latency statistics cover (10 s at 25 fps).
+pub const FRAME_WINDOW: usize = 250;
+/// Grip changes the capture → servo statistics cover.
+pub const CHANGE_WINDOW: usize = 100;
+
+pub struct LatencyRecorder {
+    perception: Window,
+    decision: Window,
+    servo: Window,
+    scratch: Vec<f64>,
+}
+
+impl Default for LatencyRecorder {
+    fn default() -> Self {
+        LatencyRecorder {
+            perception: Window::new(FRAME_WINDOW),
+            decision: Window::new(FRAME_WINDOW),
+            servo: Window::new(CHANGE_WINDOW),
+            scratch: Vec::with_capacity(FRAME_WINDOW),
+        }
+    }
+}
+
+impl LatencyRecorder {
+    /// A frame perceived: how long perception took, and capture → percept ready.
+    pub fn frame(&mut self, perception: Duration, decision: Duration) {
+        self.perception.push(ms(perception));
+        self.decision.push(ms(decision));
+    }
+
+    /// A grip change written to the servo, capture of the frame behind it → written.
+    pub fn grip_change(&mut self, servo: Duration) {
+        self.servo.push(ms(servo));
+    }
+
+    pub fn stats(&mut self) -> LatencyStats {
+        let (pm, p99, _) = quantiles(&self.perception.values, &mut self.scratch);
+        let (dm, d99, _) = quantiles(&self.decision.values, &mut self.scratch);
+        let changes = self.servo.values.len();
+        let (sm, s99, _) = quantiles(&self.servo.values, &mut self.scratch);
+        LatencyStats {
+            perception_ms_median: pm,
+            perception_ms_p99: p99,
+            decision_ms_median: dm,
+            decision_ms_p99: d99,
+            frames: self.perception.values.len(),
+            servo_ms_median: (changes > 0).then_some(sm),
+            servo_ms_p99: (changes > 0).then_some(s99),
+            grip_changes: changes,
         }
     }
 }
@@ -112,5 +202,20 @@ mod tests {
         let s = r.stats();
         assert_eq!(s.period_ms_p99, 10.0);
         assert_eq!(s.period_ms_max, 10.0, "the 50 ms ticks have left the window");
+    }
+
+    #[test]
+    fn latency_of_frames_and_grip_changes() {
+        let mut r = LatencyRecorder::default();
+        assert_eq!(r.stats().servo_ms_median, None, "no grip change yet");
+        for i in 1..=FRAME_WINDOW as u64 + 50 {
+            r.frame(Duration::from_millis(1 + i % 2), Duration::from_millis(10 + i % 10));
+        }
+        r.grip_change(Duration::from_millis(12));
+        let s = r.stats();
+        assert_eq!(s.frames, FRAME_WINDOW);
+        assert_eq!((s.perception_ms_median, s.perception_ms_p99), (1.0, 2.0));
+        assert_eq!((s.decision_ms_median, s.decision_ms_p99), (14.0, 19.0));
+        assert_eq!((s.servo_ms_median, s.grip_changes), (Some(12.0), 1));
     }
 }

@@ -299,6 +299,12 @@ function renderFooter(t) {
     setText($("tick-overruns"), String(ts.overruns));
     $("tick-overruns").classList.toggle("warn", ts.overruns > 0);
   }
+  const l = t.latency;
+  if (l && l.frames > 0) {
+    const ms = (m, p) => `${m.toFixed(1)} / ${p.toFixed(1)} ms`;
+    const servo = l.servo_ms_median == null ? "–" : ms(l.servo_ms_median, l.servo_ms_p99);
+    setText($("latency"), `decision ${ms(l.decision_ms_median, l.decision_ms_p99)} · servo ${servo}`);
+  }
   setText($("hw-sensor"), t.sensor ?? "–");
   setText($("hw-servo"), t.servo ?? "–");
 }
