@@ -189,7 +189,9 @@ def train(cfg, data, clips):
     return model.eval()
 
 
-def cross_validate(name, cfg, videos, clips, folds, threshold):
+def cross_validate(name, cfg, videos, clips, folds, threshold, held_out=None):
+    """Object-held-out CV of one configuration: its result and rows. Each video's held-out
+    per-frame probabilities go into `held_out` (a dict by video key) if one is given."""
     fold_of = object_folds([k[0] for k, _, _ in videos], folds)
     rows = []
     t0 = time.time()
@@ -199,7 +201,10 @@ def cross_validate(name, cfg, videos, clips, folds, threshold):
         for k, label, x in videos:
             if fold_of[k[0]] != fold:
                 continue
-            alarm = first_alarm(probabilities(model, clips[k], cfg), contact_gate(x[:, 0]), threshold)
+            p = probabilities(model, clips[k], cfg)
+            if held_out is not None:
+                held_out[k] = p
+            alarm = first_alarm(p, contact_gate(x[:, 0]), threshold)
             rows.append(result_row(k, label, alarm))
     m = metrics(rows)
     lo, hi = bootstrap(rows)
@@ -224,16 +229,26 @@ def main():
     ap.add_argument("--threshold", type=float, default=0.5)
     ap.add_argument("--export")
     ap.add_argument("--json")
+    ap.add_argument("--probabilities", metavar="NPZ",
+                    help="keep each configuration's held-out per-frame probabilities here, keyed "
+                         "object/grasp/camera/CONFIG, with each video's fold (to rescore without retraining)")
     args = ap.parse_args()
     seed_everything(int(os.environ.get("TRAIN_THREADS", "1")))
     _, videos = load(args.features)
     clips = load_clips(args.clips, [k for k, _, _ in videos])
     names = [args.config] if args.ablation is None else (args.ablation or sorted(CONFIGS))
-    results = []
+    results, arrays = [], {}
+    fold_of = object_folds([k[0] for k, _, _ in videos], args.folds)
     for n in names:
         if n not in CONFIGS:
             sys.exit(f"unknown configuration {n}; choose from {', '.join(sorted(CONFIGS))}")
-        results.append(cross_validate(n, CONFIGS[n], videos, clips, args.folds, args.threshold)[0])
+        held_out = {}
+        results.append(cross_validate(n, CONFIGS[n], videos, clips, args.folds, args.threshold, held_out)[0])
+        if args.probabilities:
+            for k, p in held_out.items():
+                arrays["/".join(k) + "/" + n] = p
+                arrays["/".join(k) + "/fold"] = np.asarray(fold_of[k[0]])
+            np.savez_compressed(args.probabilities, **arrays)  # after each configuration
     if args.json:
         json.dump(results, open(args.json, "w"), indent=1)
     if args.export:
