@@ -189,13 +189,13 @@ def train(cfg, data, clips):
     return model.eval()
 
 
-def cross_validate(name, cfg, videos, clips, folds, threshold, held_out=None):
-    """Object-held-out CV of one configuration: its result and rows. Each video's held-out
-    per-frame probabilities go into `held_out` (a dict by video key) if one is given."""
-    fold_of = object_folds([k[0] for k, _, _ in videos], folds)
+def cross_validate(name, cfg, videos, clips, fold_of, threshold, held_out=None):
+    """Object-held-out CV of one configuration over the folds `fold_of` (object -> fold): its
+    result and rows. Each video's held-out per-frame probabilities go into `held_out` (a dict by
+    video key) if one is given."""
     rows = []
     t0 = time.time()
-    for fold in range(folds):
+    for fold in sorted(set(fold_of.values())):
         tr = [(k, *target(l, x)) for k, l, x in videos if fold_of[k[0]] != fold]
         model = train(cfg, tr, clips)
         for k, label, x in videos:
@@ -243,7 +243,7 @@ def main():
         if n not in CONFIGS:
             sys.exit(f"unknown configuration {n}; choose from {', '.join(sorted(CONFIGS))}")
         held_out = {}
-        results.append(cross_validate(n, CONFIGS[n], videos, clips, args.folds, args.threshold, held_out)[0])
+        results.append(cross_validate(n, CONFIGS[n], videos, clips, fold_of, args.threshold, held_out)[0])
         if args.probabilities:
             for k, p in held_out.items():
                 arrays["/".join(k) + "/" + n] = p
