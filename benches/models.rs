@@ -4,7 +4,8 @@
 //! (the reset itself untimed), against a plain copy of a frame in the same run.
 //!
 //! Run: `taskset -c 0 cargo bench --bench models` (one core, as the control thread has). The
-//! control thread has 10 ms per tick and a new frame every 40 ms.
+//! control thread has 10 ms per tick and a new frame every 40 ms. `BENCH_CLIP_MODELS=a.onnx:b.onnx`
+//! adds rows for candidate clip models (each with its `.json` sidecar), alone and fused.
 
 #[path = "common/timing.rs"]
 mod timing;
@@ -82,12 +83,27 @@ fn main() {
         }
         Err(e) => skipped("slip-timesformer", e),
     }
-    match LearnedSlip::load(&models.join("slip.onnx"))
-        .and_then(|gru| Ok(FusedSlip::new(gru, WindowSlip::load(&models.join("slip_timesformer.onnx"))?)))
-    {
+    fused(&frames, &models.join("slip.onnx"), &models.join("slip_timesformer.onnx"), "", copy_median);
+    // Candidate clip models (not shipped), to price an export before it replaces the shipped one.
+    for path in std::env::var("BENCH_CLIP_MODELS").unwrap_or_default().split(':').filter(|p| !p.is_empty()) {
+        let path = Path::new(path);
+        match WindowSlip::load(path) {
+            Ok(mut clip) => {
+                let label = format!("slip candidate {}", path.display());
+                row(&label, &stream(&frames, &mut clip, |d, _| d.reset(), |d, f| d.slip_probability(f)), copy_median)
+            }
+            Err(e) => skipped("candidate", e),
+        }
+        fused(&frames, &models.join("slip.onnx"), path, &format!(" with {}", path.display()), copy_median);
+    }
+}
+
+/// The fused detector of the GRU `gru` and the clip model `clip`.
+fn fused(frames: &[Frame], gru: &Path, clip: &Path, which: &str, copy_median: f64) {
+    match LearnedSlip::load(gru).and_then(|gru| Ok(FusedSlip::new(gru, WindowSlip::load(clip)?))) {
         Ok(mut fused) => row(
-            "slip slip-fused (GRU and clip model, mean)",
-            &stream(&frames, &mut fused, |d, _| d.reset(), |d, f| d.slip_probability(f)),
+            &format!("slip slip-fused (GRU and clip model, mean){which}"),
+            &stream(frames, &mut fused, |d, _| d.reset(), |d, f| d.slip_probability(f)),
             copy_median,
         ),
         Err(e) => skipped("slip-fused", e),

@@ -41,9 +41,8 @@ fn tract_reproduces_pytorch_frame_by_frame() {
     for line in lines {
         let v: Vec<f32> = line.split(',').map(|x| x.parse().unwrap()).collect();
         let features: [f32; FEATURES] = v[..FEATURES].try_into().unwrap();
-        let (logit, next) = model.step(&features).unwrap();
-        assert_eq!(next.shape(), [1, 1, 16]);
-        model.set_state(next);
+        let logit = model.step(&features).unwrap();
+        assert_eq!(model.state().len(), 16);
         let p = 1.0 / (1.0 + (-logit).exp());
         assert!((p - v[FEATURES]).abs() < 1e-3, "frame {n}: tract {p}, PyTorch {}", v[FEATURES]);
         n += 1;
@@ -152,8 +151,8 @@ fn every_model_run_leaves_the_avx_upper_state_clear() {
     touch.set_reference(&untouched);
     let p = touch.touch_probability(&frame);
     assert_eq!(avx_upper_in_use(), Some(false), "after the touch model (p = {p})");
-    let gru = LearnedSlip::load(&models().join("slip.onnx")).unwrap();
-    let (logit, _) = gru.step(&[0.5; FEATURES]).unwrap();
+    let mut gru = LearnedSlip::load(&models().join("slip.onnx")).unwrap();
+    let logit = gru.step(&[0.5; FEATURES]).unwrap();
     assert_eq!(avx_upper_in_use(), Some(false), "after the slip GRU (logit {logit})");
     let mut clip = WindowSlip::load(&models().join("slip_timesformer.onnx")).unwrap();
     clip.reset();

@@ -224,23 +224,10 @@ impl SlipDetector for MarkerFlowSlip {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sensor::{FRAME_HEIGHT, FRAME_WIDTH};
-    use crate::sim::gel::GelRenderer;
     use crate::sim::physics::ContactState;
-    use std::time::Instant;
 
     fn frames(states: &[ContactState]) -> Vec<Frame> {
-        let mut r = GelRenderer::new(3);
-        let t0 = Instant::now();
-        states
-            .iter()
-            .enumerate()
-            .map(|(i, c)| {
-                let mut rgb = vec![0; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
-                r.render(c, i as f64 / 25.0, &mut rgb);
-                Frame { seq: i as u64, captured: t0, width: FRAME_WIDTH, height: FRAME_HEIGHT, rgb, truth: None }
-            })
-            .collect()
+        crate::sim::gel::rendered_frames(states)
     }
 
     fn pressed(n: f64) -> ContactState {

@@ -292,6 +292,29 @@ fn draw_dot(out: &mut [u8], mx: f32, my: f32, radius: f32) {
     }
 }
 
+/// Test builds only: the frames a sensor would capture through `states`, one every 40 ms.
+#[cfg(test)]
+pub(crate) fn rendered_frames(states: &[ContactState]) -> Vec<crate::sensor::Frame> {
+    let mut r = GelRenderer::new(3);
+    let t0 = std::time::Instant::now();
+    states
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let mut rgb = vec![0; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
+            r.render(c, i as f64 / 25.0, &mut rgb);
+            crate::sensor::Frame {
+                seq: i as u64,
+                captured: t0,
+                width: FRAME_WIDTH,
+                height: FRAME_HEIGHT,
+                rgb,
+                truth: None,
+            }
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -12,11 +12,14 @@
 //! `slip-fused` runs both slip models on every frame and rates it with the mean of their
 //! probabilities.
 //!
-//! The touch and clip detectors refill input tensors allocated at load (shared with tract by `Arc`,
-//! not copied) and keep the clip's past frames in a ring allocated at load; the GRU builds its two
-//! tiny inputs per frame. tract itself allocates its intermediate tensors on every run (a plan
-//! keeps no state between calls), which we do not control.
+//! Every detector refills input tensors allocated at load (shared with tract by `Arc`, not
+//! copied; the GRU copies its next state into its own), and the clip model keeps its past frames
+//! in a ring allocated at load: our per-frame code allocates nothing (tested below). tract itself
+//! allocates every node's output on every run, and some nodes more: that we cannot remove
+//! without changing tract. What we could, we did (see [`rewrite`] and the clip model's export in
+//! `models/train/train_timesformer.py`); the counts per frame are in `models/MODEL_CARD.md`.
 
+mod rewrite;
 mod slip_fused;
 mod slip_gru;
 mod slip_window;
@@ -75,24 +78,9 @@ fn load_plan(
         model = model.with_input_fact(k, f32::fact(shape.iter().copied()).into()).map_err(err)?;
     }
     let optimised = model.into_optimized().map_err(err)?;
-    let plan = Arc::new(without_unicast_kernels(optimised).into_runnable().map_err(err)?);
+    let plan = Arc::new(rewrite::rewrite(optimised).into_runnable().map_err(err)?);
     check(&plan, which).map_err(err)?;
     Ok((plan, which))
-}
-
-/// tract 0.21's optimised kernel for element-wise ops on operands of one shape (`OptBinUnicast`)
-/// indexes past its 4-value scratch buffer on some graphs: our clip transformer's written-out
-/// layer norm ([1,1,32] × [1,1,32]) panics there, and 0.23.10 has the same code. Every such node
-/// runs tract's generic element-wise op instead: the same arithmetic (the clip model's logits
-/// agree with the unoptimised plan's to 1e-6), a few microseconds slower on these small tensors.
-fn without_unicast_kernels(mut model: TypedModel) -> TypedModel {
-    use tract_onnx::tract_core::ops::binary::{OptBinUnicast, TypedBinOp};
-    for node in model.nodes_mut() {
-        if let Some(unicast) = node.op_as::<OptBinUnicast>() {
-            node.op = Box::new(TypedBinOp(unicast.binop.clone(), None));
-        }
-    }
-    model
 }
 
 /// Runs `plan`, a panic inside tract becoming an error: a model must not take the control thread
@@ -148,4 +136,88 @@ fn logit_of(out: &[TValue]) -> TractResult<f32> {
         return Err(TractError::msg(format!("logit has shape {:?}; expected [1, 1]", logit.shape())));
     }
     Ok(logit.as_slice::<f32>()?[0])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::rewrite::{without_unicast_kernels, AxisReduce};
+    use super::*;
+    use crate::alloc_count::allocations;
+    use crate::perception::{SlipDetector, TouchDetector};
+    use crate::sensor::Frame;
+    use crate::sim::physics::ContactState;
+    use tract_onnx::tract_core::ops::nn::Reduce;
+
+    fn model(name: &str) -> std::path::PathBuf {
+        crate::eval::default_models_dir().join(name)
+    }
+
+    /// A grasp: untouched gel, pressed harder, then sliding.
+    fn grasp() -> Vec<Frame> {
+        let mut states = vec![ContactState::default(); 2];
+        states.extend((0..6).map(|i| ContactState {
+            normal_n: 0.5 + i as f64,
+            stick_ratio: 1.0,
+            ..Default::default()
+        }));
+        states.extend((0..8).map(|i| ContactState {
+            normal_n: 4.0,
+            shear_n: 1.9,
+            slipping: true,
+            slip_disp_m: i as f64 * 0.0004,
+            ..Default::default()
+        }));
+        crate::sim::gel::rendered_frames(&states)
+    }
+
+    /// tract's own heap allocations for one run of `plan` on `inputs`.
+    fn tract_run(plan: &Plan, inputs: &[&Arc<Tensor>]) -> usize {
+        allocations(|| run(plan, inputs.iter().map(|t| TValue::Const(Arc::clone(t))).collect()).unwrap()).1
+    }
+
+    #[test]
+    fn the_learned_detectors_allocate_nothing_beyond_their_tract_run() {
+        let f = grasp();
+        let mut touch = LearnedTouch::load(&model("touch.onnx")).unwrap();
+        let mut gru = LearnedSlip::load(&model("slip.onnx")).unwrap();
+        let mut clip = WindowSlip::load(&model("slip_timesformer.onnx")).unwrap();
+        touch.set_reference(&f[0]);
+        for (i, frame) in f.iter().enumerate() {
+            let (_, t) = allocations(|| touch.touch_probability(frame));
+            let (_, g) = allocations(|| gru.slip_probability(frame));
+            let (_, c) = allocations(|| clip.slip_probability(frame));
+            if i < 2 {
+                continue; // the first runs size tract's thread-local scratch space
+            }
+            let inputs = touch.inputs();
+            assert_eq!(t, tract_run(&touch.plan, &inputs), "touch, frame {i}");
+            assert_eq!(g, tract_run(&gru.plan, &[&gru.input, &gru.state]), "GRU, frame {i}");
+            assert_eq!(c, tract_run(&clip.plan, &[&clip.input]), "clip model, frame {i}");
+        }
+    }
+
+    #[test]
+    fn the_clip_plan_reduces_with_its_own_op_and_computes_the_same() {
+        let path = model("slip_timesformer.onnx");
+        let clip = WindowSlip::load(&path).unwrap();
+        let nodes = clip.plan.model().nodes();
+        assert!(nodes.iter().all(|n| n.op_as::<Reduce>().is_none_or(|r| r.axes.len() > 1
+            || !matches!(
+                r.reducer,
+                tract_onnx::tract_core::ops::nn::Reducer::Max | tract_onnx::tract_core::ops::nn::Reducer::Sum
+            ))));
+        let replaced = nodes.iter().filter(|n| n.op_as::<AxisReduce>().is_some()).count();
+        assert!(replaced >= 4, "the four softmax maxima at least, got {replaced}");
+        // The same file planned by tract alone (but for the unicast kernel it cannot run).
+        let shape = [1, clip.spec().frames, 3, 48, 64];
+        let mut m = tract_onnx::onnx().model_for_path(&path).unwrap();
+        m = m.with_input_fact(0, f32::fact(shape).into()).unwrap();
+        let plain: Plan = Arc::new(without_unicast_kernels(m.into_optimized().unwrap()).into_runnable().unwrap());
+        let mut clip = clip;
+        for (i, frame) in grasp().iter().enumerate() {
+            let ours = clip.logit(frame).unwrap();
+            let theirs = run_logit(&plain, &[&clip.input]).unwrap();
+            assert!((ours - theirs).abs() < 1e-4 * (1.0 + theirs.abs()), "frame {i}: {ours} against tract's {theirs}");
+        }
+    }
 }

@@ -8,15 +8,19 @@ use crate::perception::features::{SlipFeatures, FEATURES};
 use crate::perception::{sigmoid, SlipDetector};
 use crate::sensor::Frame;
 use std::path::Path;
+use std::sync::Arc;
 use tract_onnx::prelude::*;
 
 /// Hidden size of the GRU the training script exports.
 pub const HIDDEN: usize = 16;
 
 pub struct LearnedSlip {
-    plan: Plan,
+    pub(super) plan: Plan,
     features: SlipFeatures,
-    state: Tensor,
+    /// The `features` input and the GRU's hidden `state`, allocated at load: every step refills
+    /// the one and copies `next_state` into the other.
+    pub(super) input: Arc<Tensor>,
+    pub(super) state: Arc<Tensor>,
     fresh: bool,
 }
 
@@ -24,39 +28,41 @@ impl LearnedSlip {
     /// Loads and optimises `path` (inputs `features` [1,1,12] and `state` [1,1,16]; outputs
     /// `logit` [1,1] and `next_state` [1,1,16]).
     pub fn load(path: &Path) -> Result<LearnedSlip, ModelError> {
+        let zeros = |shape: &[usize]| Tensor::zero::<f32>(shape).map(Arc::new).map_err(|e| ModelError::new(path, e));
+        let (input, state) = (zeros(&[1, 1, FEATURES])?, zeros(&[1, 1, HIDDEN])?);
         // One step on zeros checks the declared output shapes now, not at the first grasp.
-        let check = |plan: &Plan, _| {
-            let (_, next) = step(plan, &[0.0; FEATURES], &zero_state())?;
-            match next.shape() {
-                [1, 1, HIDDEN] => Ok(()),
-                other => Err(TractError::msg(format!("next_state has shape {other:?}; expected [1, 1, {HIDDEN}]"))),
-            }
-        };
+        let check = |plan: &Plan, _| run_step(plan, &input, &state).map(drop);
         let (plan, _) = load_plan(path, &[&[("features", &[1, 1, FEATURES]), ("state", &[1, 1, HIDDEN])]], check)?;
-        Ok(LearnedSlip { plan, features: SlipFeatures::new(), state: zero_state(), fresh: true })
+        Ok(LearnedSlip { plan, features: SlipFeatures::new(), input, state, fresh: true })
     }
 
-    /// Carries `state` into the next [`step`](Self::step).
-    pub fn set_state(&mut self, state: Tensor) {
-        self.state = state;
+    /// One GRU step on `features`: this frame's slip logit. The hidden state moves on.
+    pub fn step(&mut self, features: &[f32; FEATURES]) -> TractResult<f32> {
+        // Both are unique again after every run, so neither copies.
+        Arc::make_mut(&mut self.input).as_slice_mut::<f32>()?.copy_from_slice(features);
+        let (logit, next) = run_step(&self.plan, &self.input, &self.state)?;
+        Arc::make_mut(&mut self.state).as_slice_mut::<f32>()?.copy_from_slice(next.as_slice::<f32>()?);
+        Ok(logit)
     }
 
-    /// One GRU step: the slip logit of this frame and the next hidden state.
-    pub fn step(&self, features: &[f32; FEATURES]) -> TractResult<(f32, Tensor)> {
-        step(&self.plan, features, &self.state)
+    /// The hidden state the next step starts from.
+    pub fn state(&self) -> &[f32] {
+        self.state.as_slice::<f32>().expect("an f32 state")
     }
 }
 
-fn step(plan: &Plan, features: &[f32; FEATURES], state: &Tensor) -> TractResult<(f32, Tensor)> {
-    let x = Tensor::from_shape(&[1, 1, FEATURES], features)?;
-    let out = super::run(plan, tvec!(x.into(), state.clone().into()))?;
+/// Runs the GRU once: the logit and the `next_state` output (checked to be [1,1,HIDDEN]).
+fn run_step(plan: &Plan, input: &Arc<Tensor>, state: &Arc<Tensor>) -> TractResult<(f32, TValue)> {
+    let mut out = super::run(plan, tvec!(TValue::Const(Arc::clone(input)), TValue::Const(Arc::clone(state))))?;
     let logit = super::logit_of(&out)?;
-    let next = out.get(1).ok_or_else(|| TractError::msg("the model has no next_state output"))?;
-    Ok((logit, next.clone().into_tensor()))
-}
-
-fn zero_state() -> Tensor {
-    Tensor::zero::<f32>(&[1, 1, HIDDEN]).expect("a small zero tensor")
+    if out.len() < 2 {
+        return Err(TractError::msg("the model has no next_state output"));
+    }
+    let next = out.swap_remove(1);
+    match next.shape() {
+        [1, 1, HIDDEN] => Ok((logit, next)),
+        other => Err(TractError::msg(format!("next_state has shape {other:?}; expected [1, 1, {HIDDEN}]"))),
+    }
 }
 
 impl SlipDetector for LearnedSlip {
@@ -67,7 +73,7 @@ impl SlipDetector for LearnedSlip {
     /// The next frame becomes the untouched-gel reference of the features.
     fn reset(&mut self) {
         self.fresh = true;
-        self.state = zero_state();
+        Arc::make_mut(&mut self.state).as_slice_mut::<f32>().expect("an f32 state").fill(0.0);
     }
 
     fn slip_probability(&mut self, frame: &Frame) -> f32 {
@@ -76,10 +82,7 @@ impl SlipDetector for LearnedSlip {
         }
         let f = self.features.push(frame);
         match self.step(&f) {
-            Ok((logit, next)) => {
-                self.state = next;
-                sigmoid(logit)
-            }
+            Ok(logit) => sigmoid(logit),
             Err(e) => {
                 tracing::error!("slip model failed on a frame: {e:#}");
                 0.0

@@ -124,10 +124,10 @@ impl ClipWindow {
 }
 
 pub struct WindowSlip {
-    plan: Plan,
+    pub(super) plan: Plan,
     window: ClipWindow,
     /// The `clip` input, allocated at load and refilled in place every frame.
-    input: Arc<Tensor>,
+    pub(super) input: Arc<Tensor>,
 }
 
 impl WindowSlip {

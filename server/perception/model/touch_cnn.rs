@@ -19,7 +19,7 @@ use tract_onnx::prelude::*;
 pub const TOUCH_BLOCK: usize = 5;
 
 pub struct LearnedTouch {
-    plan: Plan,
+    pub(super) plan: Plan,
     /// The `image` input, allocated at load and refilled in place every frame.
     image: Arc<Tensor>,
     /// The `reference` input of a model that has one, and whether a reference was set yet.
@@ -51,9 +51,14 @@ impl LearnedTouch {
     }
 
     fn run(&self) -> TractResult<f32> {
+        run_logit(&self.plan, &self.inputs())
+    }
+
+    /// The model's inputs: the image, and the reference if the file has one.
+    pub(super) fn inputs(&self) -> TVec<&Arc<Tensor>> {
         match &self.reference {
-            None => run_logit(&self.plan, &[&self.image]),
-            Some((reference, _)) => run_logit(&self.plan, &[&self.image, reference]),
+            None => tvec![&self.image],
+            Some((reference, _)) => tvec![&self.image, reference],
         }
     }
 }
