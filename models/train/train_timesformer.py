@@ -23,10 +23,12 @@ import sys
 import time
 
 import numpy as np
+import onnx
 import torch
 from torch import nn
 
 sys.path.insert(0, os.path.dirname(__file__))
+from small_matmuls import unbatch_small_matmuls  # noqa: E402
 from train_slip import (SEED, bootstrap, contact_gate, first_alarm, grasp_metrics, load, metrics,  # noqa: E402
                         object_folds, result_row, seed_everything, target)
 
@@ -35,6 +37,8 @@ CONFIGS = {
     "base": dict(frames=8, stride=3, patch=8, dim=32, depth=2, heads=2),
     "short-window": dict(frames=4, stride=6, patch=8, dim=32, depth=2, heads=2),
     "wide": dict(frames=8, stride=3, patch=8, dim=64, depth=2, heads=4),
+    # wide's width on short-window's clip: half wide's tokens, for a cost the fused pair can afford.
+    "short-wide": dict(frames=4, stride=6, patch=8, dim=64, depth=2, heads=4),
     "shallow": dict(frames=8, stride=3, patch=8, dim=32, depth=1, heads=2),
     "short-shallow": dict(frames=4, stride=6, patch=8, dim=32, depth=1, heads=2),
     "coarse": dict(frames=8, stride=3, patch=16, dim=32, depth=2, heads=2),
@@ -228,6 +232,8 @@ def main():
     ap.add_argument("--folds", type=int, default=4)
     ap.add_argument("--threshold", type=float, default=0.5)
     ap.add_argument("--export")
+    ap.add_argument("--skip-cv", action="store_true",
+                    help="with --export: train the export only, without cross-validating --config first")
     ap.add_argument("--json")
     ap.add_argument("--probabilities", metavar="NPZ",
                     help="keep each configuration's held-out per-frame probabilities here, keyed "
@@ -237,6 +243,8 @@ def main():
     _, videos = load(args.features)
     clips = load_clips(args.clips, [k for k, _, _ in videos])
     names = [args.config] if args.ablation is None else (args.ablation or sorted(CONFIGS))
+    if args.skip_cv and args.ablation is None:
+        names = []
     results, arrays = [], {}
     fold_of = object_folds([k[0] for k, _, _ in videos], args.folds)
     for n in names:
@@ -257,6 +265,7 @@ def main():
         x = torch.zeros(1, cfg["frames"], 3, H, W)
         torch.onnx.export(model, x, args.export, input_names=["clip"], output_names=["logit"],
                           opset_version=17, dynamo=False)
+        onnx.save(unbatch_small_matmuls(onnx.load(args.export))[0], args.export)  # see small_matmuls.py
         with open(args.export.replace(".onnx", ".json"), "w") as f:
             json.dump({"frames": cfg["frames"], "stride": cfg["stride"], "block": 5}, f)
             f.write("\n")
