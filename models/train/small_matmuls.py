@@ -21,6 +21,9 @@ import onnx
 from onnx import helper, numpy_helper, shape_inference
 
 MAX_SIDE = 8
+# Beyond this many values the multiply-and-sum intermediate costs more than the packing saves:
+# `wide`'s time attention (192 products of 8x16 by 16x8, 196 608 values) ran 14 ms a frame so
+# written against 10-11 ms as MatMul.
 MAX_PRODUCT = 1 << 17
 
 
