@@ -16,8 +16,8 @@
 //! copied; the GRU copies its next state into its own), and the clip model keeps its past frames
 //! in a ring allocated at load: our per-frame code allocates nothing (tested below). tract itself
 //! allocates every node's output on every run, and some nodes more: that we cannot remove
-//! without changing tract. What we could, we did (see [`rewrite`] and the clip model's export in
-//! `models/train/train_timesformer.py`); the counts per frame are in `models/MODEL_CARD.md`.
+//! without changing tract. What we could, we did (see [`rewrite`] and the clip model's export,
+//! `models/train/small_matmuls.py`); the counts per frame are in `models/MODEL_CARD.md`.
 
 mod rewrite;
 mod slip_fused;
@@ -146,7 +146,7 @@ mod tests {
     use crate::perception::{SlipDetector, TouchDetector};
     use crate::sensor::Frame;
     use crate::sim::physics::ContactState;
-    use tract_onnx::tract_core::ops::nn::Reduce;
+    use tract_onnx::tract_core::ops::nn::{Reduce, Reducer};
 
     fn model(name: &str) -> std::path::PathBuf {
         crate::eval::default_models_dir().join(name)
@@ -199,13 +199,11 @@ mod tests {
     #[test]
     fn the_clip_plan_reduces_with_its_own_op_and_computes_the_same() {
         let path = model("slip_timesformer.onnx");
-        let clip = WindowSlip::load(&path).unwrap();
+        let mut clip = WindowSlip::load(&path).unwrap();
         let nodes = clip.plan.model().nodes();
-        assert!(nodes.iter().all(|n| n.op_as::<Reduce>().is_none_or(|r| r.axes.len() > 1
-            || !matches!(
-                r.reducer,
-                tract_onnx::tract_core::ops::nn::Reducer::Max | tract_onnx::tract_core::ops::nn::Reducer::Sum
-            ))));
+        assert!(nodes.iter().all(|n| n
+            .op_as::<Reduce>()
+            .is_none_or(|r| r.axes.len() > 1 || !matches!(r.reducer, Reducer::Max | Reducer::Sum))));
         let replaced = nodes.iter().filter(|n| n.op_as::<AxisReduce>().is_some()).count();
         assert!(replaced >= 4, "the four softmax maxima at least, got {replaced}");
         // The same file planned by tract alone (but for the unicast kernel it cannot run).
@@ -213,7 +211,6 @@ mod tests {
         let mut m = tract_onnx::onnx().model_for_path(&path).unwrap();
         m = m.with_input_fact(0, f32::fact(shape).into()).unwrap();
         let plain: Plan = Arc::new(without_unicast_kernels(m.into_optimized().unwrap()).into_runnable().unwrap());
-        let mut clip = clip;
         for (i, frame) in grasp().iter().enumerate() {
             let ours = clip.logit(frame).unwrap();
             let theirs = run_logit(&plain, &[&clip.input]).unwrap();
