@@ -5,12 +5,15 @@
 //!
 //! Run: `taskset -c 0 cargo bench --bench models` (one core, as the control thread has). The
 //! control thread has 10 ms per tick and a new frame every 40 ms. `BENCH_CLIP_MODELS=a.onnx:b.onnx`
-//! adds rows for candidate clip models (each with its `.json` sidecar), alone and fused.
+//! adds rows for candidate clip models (each with its `.json` sidecar), alone and fused. The
+//! fused rows run twice: on the system allocator, and as the service runs them, in the frame
+//! arena (`sixthfinger::frame_arena`, installed here as in the binary).
 
 #[path = "common/timing.rs"]
 mod timing;
 use timing::times_ms;
 
+use sixthfinger::frame_arena::{self, FrameArena};
 use sixthfinger::perception::baseline::{DiffTouch, MarkerFlowSlip};
 use sixthfinger::perception::model::{FusedSlip, LearnedSlip, LearnedTouch, ModelError, WindowSlip, TOUCH_BLOCK};
 use sixthfinger::perception::preprocess::block_mean;
@@ -22,6 +25,9 @@ use std::path::Path;
 use std::time::Instant;
 
 const PASSES: usize = 10;
+
+#[global_allocator]
+static ALLOCATOR: FrameArena<std::alloc::System> = FrameArena::new(std::alloc::System);
 
 fn main() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
@@ -98,14 +104,28 @@ fn main() {
     }
 }
 
-/// The fused detector of the GRU `gru` and the clip model `clip`.
+/// The fused detector of the GRU `gru` and the clip model `clip`, on the system allocator and in
+/// the frame arena.
 fn fused(frames: &[Frame], gru: &Path, clip: &Path, which: &str, copy_median: f64) {
     match LearnedSlip::load(gru).and_then(|gru| Ok(FusedSlip::new(gru, WindowSlip::load(clip)?))) {
-        Ok(mut fused) => row(
-            &format!("slip slip-fused (GRU and clip model, mean){which}"),
-            &stream(frames, &mut fused, |d, _| d.reset(), |d, f| d.slip_probability(f)),
-            copy_median,
-        ),
+        Ok(mut fused) => {
+            row(
+                &format!("slip slip-fused (GRU and clip model, mean){which}"),
+                &stream(frames, &mut fused, |d, _| d.reset(), |d, f| d.slip_probability(f)),
+                copy_median,
+            );
+            let before = frame_arena::stats();
+            let arena =
+                stream(frames, &mut fused, |d, _| d.reset(), |d, f| frame_arena::frame(|| d.slip_probability(f)));
+            row(&format!("  the same in the frame arena{which}"), &arena, copy_median);
+            let after = frame_arena::stats();
+            println!(
+                "    (arena: {} blocks a frame, {} did not fit, {:.1} MB at most)",
+                (after.served - before.served) / arena.len(),
+                after.overflowed - before.overflowed,
+                after.high_water as f64 / 1e6
+            );
+        }
         Err(e) => skipped("slip-fused", e),
     }
 }

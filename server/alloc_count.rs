@@ -1,8 +1,11 @@
-//! Test builds only: the global allocator counts the heap allocations of each thread, so a test
-//! can check that a per-frame path allocates nothing.
+//! Test builds only: the global allocator counts each thread's calls to the system allocator, so
+//! a test can check that a per-frame path makes none. It is the service's own [`FrameArena`]
+//! over a counting system allocator: what the arena serves inside a frame is not counted.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
+
+use crate::frame_arena::FrameArena;
 
 struct Counting;
 
@@ -37,9 +40,9 @@ unsafe impl GlobalAlloc for Counting {
 }
 
 #[global_allocator]
-static COUNTING: Counting = Counting;
+static COUNTING: FrameArena<Counting> = FrameArena::new(Counting);
 
-/// What `f` returns, and how many heap allocations this thread made while it ran.
+/// What `f` returns, and how many system allocations this thread made while it ran.
 pub fn allocations<R>(f: impl FnOnce() -> R) -> (R, usize) {
     let before = ALLOCATIONS.with(Cell::get);
     let r = f();

@@ -102,6 +102,7 @@ pub struct StreamingSlip<'a> {
 
 impl<'a> StreamingSlip<'a> {
     pub fn new(perception: &'a mut Perception, settings: &GraspSettings, settle: Duration, fps: f64) -> Self {
+        perception.warm_up();
         StreamingSlip {
             perception,
             touch_threshold: settings.touch_threshold,

@@ -12,6 +12,7 @@ pub mod app;
 pub mod config;
 pub mod control;
 pub mod eval;
+pub mod frame_arena;
 pub mod perception;
 pub mod sensor;
 pub mod servo;

@@ -291,6 +291,7 @@ impl Controller {
 
     fn run(mut self) {
         tracing::info!(sensor = self.hw.source.name(), servo = self.hw.actuator.name(), "control thread started");
+        self.perception.warm_up();
         let period = Duration::from_millis(self.config.tick_ms as u64);
         let mut next = Instant::now();
         let mut previous: Option<Instant> = None;

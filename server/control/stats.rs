@@ -41,6 +41,9 @@ pub struct LatencyStats {
     pub servo_ms_p99: Option<f64>,
     /// Grip changes in the window.
     pub grip_changes: usize,
+    /// Frames since start whose perception fell back on the system allocator because the frame
+    /// arena had no room (see `frame_arena`); 0 while the per-frame path allocates nothing.
+    pub frames_allocating: usize,
 }
 
 /// The last `capacity` values, oldest overwritten first.
@@ -157,6 +160,7 @@ impl LatencyRecorder {
             servo_ms_median: (changes > 0).then_some(sm),
             servo_ms_p99: (changes > 0).then_some(s99),
             grip_changes: changes,
+            frames_allocating: crate::frame_arena::stats().missed_frames,
         }
     }
 }

@@ -108,6 +108,7 @@ impl MarkerFinder {
     pub fn find(&mut self, frame: &Frame) -> &[[f32; 2]] {
         let (w, h) = (frame.width, frame.height);
         self.mask.clear();
+        crate::frame_arena::reserve_lasting(&mut self.mask, (w * h) as usize);
         self.mask.extend((0..w * h).map(|i| frame.luma(i % w, i / w) < MARKER_LUMA));
         self.found.clear();
         for start in 0..(w * h) {

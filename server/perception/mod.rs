@@ -25,6 +25,11 @@ pub trait TouchDetector: Send {
     fn set_reference(&mut self, reference: &Frame);
     /// Probability (0–1) that something touches the gel in `frame`.
     fn touch_probability(&mut self, frame: &Frame) -> f32;
+    /// Runs what rating a frame runs, once, on the calling thread, outside the frame arena, so
+    /// that thread-local state made on first use (tract's scratch space) is made here and not
+    /// inside a frame, where it would keep the arena's region from rewinding. Rates nothing
+    /// and changes nothing a rating depends on. The learned detectors override it.
+    fn warm_up(&mut self) {}
 }
 
 /// Sees frames one by one, in order, and rates each for slip. It may keep a window of past
@@ -35,6 +40,8 @@ pub trait SlipDetector: Send {
     fn reset(&mut self);
     /// Probability (0–1) that the object slips at `frame`.
     fn slip_probability(&mut self, frame: &Frame) -> f32;
+    /// As [`TouchDetector::warm_up`].
+    fn warm_up(&mut self) {}
 }
 
 /// The perception result of one frame.
@@ -97,10 +104,18 @@ impl Perception {
         self.slip_gate.reset();
     }
 
-    /// Rates one frame. Slip is only reported while in contact.
+    /// Prepares the calling thread to rate frames without allocating: call it once on the thread
+    /// that will call [`process`](Self::process) (see [`TouchDetector::warm_up`]).
+    pub fn warm_up(&mut self) {
+        self.touch.warm_up();
+        self.slip.warm_up();
+    }
+
+    /// Rates one frame. Slip is only reported while in contact. The detectors' allocations (tract
+    /// allocates each node's output) come from the frame arena, not the system allocator.
     pub fn process(&mut self, frame: &Frame, touch_threshold: f32, slip_threshold: f32) -> Percept {
-        let touch = self.touch.touch_probability(frame);
-        let slip = self.slip.slip_probability(frame);
+        let (touch, slip) =
+            crate::frame_arena::frame(|| (self.touch.touch_probability(frame), self.slip.slip_probability(frame)));
         let (in_contact, _) = self.contact_gate.update(touch >= touch_threshold, touch < 0.7 * touch_threshold);
         let (slipping, slip_onset) = if in_contact {
             self.slip_gate.update(slip >= slip_threshold, slip < 0.6 * slip_threshold)

@@ -30,6 +30,11 @@ impl SlipDetector for FusedSlip {
         self.clip.reset();
     }
 
+    fn warm_up(&mut self) {
+        self.gru.warm_up();
+        self.clip.warm_up();
+    }
+
     fn slip_probability(&mut self, frame: &Frame) -> f32 {
         0.5 * (self.gru.slip_probability(frame) + self.clip.slip_probability(frame))
     }

@@ -71,6 +71,12 @@ impl SlipDetector for LearnedSlip {
     }
 
     /// The next frame becomes the untouched-gel reference of the features.
+    fn warm_up(&mut self) {
+        if let Err(e) = run_step(&self.plan, &self.input, &self.state) {
+            tracing::error!("slip GRU failed on its last input: {e:#}");
+        }
+    }
+
     fn reset(&mut self) {
         self.fresh = true;
         Arc::make_mut(&mut self.state).as_slice_mut::<f32>().expect("an f32 state").fill(0.0);

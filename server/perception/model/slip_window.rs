@@ -166,6 +166,12 @@ impl SlipDetector for WindowSlip {
         self.window.reset();
     }
 
+    fn warm_up(&mut self) {
+        if let Err(e) = run_logit(&self.plan, &[&self.input]) {
+            tracing::error!("clip slip model failed on its last clip: {e:#}");
+        }
+    }
+
     fn slip_probability(&mut self, frame: &Frame) -> f32 {
         match self.logit(frame) {
             Ok(logit) => sigmoid(logit),

@@ -85,6 +85,12 @@ impl TouchDetector for LearnedTouch {
         }
     }
 
+    fn warm_up(&mut self) {
+        if let Err(e) = self.run() {
+            tracing::error!("touch model failed on a blank image: {e:#}");
+        }
+    }
+
     fn touch_probability(&mut self, frame: &Frame) -> f32 {
         // Against no reference yet (before the first Start) there is nothing to compare: no touch,
         // as the baseline says.
