@@ -360,4 +360,77 @@ mod tests {
         std::thread::spawn(move || drop(kept)).join().unwrap();
         assert_eq!(REGION_STATE[region].live.load(Ordering::Relaxed), before - 1);
     }
+
+    /// Eight threads (more than there are regions) rate "frames" at once: blocks of random sizes
+    /// and alignments, some grown, some kept for a few frames, some handed to another thread to
+    /// free. Every block must keep its own bytes until it is freed.
+    #[test]
+    fn blocks_keep_their_bytes_under_many_threads_keeping_growing_and_passing_them_on() {
+        use std::sync::mpsc;
+        const THREADS: usize = 8;
+        let _one = ONE_AT_A_TIME.lock().unwrap();
+        let before = stats();
+        let (tx, rx) = mpsc::channel::<(u8, Vec<u8>)>();
+        let checker = std::thread::spawn(move || {
+            let mut n = 0;
+            for (tag, v) in rx {
+                assert!(v.iter().all(|&b| b == tag), "a passed block was overwritten");
+                n += 1;
+            }
+            n
+        });
+        let workers: Vec<_> = (0..THREADS)
+            .map(|t| {
+                let tx = tx.clone();
+                std::thread::spawn(move || {
+                    let mut seed = 0x9E37_79B9_7F4A_7C15u64 ^ (t as u64 + 1);
+                    let mut rand = move |n: u64| {
+                        seed ^= seed << 13;
+                        seed ^= seed >> 7;
+                        seed ^= seed << 17;
+                        seed % n
+                    };
+                    let mut kept: Vec<(u8, Vec<u8>)> = Vec::with_capacity(64);
+                    for f in 0..300u32 {
+                        frame(|| {
+                            let mut here = Vec::new();
+                            for k in 0..(1 + rand(40)) {
+                                let tag = (t as u32 * 31 + f * 7 + k as u32) as u8;
+                                let mut v = vec![tag; 1 + rand(5000) as usize];
+                                if rand(4) == 0 {
+                                    v.resize(v.len() + rand(20_000) as usize, tag);
+                                    // grows
+                                }
+                                let aligned = Box::new(std::mem::MaybeUninit::<[u128; 8]>::uninit());
+                                assert_eq!(aligned.as_ptr() as usize % std::mem::align_of::<u128>(), 0);
+                                match rand(10) {
+                                    0 => kept.push((tag, v)),
+                                    1 => tx.send((tag, v)).unwrap(),
+                                    _ => here.push((tag, v)),
+                                }
+                            }
+                            for (tag, v) in &here {
+                                assert!(v.iter().all(|b| b == tag), "a block was overwritten within its frame");
+                            }
+                        });
+                        // Kept blocks are checked and some let go, outside the frames.
+                        for (tag, v) in &kept {
+                            assert!(v.iter().all(|b| b == tag), "a kept block was overwritten by a later frame");
+                        }
+                        if kept.len() > 8 {
+                            kept.drain(..4);
+                        }
+                    }
+                })
+            })
+            .collect();
+        drop(tx);
+        for w in workers {
+            w.join().unwrap();
+        }
+        assert!(checker.join().unwrap() > 0);
+        let after = stats();
+        assert!(after.served - before.served > 10_000, "the regions served too little to test them");
+        assert!(after.missed_frames > before.missed_frames, "eight threads should have found the four regions taken");
+    }
 }
