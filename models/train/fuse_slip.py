@@ -11,7 +11,7 @@ small gain as no gain.
 
 Usage:
   python models/train/fuse_slip.py --clips target/train/clips --features target/train/features.csv [--json F]
-      [--probabilities target/train/fusion_probabilities.npz]
+      [--probabilities target/train/fusion_probabilities.npz] [--config short-window] [--gru-hidden 16]
 """
 
 import argparse
@@ -35,11 +35,11 @@ FUSIONS = {
 }
 
 
-def gru_probabilities(names, videos, fold_of, folds):
+def gru_probabilities(names, videos, fold_of, folds, hidden=16):
     """Per-frame GRU probabilities on each video, from the fold that held it out."""
     out = {}
     for fold in range(folds):
-        model = fit(len(names), [v for v in videos if fold_of[v[0][0]] != fold])
+        model = fit(len(names), [v for v in videos if fold_of[v[0][0]] != fold], hidden)
         for k, _, x in videos:
             if fold_of[k[0]] == fold:
                 out[k] = probabilities(model, x)
@@ -75,6 +75,7 @@ def main():
     ap.add_argument("--config", default="short-window", choices=sorted(tsf.CONFIGS))
     ap.add_argument("--folds", type=int, default=4)
     ap.add_argument("--threshold", type=float, default=0.5)
+    ap.add_argument("--gru-hidden", type=int, default=16, help="the GRU's width (train_slip.py --hidden)")
     ap.add_argument("--json")
     ap.add_argument("--probabilities", metavar="NPZ",
                     help="also keep both models' held-out per-frame probabilities here (for calibrate_slip.py)")
@@ -82,7 +83,7 @@ def main():
     seed_everything(2)
     names, videos = load(args.features)
     fold_of = object_folds([k[0] for k, _, _ in videos], args.folds)
-    gru = gru_probabilities(names, videos, fold_of, args.folds)
+    gru = gru_probabilities(names, videos, fold_of, args.folds, args.gru_hidden)
     clips = tsf.load_clips(args.clips, [k for k, _, _ in videos])
     clip = clip_probabilities(videos, clips, fold_of, args.folds, tsf.CONFIGS[args.config])
     if args.probabilities:

@@ -155,10 +155,10 @@ def train(model, data, epochs=60, lr=5e-3, batch=32):
             opt.step()
 
 
-def fit(n_features, videos):
+def fit(n_features, videos, hidden=16):
     """A GRU trained on `videos` ((key, label, features) triples), its input normalised by their
     frames: one fold's model, or the exported one."""
-    model = SlipGRU(n_features)
+    model = SlipGRU(n_features, hidden)
     allx = np.concatenate([x for _, _, x in videos])
     model.mean.copy_(torch.from_numpy(allx.mean(0)))
     model.std.copy_(torch.from_numpy(allx.std(0) + 1e-3))
@@ -220,7 +220,12 @@ def main():
     ap.add_argument("--threshold", type=float, default=0.5)
     ap.add_argument("--export")
     ap.add_argument("--json")
+    ap.add_argument("--hidden", type=int, default=16,
+                    help="GRU width, for the ablation; the service takes only 16 (HIDDEN in slip_gru.rs)")
     args = ap.parse_args()
+    if args.export and args.hidden != 16:
+        ap.error("--export needs --hidden 16: the service's GRU state is 16 wide "
+                 "(HIDDEN in server/perception/model/slip_gru.rs)")
     seed_everything(2)
     names, videos = load(args.features)
     fold_of = object_folds([k[0] for k, _, _ in videos], args.folds)
@@ -228,7 +233,7 @@ def main():
     for fold in range(args.folds):
         tr = [v for v in videos if fold_of[v[0][0]] != fold]
         te = [v for v in videos if fold_of[v[0][0]] == fold]
-        model = fit(len(names), tr)
+        model = fit(len(names), tr, args.hidden)
         fold_rows = []
         for key, label, x in te:
             alarm = first_alarm(probabilities(model, x), contact_gate(x[:, 0]), args.threshold)
