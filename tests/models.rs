@@ -42,7 +42,7 @@ fn tract_reproduces_pytorch_frame_by_frame() {
         let v: Vec<f32> = line.split(',').map(|x| x.parse().unwrap()).collect();
         let features: [f32; FEATURES] = v[..FEATURES].try_into().unwrap();
         let logit = model.step(&features).unwrap();
-        assert_eq!(model.state().len(), 16);
+        assert!(!model.state().is_empty() && model.state().len() % 16 == 0, "{} wide", model.state().len());
         let p = 1.0 / (1.0 + (-logit).exp());
         assert!((p - v[FEATURES]).abs() < 1e-3, "frame {n}: tract {p}, PyTorch {}", v[FEATURES]);
         n += 1;
@@ -58,6 +58,15 @@ fn a_missing_model_is_a_clear_error() {
     assert!(e.contains("/nonexistent/touch.onnx"), "{e}");
     let e = WindowSlip::load(Path::new("/nonexistent/slip_timesformer.onnx")).err().unwrap().to_string();
     assert!(e.contains("/nonexistent/slip_timesformer.json") && e.contains("sidecar"), "{e}");
+}
+
+#[test]
+fn a_slip_gru_file_that_is_not_a_gru_is_a_clear_error_naming_it() {
+    // The touch model has no `state` input of the GRU's shape: the width cannot be read from it.
+    let path = models().join("touch.onnx");
+    let e = LearnedSlip::load(&path).err().unwrap().to_string();
+    assert!(e.starts_with(&format!("cannot load the model {}", path.display())), "{e}");
+    assert!(e.contains("state") && e.contains("[1, 1, width]"), "{e}");
 }
 
 #[test]

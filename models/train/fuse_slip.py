@@ -12,6 +12,7 @@ small gain as no gain.
 Usage:
   python models/train/fuse_slip.py --clips target/train/clips --features target/train/features.csv [--json F]
       [--probabilities target/train/fusion_probabilities.npz] [--config short-window] [--gru-hidden 16]
+      [--gru-seeds 1]
 """
 
 import argparse
@@ -35,11 +36,12 @@ FUSIONS = {
 }
 
 
-def gru_probabilities(names, videos, fold_of, folds, hidden=16):
-    """Per-frame GRU probabilities on each video, from the fold that held it out."""
+def gru_probabilities(names, videos, fold_of, folds, hidden=16, seeds=1):
+    """Per-frame GRU probabilities on each video, from the fold that held it out (with `seeds` >
+    1, from that fold's ensemble)."""
     out = {}
     for fold in range(folds):
-        model = fit(len(names), [v for v in videos if fold_of[v[0][0]] != fold], hidden)
+        model = fit(len(names), [v for v in videos if fold_of[v[0][0]] != fold], hidden, seeds)
         for k, _, x in videos:
             if fold_of[k[0]] == fold:
                 out[k] = probabilities(model, x)
@@ -76,6 +78,7 @@ def main():
     ap.add_argument("--folds", type=int, default=4)
     ap.add_argument("--threshold", type=float, default=0.5)
     ap.add_argument("--gru-hidden", type=int, default=16, help="the GRU's width (train_slip.py --hidden)")
+    ap.add_argument("--gru-seeds", type=int, default=1, help="an ensemble of GRUs (train_slip.py --seeds)")
     ap.add_argument("--json")
     ap.add_argument("--probabilities", metavar="NPZ",
                     help="also keep both models' held-out per-frame probabilities here (for calibrate_slip.py)")
@@ -83,7 +86,7 @@ def main():
     seed_everything(2)
     names, videos = load(args.features)
     fold_of = object_folds([k[0] for k, _, _ in videos], args.folds)
-    gru = gru_probabilities(names, videos, fold_of, args.folds, args.gru_hidden)
+    gru = gru_probabilities(names, videos, fold_of, args.folds, args.gru_hidden, args.gru_seeds)
     clips = tsf.load_clips(args.clips, [k for k, _, _ in videos])
     clip = clip_probabilities(videos, clips, fold_of, args.folds, tsf.CONFIGS[args.config])
     if args.probabilities:

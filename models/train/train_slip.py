@@ -127,13 +127,34 @@ class SlipGRU(nn.Module):
         return self.head(y).squeeze(-1), h
 
 
-def train(model, data, epochs=60, lr=5e-3, batch=32):
+class SlipEnsemble(nn.Module):
+    """Several GRUs trained alike from different seeds, run side by side: a frame's probability is
+    the mean of theirs. Exported as one model whose `state` is the members' states end to end,
+    and whose `logit` is that mean probability's logit, so the service runs it like one GRU."""
+
+    def __init__(self, members):
+        super().__init__()
+        self.members = nn.ModuleList(members)
+        self.hidden = [m.gru.hidden_size for m in members]
+
+    def forward(self, x, h=None):
+        states = [None] * len(self.members) if h is None else torch.split(h, self.hidden, dim=-1)
+        logits, next_states = [], []
+        for member, state in zip(self.members, states):
+            logit, next_state = member(x, state)
+            logits.append(logit)
+            next_states.append(next_state)
+        p = torch.stack([torch.sigmoid(z) for z in logits]).mean(0).clamp(1e-6, 1 - 1e-6)
+        return torch.log(p) - torch.log1p(-p), torch.cat(next_states, dim=-1)
+
+
+def train(model, data, epochs=60, lr=5e-3, batch=32, seed=SEED):
     """Multiple-instance training on padded batches: only frames in contact can carry the label,
     and a video's score is a soft maximum of its frames' logits."""
     opt = torch.optim.Adam(model.parameters(), lr=lr, weight_decay=1e-4)
     bce = nn.BCEWithLogitsLoss()
     data = [d for d in data if d[2].any()]
-    rng = random.Random(SEED)
+    rng = random.Random(seed)
     for _ in range(epochs):
         rng.shuffle(data)
         for i in range(0, len(data), batch):
@@ -155,15 +176,35 @@ def train(model, data, epochs=60, lr=5e-3, batch=32):
             opt.step()
 
 
-def fit(n_features, videos, hidden=16):
+def fit(n_features, videos, hidden=16, seeds=1):
     """A GRU trained on `videos` ((key, label, features) triples), its input normalised by their
-    frames: one fold's model, or the exported one."""
-    model = SlipGRU(n_features, hidden)
+    frames: one fold's model, or the exported one. With `seeds` > 1, an ensemble of that many,
+    the first exactly the single GRU that `seeds` = 1 gives (the others draw from their own seeds
+    and leave the global generators where they were)."""
     allx = np.concatenate([x for _, _, x in videos])
-    model.mean.copy_(torch.from_numpy(allx.mean(0)))
-    model.std.copy_(torch.from_numpy(allx.std(0) + 1e-3))
-    train(model, [(x, *target(label, x)) for _, label, x in videos])
-    return model
+    data = [(x, *target(label, x)) for _, label, x in videos]
+
+    def member(seed):
+        model = SlipGRU(n_features, hidden)
+        model.mean.copy_(torch.from_numpy(allx.mean(0)))
+        model.std.copy_(torch.from_numpy(allx.std(0) + 1e-3))
+        train(model, data, seed=seed)
+        return model
+
+    first = member(SEED)
+    if seeds == 1:
+        return first
+    others = []
+    for i in range(1, seeds):
+        with torch.random.fork_rng():
+            torch.manual_seed(SEED + 1000 * i)
+            others.append(member(SEED + 1000 * i))
+    return SlipEnsemble([first, *others])
+
+
+def state_width(model):
+    """The width of the `state` the exported model carries from frame to frame."""
+    return sum(model.hidden) if isinstance(model, SlipEnsemble) else model.gru.hidden_size
 
 
 def probabilities(model, x):
@@ -220,12 +261,10 @@ def main():
     ap.add_argument("--threshold", type=float, default=0.5)
     ap.add_argument("--export")
     ap.add_argument("--json")
-    ap.add_argument("--hidden", type=int, default=16,
-                    help="GRU width, for the ablation; the service takes only 16 (HIDDEN in slip_gru.rs)")
+    ap.add_argument("--hidden", type=int, default=16, help="each GRU's width")
+    ap.add_argument("--seeds", type=int, default=1,
+                    help="an ensemble of this many GRUs from different seeds, their probabilities averaged")
     args = ap.parse_args()
-    if args.export and args.hidden != 16:
-        ap.error("--export needs --hidden 16: the service's GRU state is 16 wide "
-                 "(HIDDEN in server/perception/model/slip_gru.rs)")
     seed_everything(2)
     names, videos = load(args.features)
     fold_of = object_folds([k[0] for k, _, _ in videos], args.folds)
@@ -233,7 +272,7 @@ def main():
     for fold in range(args.folds):
         tr = [v for v in videos if fold_of[v[0][0]] != fold]
         te = [v for v in videos if fold_of[v[0][0]] == fold]
-        model = fit(len(names), tr, args.hidden)
+        model = fit(len(names), tr, args.hidden, args.seeds)
         fold_rows = []
         for key, label, x in te:
             alarm = first_alarm(probabilities(model, x), contact_gate(x[:, 0]), args.threshold)
@@ -252,10 +291,10 @@ def main():
             json.dump({**{k: float(v) for k, v in m.items()}, "grasp_balanced_accuracy": float(g),
                        "balanced_accuracy_ci95": [float(lo), float(hi)], "results": rows}, f, indent=1, default=str)
     if args.export:
-        model = fit(len(names), videos)
+        model = fit(len(names), videos, args.hidden, args.seeds)
         model.eval()
         x = torch.zeros(1, 1, len(names))
-        h = torch.zeros(1, 1, model.gru.hidden_size)
+        h = torch.zeros(1, 1, state_width(model))
         torch.onnx.export(model, (x, h), args.export, input_names=["features", "state"],
                           output_names=["logit", "next_state"], opset_version=17, dynamo=False)
         print(f"wrote {args.export}")

@@ -5,7 +5,7 @@
 //! | detector | file | input | state between frames |
 //! |---|---|---|---|
 //! | [`LearnedTouch`] `touch-cnn` | `touch.onnx` | `image` [1,3,48,64]: 5×5 block means (and, if the file has it, `reference`: the same of the untouched gel) | the reference |
-//! | [`LearnedSlip`] `slip-gru` | `slip.onnx` | `features` [1,1,12], `state` [1,1,16] | the GRU's hidden state |
+//! | [`LearnedSlip`] `slip-gru` | `slip.onnx` | `features` [1,1,12], `state` [1,1,W] (W as the file declares) | the GRU's hidden state |
 //! | [`WindowSlip`] `slip-timesformer` | `slip_timesformer.onnx` + `.json` | `clip` [1,T,3,H,W]: block means minus the reference's | a ring of past frames |
 //!
 //! Each outputs one `logit` [1,1]; the probability is its logistic sigmoid. [`FusedSlip`]
@@ -26,7 +26,7 @@ mod slip_window;
 mod touch_cnn;
 
 pub use slip_fused::FusedSlip;
-pub use slip_gru::{LearnedSlip, HIDDEN};
+pub use slip_gru::LearnedSlip;
 pub use slip_window::{WindowSlip, WindowSpec};
 pub use touch_cnn::{LearnedTouch, TOUCH_BLOCK};
 

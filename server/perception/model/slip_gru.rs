@@ -1,7 +1,11 @@
 //! The learned slip detector: the per-frame features of [`features`](crate::perception::features)
 //! into a small causal GRU (`models/slip.onnx`, trained by `models/train/train_slip.py`), run one
-//! frame at a time with its hidden state carried from frame to frame. The model is tiny (about
-//! 1 k weights), so a frame costs the feature extraction plus a few microseconds.
+//! frame at a time with its hidden state carried from frame to frame. The model is tiny (a few
+//! thousand weights), so a frame costs the feature extraction plus a few microseconds.
+//!
+//! The file may hold one GRU or several run side by side (`train_slip.py --seeds`, whose `logit`
+//! is the logit of their mean probability); to the service both are one model whose `state` is
+//! as wide as the file declares.
 
 use super::{load_plan, ModelError, Plan};
 use crate::perception::features::{SlipFeatures, FEATURES};
@@ -10,9 +14,6 @@ use crate::sensor::Frame;
 use std::path::Path;
 use std::sync::Arc;
 use tract_onnx::prelude::*;
-
-/// Hidden size of the GRU the training script exports.
-pub const HIDDEN: usize = 16;
 
 pub struct LearnedSlip {
     pub(super) plan: Plan,
@@ -24,15 +25,36 @@ pub struct LearnedSlip {
     fresh: bool,
 }
 
+/// The width of the `state` input that the ONNX file `path` declares ([1, 1, width]).
+fn declared_state_width(path: &Path) -> Result<usize, ModelError> {
+    if !path.exists() {
+        return Err(ModelError::new(path, "no such file"));
+    }
+    let err = |e: TractError| ModelError::new(path, format!("{e:#}"));
+    let model = tract_onnx::onnx().model_for_path(path).map_err(err)?;
+    let shape = match model.input_fact(1) {
+        Ok(fact) => fact.shape.as_concrete_finite().map_err(err)?,
+        Err(_) => return Err(ModelError::new(path, "it has no second input, the GRU's `state` [1, 1, width]")),
+    };
+    match shape.as_deref() {
+        Some(&[1, 1, width]) if width > 0 => Ok(width),
+        other => Err(ModelError::new(
+            path,
+            format!("its second input is declared as {other:?}; expected the GRU's `state`, shape [1, 1, width]"),
+        )),
+    }
+}
+
 impl LearnedSlip {
-    /// Loads and optimises `path` (inputs `features` [1,1,12] and `state` [1,1,16]; outputs
-    /// `logit` [1,1] and `next_state` [1,1,16]).
+    /// Loads and optimises `path` (inputs `features` [1,1,12] and `state` [1,1,W], W as the file
+    /// declares; outputs `logit` [1,1] and `next_state` [1,1,W]).
     pub fn load(path: &Path) -> Result<LearnedSlip, ModelError> {
+        let width = declared_state_width(path)?;
         let zeros = |shape: &[usize]| Tensor::zero::<f32>(shape).map(Arc::new).map_err(|e| ModelError::new(path, e));
-        let (input, state) = (zeros(&[1, 1, FEATURES])?, zeros(&[1, 1, HIDDEN])?);
+        let (input, state) = (zeros(&[1, 1, FEATURES])?, zeros(&[1, 1, width])?);
         // One step on zeros checks the declared output shapes now, not at the first grasp.
         let check = |plan: &Plan, _| run_step(plan, &input, &state).map(drop);
-        let (plan, _) = load_plan(path, &[&[("features", &[1, 1, FEATURES]), ("state", &[1, 1, HIDDEN])]], check)?;
+        let (plan, _) = load_plan(path, &[&[("features", &[1, 1, FEATURES]), ("state", &[1, 1, width])]], check)?;
         Ok(LearnedSlip { plan, features: SlipFeatures::new(), input, state, fresh: true })
     }
 
@@ -51,7 +73,7 @@ impl LearnedSlip {
     }
 }
 
-/// Runs the GRU once: the logit and the `next_state` output (checked to be [1,1,HIDDEN]).
+/// Runs the GRU once: the logit and the `next_state` output (checked to be as wide as `state`).
 fn run_step(plan: &Plan, input: &Arc<Tensor>, state: &Arc<Tensor>) -> TractResult<(f32, TValue)> {
     let mut out = super::run(plan, tvec!(TValue::Const(Arc::clone(input)), TValue::Const(Arc::clone(state))))?;
     let logit = super::logit_of(&out)?;
@@ -59,9 +81,14 @@ fn run_step(plan: &Plan, input: &Arc<Tensor>, state: &Arc<Tensor>) -> TractResul
         return Err(TractError::msg("the model has no next_state output"));
     }
     let next = out.swap_remove(1);
-    match next.shape() {
-        [1, 1, HIDDEN] => Ok((logit, next)),
-        other => Err(TractError::msg(format!("next_state has shape {other:?}; expected [1, 1, {HIDDEN}]"))),
+    if next.shape() == state.shape() {
+        Ok((logit, next))
+    } else {
+        Err(TractError::msg(format!(
+            "next_state has shape {:?}; expected {:?}, as `state`",
+            next.shape(),
+            state.shape()
+        )))
     }
 }
 
