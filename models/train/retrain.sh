@@ -7,7 +7,7 @@
 #
 # Needs python3 (venv) and ffmpeg. Seeded: a rerun on the same data gives the same numbers.
 # The cross-validation results go to target/train/*.json; the model card quotes them.
-# CPU only: about 25 minutes on 2 cores without the transformer ablation, about 2 hours with it
+# CPU only: about 40 minutes on 2 cores without the transformer ablation, about 2¼ hours with it
 # (drop --ablation below to skip it; TRAIN_THREADS=2 gives the transformer both cores).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -22,7 +22,7 @@ py=target/train-venv/bin/python
 cargo run --release -- eval features --dataset "$dataset" --out "$out/features.csv"
 "$py" models/train/prepare_clips.py --dataset "$dataset" --out "$out/clips"
 "$py" models/train/train_touch.py --clips "$out/clips" --export models/touch.onnx --json "$out/touch_cv.json"
-"$py" models/train/train_slip.py --features "$out/features.csv" --export models/slip.onnx --json "$out/cv.json"
+"$py" models/train/train_slip.py --features "$out/features.csv" --seeds 3 --export models/slip.onnx --json "$out/cv.json"
 "$py" models/train/train_timesformer.py --clips "$out/clips" --features "$out/features.csv" \
     --config short-window --export models/slip_timesformer.onnx --json "$out/timesformer_cv.json" --ablation
 echo "models written to models/; cross-validation in $out/*.json"

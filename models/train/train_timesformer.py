@@ -170,12 +170,12 @@ def probabilities(model, diff, cfg, batch=256):
     return torch.cat(out).numpy()
 
 
-def train(cfg, data, clips):
-    torch.manual_seed(SEED)
+def train(cfg, data, clips, seed=SEED):
+    torch.manual_seed(seed)
     model = build(cfg)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=1e-2)
     bce = nn.BCEWithLogitsLoss()
-    rng = random.Random(SEED)
+    rng = random.Random(seed)
     data = [d for d in data if d[2].any()]
     for _ in range(EPOCHS):
         rng.shuffle(data)
