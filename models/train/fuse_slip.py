@@ -12,7 +12,7 @@ small gain as no gain.
 Usage:
   python models/train/fuse_slip.py --clips target/train/clips --features target/train/features.csv [--json F]
       [--probabilities target/train/fusion_probabilities.npz] [--config short-window] [--gru-hidden 16]
-      [--gru-seeds 1]
+      [--gru-seeds 1] [--clip-seeds 1]
 """
 
 import argparse
@@ -23,7 +23,7 @@ import sys
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(__file__))
-from train_slip import (contact_gate, first_alarm, fit, load, object_folds, probabilities,  # noqa: E402
+from train_slip import (SEED, contact_gate, first_alarm, fit, load, object_folds, probabilities,  # noqa: E402
                         result_row, scored, seed_everything, target)
 import train_timesformer as tsf  # noqa: E402
 
@@ -48,14 +48,16 @@ def gru_probabilities(names, videos, fold_of, folds, hidden=16, seeds=1):
     return out
 
 
-def clip_probabilities(videos, clips, fold_of, folds, cfg):
+def clip_probabilities(videos, clips, fold_of, folds, cfg, seeds=1):
+    """Per-frame clip-transformer probabilities on each video, from the fold that held it out;
+    with `seeds` > 1, the mean of that many transformers (seeds 7, 1007, 2007, ...)."""
     out = {}
     for fold in range(folds):
         tr = [(k, *target(l, x)) for k, l, x in videos if fold_of[k[0]] != fold]
-        model = tsf.train(cfg, tr, clips)
+        models = [tsf.train(cfg, tr, clips, seed=SEED + 1000 * i) for i in range(seeds)]
         for k, _, _ in videos:
             if fold_of[k[0]] == fold:
-                out[k] = tsf.probabilities(model, clips[k], cfg)
+                out[k] = np.mean([tsf.probabilities(m, clips[k], cfg) for m in models], axis=0)
     return out
 
 
@@ -79,6 +81,7 @@ def main():
     ap.add_argument("--threshold", type=float, default=0.5)
     ap.add_argument("--gru-hidden", type=int, default=16, help="the GRU's width (train_slip.py --hidden)")
     ap.add_argument("--gru-seeds", type=int, default=1, help="an ensemble of GRUs (train_slip.py --seeds)")
+    ap.add_argument("--clip-seeds", type=int, default=1, help="the mean of this many clip transformers")
     ap.add_argument("--json")
     ap.add_argument("--probabilities", metavar="NPZ",
                     help="also keep both models' held-out per-frame probabilities here (for calibrate_slip.py)")
@@ -88,7 +91,7 @@ def main():
     fold_of = object_folds([k[0] for k, _, _ in videos], args.folds)
     gru = gru_probabilities(names, videos, fold_of, args.folds, args.gru_hidden, args.gru_seeds)
     clips = tsf.load_clips(args.clips, [k for k, _, _ in videos])
-    clip = clip_probabilities(videos, clips, fold_of, args.folds, tsf.CONFIGS[args.config])
+    clip = clip_probabilities(videos, clips, fold_of, args.folds, tsf.CONFIGS[args.config], args.clip_seeds)
     if args.probabilities:
         save_probabilities(args.probabilities, videos, fold_of, gru, clip)
     results = []
