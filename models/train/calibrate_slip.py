@@ -19,7 +19,7 @@ debounce rejects short bursts of high probability, at the cost of alarm latency 
 
 Usage:
   python models/train/calibrate_slip.py --features target/train/features.csv \
-      --probabilities target/train/fusion_probabilities.npz [--json F]
+      --probabilities target/train/fusion_probabilities.npz [--json F] [--per-object]
 """
 
 import argparse
@@ -68,6 +68,8 @@ def main():
     ap.add_argument("--features", required=True)
     ap.add_argument("--probabilities", required=True)
     ap.add_argument("--json")
+    ap.add_argument("--per-object", action="store_true",
+                    help="also list, per object, the missed slips and false alarms of the mean at the live setting")
     args = ap.parse_args()
     _, videos = load(args.features)
     saved = np.load(args.probabilities)
@@ -101,6 +103,23 @@ def main():
         results.append(result)
     if args.json:
         json.dump(results, open(args.json, "w"), indent=1)
+    if args.per_object:
+        print_per_object(videos, saved, gates)
+
+
+def print_per_object(videos, saved, gates):
+    """Where the mean's errors are, at the live setting: per object, missed slip videos and
+    stable videos that alarmed, the worst first."""
+    errors = {}
+    for k, label, _ in videos:
+        name = "/".join(k)
+        p = FUSIONS["mean of the two"](saved[name + "/gru"], saved[name + "/clip"])
+        alarmed = first_alarm(p, gates[k], *LIVE) is not None
+        e = errors.setdefault(k[0], {"slip": 0, "missed": 0, "stable": 0, "false_alarms": 0})
+        e[label] += 1
+        e["missed" if label == "slip" else "false_alarms"] += (label == "slip") != alarmed
+    for obj, e in sorted(errors.items(), key=lambda oe: -(oe[1]["missed"] + oe[1]["false_alarms"])):
+        print(f"{obj:26s} missed {e['missed']}/{e['slip']}  false alarms {e['false_alarms']}/{e['stable']}")
 
 
 if __name__ == "__main__":
