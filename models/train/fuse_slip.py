@@ -23,8 +23,8 @@ import sys
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(__file__))
-from train_slip import (SEED, contact_gate, first_alarm, fit, load, object_folds, probabilities,  # noqa: E402
-                        result_row, scored, seed_everything, target)
+from train_slip import (contact_gate, first_alarm, fit, load, member_seed, object_folds,  # noqa: E402
+                        probabilities, result_row, scored, seed_everything, target)
 import train_timesformer as tsf  # noqa: E402
 
 FUSIONS = {
@@ -54,7 +54,7 @@ def clip_probabilities(videos, clips, fold_of, folds, cfg, seeds=1):
     out = {}
     for fold in range(folds):
         tr = [(k, *target(l, x)) for k, l, x in videos if fold_of[k[0]] != fold]
-        models = [tsf.train(cfg, tr, clips, seed=SEED + 1000 * i) for i in range(seeds)]
+        models = [tsf.train(cfg, tr, clips, seed=member_seed(i)) for i in range(seeds)]
         for k, _, _ in videos:
             if fold_of[k[0]] == fold:
                 out[k] = np.mean([tsf.probabilities(m, clips[k], cfg) for m in models], axis=0)

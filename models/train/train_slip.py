@@ -46,6 +46,11 @@ def load(path):
     return names, [(k, meta[k], np.asarray(videos[k], dtype=np.float32)) for k in keys]
 
 
+def member_seed(i):
+    """The seed of an ensemble's `i`-th member (7, 1007, 2007, ...): member 0 is the single model."""
+    return SEED + 1000 * i
+
+
 def seed_everything(threads):
     """Seeds every generator the training uses and fixes torch's thread count."""
     random.seed(SEED)
@@ -191,14 +196,14 @@ def fit(n_features, videos, hidden=16, seeds=1):
         train(model, data, seed=seed)
         return model
 
-    first = member(SEED)
+    first = member(member_seed(0))
     if seeds == 1:
         return first
     others = []
     for i in range(1, seeds):
         with torch.random.fork_rng():
-            torch.manual_seed(SEED + 1000 * i)
-            others.append(member(SEED + 1000 * i))
+            torch.manual_seed(member_seed(i))
+            others.append(member(member_seed(i)))
     return SlipEnsemble([first, *others])
 
 

@@ -53,6 +53,15 @@ impl ModelError {
 /// The inputs a model file may declare: (name, f32 shape) in order.
 type Signature<'a> = &'a [(&'a str, &'a [usize])];
 
+/// Reads the ONNX file `path` as it is, before [`load_parsed`] fixes and optimises it: what it
+/// declares (an input's shape) can be read from it first.
+fn parse(path: &Path) -> Result<InferenceModel, ModelError> {
+    if !path.exists() {
+        return Err(ModelError::new(path, "no such file"));
+    }
+    tract_onnx::onnx().model_for_path(path).map_err(|e| ModelError::new(path, format!("{e:#}")))
+}
+
 /// Loads the ONNX file `path`, checks that its inputs are one of `signatures` (by name, in
 /// order), fixes their shapes, optimises it and tries it once with `check(plan, signature)`.
 /// Returns the plan and which signature the file has.
@@ -61,11 +70,17 @@ fn load_plan(
     signatures: &[Signature],
     check: impl Fn(&Plan, usize) -> TractResult<()>,
 ) -> Result<(Plan, usize), ModelError> {
-    if !path.exists() {
-        return Err(ModelError::new(path, "no such file"));
-    }
+    load_parsed(parse(path)?, path, signatures, check)
+}
+
+/// [`load_plan`] of a file already [`parse`]d.
+fn load_parsed(
+    mut model: InferenceModel,
+    path: &Path,
+    signatures: &[Signature],
+    check: impl Fn(&Plan, usize) -> TractResult<()>,
+) -> Result<(Plan, usize), ModelError> {
     let err = |e: TractError| ModelError::new(path, format!("{e:#}"));
-    let mut model = tract_onnx::onnx().model_for_path(path).map_err(err)?;
     let names: Vec<String> =
         model.input_outlets().map_err(err)?.iter().map(|o| model.node(o.node).name.clone()).collect();
     let Some(which) = signatures.iter().position(|s| s.iter().map(|(n, _)| *n).eq(names.iter().map(String::as_str)))

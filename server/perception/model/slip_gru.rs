@@ -7,7 +7,7 @@
 //! is the logit of their mean probability); to the service both are one model whose `state` is
 //! as wide as the file declares.
 
-use super::{load_plan, ModelError, Plan};
+use super::{load_parsed, parse, ModelError, Plan, Signature};
 use crate::perception::features::{SlipFeatures, FEATURES};
 use crate::perception::{sigmoid, SlipDetector};
 use crate::sensor::Frame;
@@ -25,15 +25,10 @@ pub struct LearnedSlip {
     fresh: bool,
 }
 
-/// The width of the `state` input that the ONNX file `path` declares ([1, 1, width]).
-fn declared_state_width(path: &Path) -> Result<usize, ModelError> {
-    if !path.exists() {
-        return Err(ModelError::new(path, "no such file"));
-    }
-    let err = |e: TractError| ModelError::new(path, format!("{e:#}"));
-    let model = tract_onnx::onnx().model_for_path(path).map_err(err)?;
+/// The width of the `state` input that `model` (the ONNX file `path`) declares ([1, 1, width]).
+fn declared_state_width(model: &InferenceModel, path: &Path) -> Result<usize, ModelError> {
     let shape = match model.input_fact(1) {
-        Ok(fact) => fact.shape.as_concrete_finite().map_err(err)?,
+        Ok(fact) => fact.shape.as_concrete_finite().map_err(|e| ModelError::new(path, format!("{e:#}")))?,
         Err(_) => return Err(ModelError::new(path, "it has no second input, the GRU's `state` [1, 1, width]")),
     };
     match shape.as_deref() {
@@ -49,12 +44,14 @@ impl LearnedSlip {
     /// Loads and optimises `path` (inputs `features` [1,1,12] and `state` [1,1,W], W as the file
     /// declares; outputs `logit` [1,1] and `next_state` [1,1,W]).
     pub fn load(path: &Path) -> Result<LearnedSlip, ModelError> {
-        let width = declared_state_width(path)?;
+        let model = parse(path)?;
+        let width = declared_state_width(&model, path)?;
         let zeros = |shape: &[usize]| Tensor::zero::<f32>(shape).map(Arc::new).map_err(|e| ModelError::new(path, e));
         let (input, state) = (zeros(&[1, 1, FEATURES])?, zeros(&[1, 1, width])?);
         // One step on zeros checks the declared output shapes now, not at the first grasp.
         let check = |plan: &Plan, _| run_step(plan, &input, &state).map(drop);
-        let (plan, _) = load_plan(path, &[&[("features", &[1, 1, FEATURES]), ("state", &[1, 1, width])]], check)?;
+        let signature: Signature = &[("features", &[1, 1, FEATURES]), ("state", &[1, 1, width])];
+        let (plan, _) = load_parsed(model, path, &[signature], check)?;
         Ok(LearnedSlip { plan, features: SlipFeatures::new(), input, state, fresh: true })
     }
 
