@@ -135,3 +135,32 @@ async fn every_simulated_indenter_is_touched_and_held() {
         s.stop().await;
     }
 }
+
+/// A frame is perceived when it arrives, not at the next tick. With a slow 100 ms tick and the
+/// camera at 4 fps, the frames fall at two phases of the tick grid 50 ms apart, so a loop that
+/// only looked for frames on its tick would leave every other frame waiting 50 ms or more.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_frame_is_perceived_when_it_arrives_not_at_the_next_tick() {
+    let s = common::start_with(|c| {
+        c.control.tick_ms = 100;
+        c.control.contact_lost_ms = 1000;
+        c.control.sensor_timeout_ms = 2000;
+        c.sim.fps = 4.0;
+    })
+    .await;
+    let mut latency = serde_json::Value::Null;
+    for _ in 0..50 {
+        tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+        latency = s.state().await["latency"].clone();
+        if latency["frames"].as_u64().unwrap_or(0) >= 10 {
+            break;
+        }
+    }
+    assert!(latency["frames"].as_u64().unwrap() >= 10, "frames were perceived: {latency}");
+    let worst = latency["decision_ms_p99"].as_f64().unwrap();
+    assert!(worst < 40.0, "capture → decision waited for a tick: {latency}");
+    // The loop still ticks about on its period between frames (4 or 5 ticks a frame: 100 ms,
+    // and one early tick for each frame that comes between).
+    let ticks = s.state().await["tick_stats"].clone();
+    assert!(ticks["period_ms_median"].as_f64().unwrap() > 50.0, "{ticks}");
+}

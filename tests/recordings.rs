@@ -185,6 +185,31 @@ fn real_time_replay_keeps_the_recorded_pace_and_loops() {
     assert_eq!(again.rgb, first.rgb);
 }
 
+#[test]
+fn real_time_replay_wakes_the_control_loop_when_a_frame_is_due() {
+    if !have_ffmpeg() {
+        return;
+    }
+    let out = tempfile::tempdir().unwrap();
+    let dir = import_fixture(out.path());
+    let mut src = ReplaySource::open(&dir, Pace::RealTime, false).unwrap();
+    let t0 = Instant::now();
+    src.poll_frame(t0).unwrap().expect("frame 0 at once");
+    // Frame 1 is due at 40 ms: a wait for a tick a second away ends then, and says so.
+    assert!(src.wait_until(t0 + Duration::from_secs(1)), "woken by the frame");
+    let woke = Instant::now();
+    assert!(woke >= t0 + Duration::from_millis(40) && woke < t0 + Duration::from_millis(500), "{:?}", woke - t0);
+    let f1 = src.poll_frame(woke).unwrap().expect("frame 1 is there when the wait ends");
+    assert_eq!(f1.captured, t0 + Duration::from_millis(40));
+    // A tick due before the next frame (80 ms) is waited for in full. (On a machine so loaded
+    // that 10 ms from now is past 80 ms, there is nothing to check.)
+    let tick = Instant::now() + Duration::from_millis(10);
+    if tick < t0 + Duration::from_millis(80) {
+        assert!(!src.wait_until(tick), "no frame is due before that tick");
+        assert!(Instant::now() >= tick, "the wait lasted until the tick");
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_grasp_is_recorded_with_telemetry_and_ground_truth() {
     let s = common::start().await;

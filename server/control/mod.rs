@@ -4,7 +4,8 @@
 //! servo status → advance the grasp machine → write changed goals → publish. Publishing never
 //! waits: the latest telemetry and frame go out through `watch` (`send_replace`), events through
 //! `broadcast` (a slow viewer lags and skips ahead), database records through an unbounded queue
-//! that a store task drains. So no viewer and no disk can delay a tick.
+//! that a store task drains. So no viewer and no disk can delay a tick. Between ticks the thread
+//! waits on the tactile source, and a frame that arrives runs the next tick at once.
 
 pub mod force;
 pub mod grasp;
@@ -324,7 +325,18 @@ impl Controller {
             next += period;
             let now = Instant::now();
             if next > now {
-                std::thread::sleep(next - now);
+                // Between ticks, wait on the camera: a frame that arrives before the next tick is
+                // perceived and acted on at once, and the ticks fall in step with the frames from
+                // then on (one early tick per frame at most: 100 Hz becomes at most 125 with a
+                // 25 fps camera). Not sooner than a tenth of a period after the last tick
+                // started, so that a source that kept saying "ready" could not make the loop spin.
+                let earliest = start + period / 10;
+                if earliest > now {
+                    std::thread::sleep(earliest - now);
+                }
+                if self.hw.source.wait_until(next) {
+                    next = Instant::now().max(earliest);
+                }
             } else {
                 self.stats.overruns += 1;
                 next = now;

@@ -12,7 +12,7 @@
 
 use super::{Frame, SensorError, TactileSource};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TryRecvError, TrySendError};
+use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -66,6 +66,8 @@ enum Message {
 pub struct CaptureSource {
     name: String,
     messages: Receiver<Message>,
+    /// A message [`wait_until`](TactileSource::wait_until) took off the queue, first in line.
+    waiting: Option<Message>,
     stop: Arc<AtomicBool>,
     /// Why the camera is gone, while it is.
     lost: Option<String>,
@@ -94,6 +96,7 @@ impl CaptureSource {
         CaptureSource {
             name: name.to_string(),
             messages,
+            waiting: None,
             stop,
             lost: Some("the camera has not delivered a frame yet".into()),
             stall,
@@ -174,7 +177,11 @@ impl TactileSource for CaptureSource {
     fn poll_frame(&mut self, now: Instant) -> Result<Option<Frame>, SensorError> {
         let mut newest = None;
         loop {
-            match self.messages.try_recv() {
+            let next = match self.waiting.take() {
+                Some(m) => Ok(m),
+                None => self.messages.try_recv(),
+            };
+            match next {
                 Ok(Message::Frame(f)) => {
                     self.lost = None;
                     self.last_frame = Some(f.captured);
@@ -203,6 +210,28 @@ impl TactileSource for CaptureSource {
             }
         }
         Ok(None)
+    }
+
+    fn wait_until(&mut self, deadline: Instant) -> bool {
+        if self.waiting.is_some() {
+            return true;
+        }
+        match self.messages.recv_timeout(deadline.saturating_duration_since(Instant::now())) {
+            Ok(m) => {
+                self.waiting = Some(m);
+                true
+            }
+            Err(RecvTimeoutError::Timeout) => false,
+            // The capture thread is gone: the next poll says so. Not early, or a loop that
+            // waits here would spin.
+            Err(RecvTimeoutError::Disconnected) => {
+                let now = Instant::now();
+                if deadline > now {
+                    std::thread::sleep(deadline - now);
+                }
+                false
+            }
+        }
     }
 }
 

@@ -76,4 +76,15 @@ pub trait TactileSource: Send {
     /// The newest frame captured since the last call, if any. Must not block for longer than a
     /// small fraction of a control tick.
     fn poll_frame(&mut self, now: Instant) -> Result<Option<Frame>, SensorError>;
+    /// Waits until `deadline`, or less if a frame (or news of the sensor) is ready for
+    /// [`poll_frame`](Self::poll_frame) before then: true when it returned early for that. The
+    /// control thread waits here between ticks, so a frame is perceived when it arrives rather
+    /// than at the next tick. The default just sleeps until the deadline.
+    fn wait_until(&mut self, deadline: Instant) -> bool {
+        let now = Instant::now();
+        if deadline > now {
+            std::thread::sleep(deadline - now);
+        }
+        false
+    }
 }

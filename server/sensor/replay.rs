@@ -101,4 +101,18 @@ impl TactileSource for ReplaySource {
             }
         }
     }
+
+    fn wait_until(&mut self, deadline: Instant) -> bool {
+        // Real time only: as fast as possible hands out one frame per poll, on the tick.
+        let due = match (self.pace, self.start) {
+            (Pace::RealTime, Some(start)) if self.next < self.recording.index.len() => start + self.t(self.next),
+            _ => deadline,
+        };
+        let wake = due.min(deadline);
+        let now = Instant::now();
+        if wake > now {
+            std::thread::sleep(wake - now);
+        }
+        due < deadline
+    }
 }
