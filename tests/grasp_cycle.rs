@@ -66,6 +66,12 @@ async fn pouring_into_a_held_cup_raises_the_grip_until_it_holds() {
     assert!(latency["grip_changes"].as_u64().unwrap() >= 3, "the touch and two force steps at least: {latency}");
     let servo = latency["servo_ms_median"].as_f64().unwrap();
     assert!(servo > 0.0 && servo < 100.0, "capture → servo write within a few ticks: {latency}");
+    // The whole reflex, from the simulator's true slip onset to the raised grip on the servo: the
+    // slip gate's two frames (40 ms) at least, and the detector's own delay.
+    eprintln!("slip reaction: {latency}");
+    assert!(latency["slips_answered"].as_u64().unwrap() >= 1, "the pouring slip was answered: {latency}");
+    let reaction = latency["slip_reaction_ms_median"].as_f64().unwrap();
+    assert!((40.0..500.0).contains(&reaction), "true slip onset → grip raised: {latency}");
 
     let (code, _) = s.press("/api/v1/grasp/release").await;
     assert_eq!(code, 200);

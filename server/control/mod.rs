@@ -404,7 +404,14 @@ impl Controller {
         let decided = self.machine.goal().current != grip && self.machine.state().is_grasping();
         self.apply_goal(now);
         if decided && self.applied == Some(self.machine.goal()) {
-            self.latency.grip_change(Instant::now().saturating_duration_since(self.last_frame_at));
+            let written = Instant::now();
+            self.latency.grip_change(written.saturating_duration_since(self.last_frame_at));
+            if self.machine.goal().current > grip && self.machine.state() == GraspState::Regrip {
+                self.latency.grip_raised(written);
+            }
+        }
+        if !self.machine.state().is_grasping() {
+            self.latency.grasp_over();
         }
         self.flush(now);
         true
@@ -424,6 +431,11 @@ impl Controller {
                 let done = Instant::now();
                 self.latency.frame(done - started, done.saturating_duration_since(frame.captured));
                 self.last_frame_at = frame.captured;
+                if let Some(truth) = frame.truth {
+                    let gripping =
+                        matches!(self.machine.state(), GraspState::Touching | GraspState::Holding | GraspState::Regrip);
+                    self.latency.truth(gripping && truth.contact && truth.slipping, frame.captured);
+                }
                 let frame = Arc::new(frame);
                 self.record_frame(&frame);
                 self.last_frame = Some(frame.clone());

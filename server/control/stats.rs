@@ -1,7 +1,7 @@
 //! Tick timing and frame latency statistics over sliding windows, computed without allocating.
 
 use serde::Serialize;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// Number of ticks the statistics cover (10 s at 100 Hz).
 const WINDOW: usize = 1000;
@@ -41,6 +41,15 @@ pub struct LatencyStats {
     pub servo_ms_p99: Option<f64>,
     /// Grip changes in the window.
     pub grip_changes: usize,
+    /// True slip onset → the first grip raise written to the servo after it: the finger's whole
+    /// reflex, detector included. Only sources that know the truth (the simulator, replays of
+    /// its recordings) give it; `None` until one such slip was answered.
+    pub slip_reaction_ms_median: Option<f64>,
+    pub slip_reaction_ms_p99: Option<f64>,
+    /// True slips answered by a grip raise, in the window.
+    pub slips_answered: usize,
+    /// True slips since start that stopped (or whose grasp ended) before any grip raise.
+    pub slips_unanswered: u64,
     /// Frames since start whose perception fell back on the system allocator because the frame
     /// arena had no room (see `frame_arena`); 0 while the per-frame path allocates nothing.
     pub frames_allocating: usize,
@@ -120,8 +129,28 @@ pub struct LatencyRecorder {
     perception: Window,
     decision: Window,
     servo: Window,
+    reaction: Window,
+    /// The true slip going on, if any.
+    true_slip: Option<TrueSlip>,
+    slips_unanswered: u64,
     scratch: Vec<f64>,
 }
+
+/// A slip the source's ground truth reports, waiting for the finger's answer.
+#[derive(Clone, Copy, Debug)]
+struct TrueSlip {
+    /// Capture of its first slipping frame.
+    onset: Instant,
+    /// Frames since the truth last said "slipping".
+    quiet_frames: u32,
+    /// A grip raise answered it (later raises during the same slip are the controller's further
+    /// steps, not its reaction).
+    answered: bool,
+}
+
+/// A true slip that stays stopped for this many frames (200 ms at 25 fps) is over; a shorter
+/// pause is part of the same slip (stick-slip).
+pub const SLIP_OVER_FRAMES: u32 = 5;
 
 impl Default for LatencyRecorder {
     fn default() -> Self {
@@ -129,6 +158,9 @@ impl Default for LatencyRecorder {
             perception: Window::new(FRAME_WINDOW),
             decision: Window::new(FRAME_WINDOW),
             servo: Window::new(CHANGE_WINDOW),
+            reaction: Window::new(CHANGE_WINDOW),
+            true_slip: None,
+            slips_unanswered: 0,
             scratch: Vec::with_capacity(FRAME_WINDOW),
         }
     }
@@ -146,11 +178,48 @@ impl LatencyRecorder {
         self.servo.push(ms(servo));
     }
 
+    /// The ground truth of a frame captured at `captured` (sources that know it: the
+    /// simulator): whether the object in the grip slides over the gel.
+    pub fn truth(&mut self, slipping_in_grip: bool, captured: Instant) {
+        match &mut self.true_slip {
+            None if slipping_in_grip => {
+                self.true_slip = Some(TrueSlip { onset: captured, quiet_frames: 0, answered: false });
+            }
+            Some(slip) if slipping_in_grip => slip.quiet_frames = 0,
+            Some(slip) => {
+                slip.quiet_frames += 1;
+                if slip.quiet_frames >= SLIP_OVER_FRAMES {
+                    self.slips_unanswered += !slip.answered as u64;
+                    self.true_slip = None;
+                }
+            }
+            None => {}
+        }
+    }
+
+    /// A grip raise for slip (a force step) was written to the servo at `written`: the first
+    /// one during a true slip is the finger's answer to it.
+    pub fn grip_raised(&mut self, written: Instant) {
+        if let Some(slip) = self.true_slip.as_mut().filter(|s| !s.answered) {
+            slip.answered = true;
+            self.reaction.push(ms(written.saturating_duration_since(slip.onset)));
+        }
+    }
+
+    /// The grasp ended (released, object lost, fault): a slip still unanswered never was.
+    pub fn grasp_over(&mut self) {
+        if let Some(slip) = self.true_slip.take() {
+            self.slips_unanswered += !slip.answered as u64;
+        }
+    }
+
     pub fn stats(&mut self) -> LatencyStats {
         let (pm, p99, _) = quantiles(&self.perception.values, &mut self.scratch);
         let (dm, d99, _) = quantiles(&self.decision.values, &mut self.scratch);
         let changes = self.servo.values.len();
         let (sm, s99, _) = quantiles(&self.servo.values, &mut self.scratch);
+        let answered = self.reaction.values.len();
+        let (rm, r99, _) = quantiles(&self.reaction.values, &mut self.scratch);
         LatencyStats {
             perception_ms_median: pm,
             perception_ms_p99: p99,
@@ -160,6 +229,10 @@ impl LatencyRecorder {
             servo_ms_median: (changes > 0).then_some(sm),
             servo_ms_p99: (changes > 0).then_some(s99),
             grip_changes: changes,
+            slip_reaction_ms_median: (answered > 0).then_some(rm),
+            slip_reaction_ms_p99: (answered > 0).then_some(r99),
+            slips_answered: answered,
+            slips_unanswered: self.slips_unanswered,
             frames_allocating: crate::frame_arena::stats().missed_frames,
         }
     }
@@ -221,5 +294,43 @@ mod tests {
         assert_eq!((s.perception_ms_median, s.perception_ms_p99), (1.0, 2.0));
         assert_eq!((s.decision_ms_median, s.decision_ms_p99), (14.0, 19.0));
         assert_eq!((s.servo_ms_median, s.grip_changes), (Some(12.0), 1));
+    }
+
+    #[test]
+    fn a_true_slip_is_timed_from_its_onset_to_the_first_raise_only() {
+        let t0 = Instant::now();
+        let at = |ms: u64| t0 + Duration::from_millis(ms);
+        let mut r = LatencyRecorder::default();
+        r.grip_raised(at(0));
+        assert_eq!(r.stats().slips_answered, 0, "a raise without a true slip times nothing");
+        r.truth(false, at(0));
+        r.truth(true, at(40)); // onset
+        r.truth(true, at(80));
+        r.grip_raised(at(84));
+        r.truth(true, at(120));
+        r.grip_raised(at(164)); // the controller's next step, same slip
+        let s = r.stats();
+        assert_eq!((s.slips_answered, s.slip_reaction_ms_median), (1, Some(44.0)), "{s:?}");
+        // A pause shorter than SLIP_OVER_FRAMES is the same slip; a longer one ends it.
+        for k in 0..SLIP_OVER_FRAMES as u64 - 1 {
+            r.truth(false, at(200 + 40 * k));
+        }
+        r.truth(true, at(400));
+        r.grip_raised(at(410));
+        assert_eq!(r.stats().slips_answered, 1, "still the answered slip");
+        for k in 0..SLIP_OVER_FRAMES as u64 {
+            r.truth(false, at(440 + 40 * k));
+        }
+        assert_eq!(r.stats().slips_unanswered, 0, "it was answered");
+        // A slip that stops by itself, and one whose grasp ends first, went unanswered.
+        r.truth(true, at(1000));
+        for k in 0..SLIP_OVER_FRAMES as u64 {
+            r.truth(false, at(1040 + 40 * k));
+        }
+        r.truth(true, at(2000));
+        r.grasp_over();
+        r.grip_raised(at(2010));
+        let s = r.stats();
+        assert_eq!((s.slips_answered, s.slips_unanswered), (1, 2), "{s:?}");
     }
 }

@@ -303,7 +303,9 @@ function renderFooter(t) {
   if (l && l.frames > 0) {
     const ms = (m, p) => `${m.toFixed(1)} / ${p.toFixed(1)} ms`;
     const servo = l.servo_ms_median == null ? "–" : ms(l.servo_ms_median, l.servo_ms_p99);
-    setText($("latency"), `decision ${ms(l.decision_ms_median, l.decision_ms_p99)} · servo ${servo}`);
+    // The true slip → raised grip reflex, where the sensor knows the truth (the simulator).
+    const reflex = l.slip_reaction_ms_median == null ? "" : ` · slip → grip ${ms(l.slip_reaction_ms_median, l.slip_reaction_ms_p99)}`;
+    setText($("latency"), `decision ${ms(l.decision_ms_median, l.decision_ms_p99)} · servo ${servo}${reflex}`);
   }
   setText($("hw-sensor"), t.sensor ?? "–");
   setText($("hw-servo"), t.servo ?? "–");
