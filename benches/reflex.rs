@@ -9,7 +9,8 @@
 //! not measured here: the human slip reflex, 74 ± 9 ms (Johansson & Westling 1987).
 
 use serde_json::{json, Value};
-use sixthfinger::config::Config;
+#[path = "common/server.rs"]
+mod server;
 use std::time::{Duration, Instant};
 
 const GRASPS: usize = 12;
@@ -39,12 +40,8 @@ async fn until(http: &reqwest::Client, base: &str, secs: f64, what: &str, done: 
 
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
 async fn main() {
-    let dir = tempfile::tempdir().unwrap();
-    let mut config = Config::default();
-    config.server.bind = "127.0.0.1:0".parse().unwrap();
-    config.server.data_dir = dir.path().to_path_buf();
-    let running = sixthfinger::app::start(config).await.expect("server starts");
-    let base = format!("http://{}", running.addr);
+    let server = server::start().await;
+    let base = format!("http://{}", server.running.addr);
     let http = reqwest::Client::new();
     let is = |s: &Value, state: &str| s["state"] == state;
 
@@ -88,4 +85,5 @@ async fn main() {
         (f("slip_reaction_ms_median") - f("servo_ms_median")) / 40.0
     );
     println!("  for scale: the human slip reflex, 74 ± 9 ms (Johansson & Westling 1987; not measured here)");
+    server.running.stop().await.unwrap();
 }

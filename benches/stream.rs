@@ -5,7 +5,8 @@
 //! length of the control thread's statistics window, after 1 s of warm-up.
 
 use futures_util::StreamExt;
-use sixthfinger::config::Config;
+#[path = "common/server.rs"]
+mod server;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
@@ -15,12 +16,8 @@ const WINDOW: Duration = Duration::from_secs(10);
 
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
 async fn main() {
-    let dir = tempfile::tempdir().unwrap();
-    let mut config = Config::default();
-    config.server.bind = "127.0.0.1:0".parse().unwrap();
-    config.server.data_dir = dir.path().to_path_buf();
-    let running = sixthfinger::app::start(config).await.expect("server starts");
-    let addr = running.addr;
+    let server = server::start().await;
+    let addr = server.running.addr;
     let http = reqwest::Client::new();
     let state_url = format!("http://{addr}/api/v1/state");
     // Hold an object, so perception works on contact frames as in use.
@@ -68,7 +65,7 @@ async fn main() {
             task.abort();
         }
     }
-    running.stop().await.unwrap();
+    server.running.stop().await.unwrap();
 }
 
 async fn overruns(http: &reqwest::Client, url: &str) -> u64 {

@@ -157,14 +157,21 @@ fn replay_is_deterministic() {
     assert_eq!(p1, p2, "the same perception results");
 }
 
-#[test]
-fn real_time_replay_keeps_the_recorded_pace_and_loops() {
+/// The imported fixture recording played in real time (its folder lives as long as the guard),
+/// or `None` without ffmpeg.
+fn real_time_replay(looping: bool) -> Option<(tempfile::TempDir, PathBuf, ReplaySource)> {
     if !have_ffmpeg() {
-        return;
+        return None;
     }
     let out = tempfile::tempdir().unwrap();
     let dir = import_fixture(out.path());
-    let mut src = ReplaySource::open(&dir, Pace::RealTime, true).unwrap();
+    let src = ReplaySource::open(&dir, Pace::RealTime, looping).unwrap();
+    Some((out, dir, src))
+}
+
+#[test]
+fn real_time_replay_keeps_the_recorded_pace_and_loops() {
+    let Some((_out, dir, mut src)) = real_time_replay(true) else { return };
     let t0 = Instant::now();
     let ms = |m: u64| t0 + Duration::from_millis(m);
     let first = src.poll_frame(t0).unwrap().expect("frame 0 at once");
@@ -187,12 +194,7 @@ fn real_time_replay_keeps_the_recorded_pace_and_loops() {
 
 #[test]
 fn real_time_replay_wakes_the_control_loop_when_a_frame_is_due() {
-    if !have_ffmpeg() {
-        return;
-    }
-    let out = tempfile::tempdir().unwrap();
-    let dir = import_fixture(out.path());
-    let mut src = ReplaySource::open(&dir, Pace::RealTime, false).unwrap();
+    let Some((_out, _dir, mut src)) = real_time_replay(false) else { return };
     let t0 = Instant::now();
     src.poll_frame(t0).unwrap().expect("frame 0 at once");
     // Frame 1 is due at 40 ms: a wait for a tick a second away ends then, and says so.
