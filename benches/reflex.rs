@@ -1,7 +1,7 @@
 //! The finger's reflex in the simulator: from the simulator's true slip onset to the raised grip
 //! written to the servo (`latency.slip_reaction_ms` of `GET /api/v1/state`), over repeated
-//! grasps of a cup that water is poured into, with varied masses and friction so that the slips
-//! start at different phases of the frames and ticks.
+//! grasps of a cup that water is poured into, with varied masses, friction and pour times so
+//! that the slips start at different phases of the frames and ticks.
 //!
 //! Run: `cargo bench --bench reflex` (release build, about a minute). The comparison rows, from
 //! the same run: capture → grip written (`servo_ms`, the finger's own delay without the detector)
@@ -45,9 +45,12 @@ async fn main() {
     let http = reqwest::Client::new();
     let is = |s: &Value, state: &str| s["state"] == state;
 
+    let mut lost = 0;
     for i in 0..GRASPS {
-        let mass = 150.0 + 10.0 * i as f64;
-        let friction = 0.5 + 0.02 * (i % 6) as f64;
+        // Masses and friction the grip can hold once raised (a 200 g cup with 250 g poured in
+        // needs about 1150 mA at μ 0.6; the cap is 1500 mA).
+        let mass = 180.0 + 5.0 * i as f64;
+        let friction = 0.6 + 0.01 * (i % 6) as f64;
         let http_put = http.put(format!("{base}/api/v1/sim/object"));
         let r = http_put.json(&json!({"mass_g": mass, "friction": friction})).send().await.unwrap();
         assert!(r.status().is_success());
@@ -56,9 +59,15 @@ async fn main() {
         // Let the grip settle, then pour: the slip starts at a phase of its own.
         tokio::time::sleep(Duration::from_millis(300 + 7 * i as u64)).await;
         let answered = state(&http, &base).await["latency"]["slips_answered"].as_u64().unwrap();
-        post(&http, &base, "/api/v1/sim/pour", json!({"grams": 250})).await;
-        until(&http, &base, 5.0, "answered slip", |s| s["latency"]["slips_answered"].as_u64().unwrap() > answered)
-            .await;
+        post(&http, &base, "/api/v1/sim/pour", json!({"grams": 200 + 5 * i})).await;
+        let s = until(&http, &base, 5.0, "answered slip or an ended grasp", |s| {
+            s["latency"]["slips_answered"].as_u64().unwrap() > answered || !s["grasp_id"].is_i64()
+        })
+        .await;
+        if !s["grasp_id"].is_i64() {
+            lost += 1;
+            continue;
+        }
         until(&http, &base, 5.0, "holding again", |s| is(s, "holding")).await;
         post(&http, &base, "/api/v1/grasp/release", json!({})).await;
         until(&http, &base, 5.0, "idle", |s| is(s, "idle")).await;
@@ -73,6 +82,7 @@ async fn main() {
         l["slips_answered"],
         l["slips_unanswered"]
     );
+    println!("  grasps that ended before the grip was raised (object lost): {lost} of {GRASPS}");
     println!(
         "  baseline, capture → grip written (no detector delay): median {:.1} ms, p99 {:.1} ms",
         f("servo_ms_median"),
