@@ -116,6 +116,26 @@ async fn silent_servo_is_a_fault_with_advice() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_lost_answer_is_line_noise_but_answers_lost_for_a_tick_are_a_fault() {
+    let s = common::start().await;
+    holding(&s).await;
+    // A burst of noise that costs one answer (a status read, or a write's acknowledgement,
+    // which the driver retries): the grasp goes on.
+    inject(&s, json!({"servo_lose_answers": 1})).await;
+    tokio::time::sleep(std::time::Duration::from_millis(300)).await;
+    let (_, sim) = s.get("/api/v1/sim").await;
+    assert_eq!(sim["faults"]["servo_lose_answers"], 0, "the answer was lost: {sim}");
+    let t = s.state().await;
+    assert!(state_is(&t, "holding") && t["fault"].is_null(), "one lost answer stopped the grasp: {t}");
+    // Answers lost for longer than a tick period are a servo that stopped answering.
+    inject(&s, json!({"servo_lose_answers": 50})).await;
+    let fault = s.wait_for(1.0, "fault", |t| state_is(t, "fault")).await;
+    assert!(fault["fault"].as_str().unwrap().contains("did not answer"), "{fault}");
+    reset_to_idle(&s).await;
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn estop_turns_torque_off_and_needs_a_reset() {
     let s = common::start().await;
     holding(&s).await;

@@ -247,8 +247,9 @@ struct Controller {
     /// While the tactile sensor is gone: the alarm text and since when.
     sensor_lost: Option<(String, Instant)>,
     recorder: Option<TrialRecorder>,
-    /// Consecutive failed status reads.
+    /// Consecutive failed status reads, and since when they fail.
     failed_reads: u32,
+    failing_since: Option<Instant>,
 }
 
 impl Controller {
@@ -287,6 +288,7 @@ impl Controller {
             sensor_lost: None,
             recorder: setup.recorder,
             failed_reads: 0,
+            failing_since: None,
         }
     }
 
@@ -368,17 +370,22 @@ impl Controller {
                 self.status = s;
             }
             Err(e) => {
-                // One lost answer is line noise; two in a row (within two ticks) is a fault.
+                // One lost answer is line noise; answers lost for a whole tick period (two reads
+                // at least) are a fault. Time, not a count alone: a frame's early tick can read
+                // again a millisecond later, inside the same burst of noise.
+                let since = *self.failing_since.get_or_insert(now);
                 self.failed_reads += 1;
-                if self.failed_reads >= 2 {
+                let period = Duration::from_millis(self.config.tick_ms as u64);
+                if self.failed_reads >= 2 && now.saturating_duration_since(since) >= period {
                     self.actuator_fault(now, e);
                 } else {
-                    tracing::warn!("servo status read failed once: {e}");
+                    tracing::warn!("servo status read failed ({} in a row): {e}", self.failed_reads);
                 }
             }
         }
         if read_ok {
             self.failed_reads = 0;
+            self.failing_since = None;
         }
         let obs = Observation {
             now,

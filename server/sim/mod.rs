@@ -28,6 +28,9 @@ pub struct SimFaults {
     pub servo_overload: bool,
     /// The servo's answers arrive with a broken CRC (virtual MX-64 on a pty only).
     pub servo_corrupt_crc: bool,
+    /// The next this many answers are lost on the wire, as in a burst of line noise; then the
+    /// servo answers again (virtual MX-64 on a pty only; counts down as answers are lost).
+    pub servo_lose_answers: u32,
 }
 
 /// Requests to the simulator, sent through the control thread.

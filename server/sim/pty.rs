@@ -1,8 +1,8 @@
 //! Serves a [`VirtualMx64`] on a pseudo-terminal, so any Protocol 2.0 client — our driver,
 //! ROBOTIS's SDK, DYNAMIXEL Wizard pointed at the path — talks to it as to a U2D2 with one servo.
 //!
-//! Injected faults act on the wire: `servo_silent` drops every answer, `servo_corrupt_crc`
-//! breaks the CRC of each answer.
+//! Injected faults act on the wire: `servo_silent` drops every answer, `servo_lose_answers`
+//! drops the next few, `servo_corrupt_crc` breaks the CRC of each answer.
 
 use super::mx64::VirtualMx64;
 use super::Sim;
@@ -69,8 +69,13 @@ impl PtyServo {
                         Err(DecodeError::InvalidChecksum { id, .. }) if id == device.id() => Some(device.crc_error()),
                         Err(_) => None,
                     };
-                    let faults = sim.at(now).faults;
-                    let Some(reply) = reply.filter(|_| !faults.servo_silent) else { continue };
+                    let (faults, lost) = {
+                        let mut s = sim.at(now);
+                        let lost = s.faults.servo_lose_answers > 0;
+                        s.faults.servo_lose_answers = s.faults.servo_lose_answers.saturating_sub(1);
+                        (s.faults, lost)
+                    };
+                    let Some(reply) = reply.filter(|_| !faults.servo_silent && !lost) else { continue };
                     let delay_us = device.get(&mx64::RETURN_DELAY_TIME) as u64 * 2;
                     if delay_us > 0 {
                         std::thread::sleep(Duration::from_micros(delay_us));
