@@ -19,7 +19,7 @@ debounce rejects short bursts of high probability, at the cost of alarm latency 
 
 Usage:
   python models/train/calibrate_slip.py --features target/train/features.csv \
-      --probabilities target/train/fusion_probabilities.npz [--json F] [--per-object]
+      --probabilities target/train/fusion_probabilities.npz [--json F] [--per-object] [--lead]
 """
 
 import argparse
@@ -70,6 +70,8 @@ def main():
     ap.add_argument("--json")
     ap.add_argument("--per-object", action="store_true",
                     help="also list, per object, the missed slips and false alarms of the mean at the live setting")
+    ap.add_argument("--lead", action="store_true",
+                    help="also say how long before the object left the gel the mean alarmed, where it did leave")
     args = ap.parse_args()
     _, videos = load(args.features)
     saved = np.load(args.probabilities)
@@ -105,6 +107,8 @@ def main():
         json.dump(results, open(args.json, "w"), indent=1)
     if args.per_object:
         print_per_object(videos, saved, gates)
+    if args.lead:
+        print_lead(videos, saved, gates)
 
 
 def print_per_object(videos, saved, gates):
@@ -120,6 +124,32 @@ def print_per_object(videos, saved, gates):
         e["missed" if label == "slip" else "false_alarms"] += (label == "slip") != alarmed
     for obj, e in sorted(errors.items(), key=lambda oe: -(oe[1]["missed"] + oe[1]["false_alarms"])):
         print(f"{obj:26s} missed {e['missed']}/{e['slip']}  false alarms {e['false_alarms']}/{e['stable']}")
+
+
+def print_lead(videos, saved, gates, fps=25.0, gone_frames=5):
+    """The slip onset is not marked, but where a slip video's object leaves the gel (the contact
+    gate is off for its last `gone_frames` frames or more) that moment bounds it from above: how
+    long before it did the mean alarm, at the live setting?"""
+    leads, missed, late = [], 0, 0
+    for k, label, _ in videos:
+        gate = gates[k]
+        if label != "slip" or not gate.any():
+            continue
+        last = int(np.nonzero(gate)[0][-1])
+        if len(gate) - 1 - last < gone_frames:
+            continue
+        name = "/".join(k)
+        alarm = first_alarm(FUSIONS["mean of the two"](saved[name + "/gru"], saved[name + "/clip"]), gate, *LIVE)
+        if alarm is None:
+            missed += 1
+        elif alarm > last:
+            late += 1
+        else:
+            leads.append((last - alarm) / fps)
+    n = len(leads) + missed + late
+    q = np.percentile(leads, [25, 50, 75]) if leads else [float("nan")] * 3
+    print(f"slip videos whose object leaves the gel: {n}; alarmed before it left: {len(leads)}, after: {late}, "
+          f"never: {missed}; lead time median {q[1]:.2f} s (quartiles {q[0]:.2f}-{q[2]:.2f} s)")
 
 
 if __name__ == "__main__":
