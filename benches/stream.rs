@@ -5,8 +5,8 @@
 //! length of the control thread's statistics window, after 1 s of warm-up.
 
 use futures_util::StreamExt;
-#[path = "common/server.rs"]
-mod server;
+#[path = "../tests/common/mod.rs"]
+mod common;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
@@ -16,12 +16,10 @@ const WINDOW: Duration = Duration::from_secs(10);
 
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
 async fn main() {
-    let server = server::start().await;
+    let server = common::start().await;
     let addr = server.running.addr;
-    let http = reqwest::Client::new();
-    let state_url = format!("http://{addr}/api/v1/state");
     // Hold an object, so perception works on contact frames as in use.
-    http.post(format!("http://{addr}/api/v1/grasp/start")).send().await.unwrap();
+    server.press("/api/v1/grasp/start").await;
 
     println!("viewers | tick period median | tick period p99 | busy median | busy p99 | overruns | fps per viewer (min / median)");
     for viewers in [0usize, 1, 10] {
@@ -41,9 +39,9 @@ async fn main() {
         }
         tokio::time::sleep(Duration::from_secs(1)).await;
         let before: Vec<usize> = frames.iter().map(|c| c.load(Ordering::Relaxed)).collect();
-        let overruns_before = overruns(&http, &state_url).await;
+        let overruns_before = server.state().await["tick_stats"]["overruns"].as_u64().unwrap();
         tokio::time::sleep(WINDOW).await;
-        let t: serde_json::Value = http.get(&state_url).send().await.unwrap().json().await.unwrap();
+        let t = server.state().await;
         let mut fps: Vec<f64> = frames
             .iter()
             .zip(before)
@@ -65,10 +63,5 @@ async fn main() {
             task.abort();
         }
     }
-    server.running.stop().await.unwrap();
-}
-
-async fn overruns(http: &reqwest::Client, url: &str) -> u64 {
-    let t: serde_json::Value = http.get(url).send().await.unwrap().json().await.unwrap();
-    t["tick_stats"]["overruns"].as_u64().unwrap()
+    server.stop().await;
 }

@@ -247,8 +247,7 @@ struct Controller {
     /// While the tactile sensor is gone: the alarm text and since when.
     sensor_lost: Option<(String, Instant)>,
     recorder: Option<TrialRecorder>,
-    /// Consecutive failed status reads, and since when they fail.
-    failed_reads: u32,
+    /// Since when status reads fail (the first of the failed reads in a row).
     failing_since: Option<Instant>,
 }
 
@@ -287,7 +286,6 @@ impl Controller {
             applied: None,
             sensor_lost: None,
             recorder: setup.recorder,
-            failed_reads: 0,
             failing_since: None,
         }
     }
@@ -332,12 +330,9 @@ impl Controller {
                 // then on (one early tick per frame at most: 100 Hz becomes at most 125 with a
                 // 25 fps camera). Not sooner than a tenth of a period after the last tick
                 // started, so that a source that kept saying "ready" could not make the loop spin.
-                let earliest = start + period / 10;
-                if earliest > now {
-                    std::thread::sleep(earliest - now);
-                }
+                crate::sensor::sleep_until(start + period / 10);
                 if self.hw.source.wait_until(next) {
-                    next = Instant::now().max(earliest);
+                    next = Instant::now();
                 }
             } else {
                 self.stats.overruns += 1;
@@ -370,21 +365,19 @@ impl Controller {
                 self.status = s;
             }
             Err(e) => {
-                // One lost answer is line noise; answers lost for a whole tick period (two reads
-                // at least) are a fault. Time, not a count alone: a frame's early tick can read
-                // again a millisecond later, inside the same burst of noise.
-                let since = *self.failing_since.get_or_insert(now);
-                self.failed_reads += 1;
-                let period = Duration::from_millis(self.config.tick_ms as u64);
-                if self.failed_reads >= 2 && now.saturating_duration_since(since) >= period {
+                // One lost answer is line noise; answers lost for half a tick period or more (so
+                // two reads at least: on the regular grid, two ticks in a row) are a fault. Time,
+                // not a count: a frame's early tick can read again a millisecond later, inside
+                // the same burst of noise.
+                let failing = now.saturating_duration_since(*self.failing_since.get_or_insert(now));
+                if failing >= Duration::from_millis(self.config.tick_ms as u64) / 2 {
                     self.actuator_fault(now, e);
                 } else {
-                    tracing::warn!("servo status read failed ({} in a row): {e}", self.failed_reads);
+                    tracing::warn!("servo status read failed (failing for {} ms): {e}", failing.as_millis());
                 }
             }
         }
         if read_ok {
-            self.failed_reads = 0;
             self.failing_since = None;
         }
         let obs = Observation {

@@ -225,10 +225,7 @@ impl TactileSource for CaptureSource {
             // The capture thread is gone: the next poll says so. Not early, or a loop that
             // waits here would spin.
             Err(RecvTimeoutError::Disconnected) => {
-                let now = Instant::now();
-                if deadline > now {
-                    std::thread::sleep(deadline - now);
-                }
+                super::sleep_until(deadline);
                 false
             }
         }

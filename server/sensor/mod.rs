@@ -81,10 +81,15 @@ pub trait TactileSource: Send {
     /// control thread waits here between ticks, so a frame is perceived when it arrives rather
     /// than at the next tick. The default just sleeps until the deadline.
     fn wait_until(&mut self, deadline: Instant) -> bool {
-        let now = Instant::now();
-        if deadline > now {
-            std::thread::sleep(deadline - now);
-        }
+        sleep_until(deadline);
         false
+    }
+}
+
+/// Sleeps until `deadline` (not at all if it has passed).
+pub fn sleep_until(deadline: Instant) {
+    let now = Instant::now();
+    if deadline > now {
+        std::thread::sleep(deadline - now);
     }
 }

@@ -108,11 +108,7 @@ impl TactileSource for ReplaySource {
             (Pace::RealTime, Some(start)) if self.next < self.recording.index.len() => start + self.t(self.next),
             _ => deadline,
         };
-        let wake = due.min(deadline);
-        let now = Instant::now();
-        if wake > now {
-            std::thread::sleep(wake - now);
-        }
+        super::sleep_until(due.min(deadline));
         due < deadline
     }
 }
