@@ -2,8 +2,9 @@
 //! region while it rates a frame, and rewinds the region once every block has been freed, so
 //! that rating a frame never calls the system allocator.
 //!
-//! Why: tract allocates every node's output on every run (about 1 700 blocks a frame for the
-//! fused slip detector) and offers no way to hand it buffers. The system allocator may take a
+//! Why: tract allocates every node's output on every run (hundreds to thousands of blocks a
+//! frame for the learned detectors; the model card has the counts) and offers no way to hand it
+//! buffers. The system allocator may take a
 //! lock or make a system call at any of them. Inside [`frame`] they come from a bump pointer in
 //! static memory instead: bounded time, no lock, no system call.
 //!
@@ -30,7 +31,8 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 /// Regions: one per thread rating frames at once (the control thread, an `eval`, test threads).
 pub const REGIONS: usize = 4;
-/// Bytes of each region: the fused detector's frame takes 3.8 MB (about 1 780 blocks).
+/// Bytes of each region: room for the largest shipped detector's frame (see the model card's
+/// allocations per frame), with margin.
 pub const REGION_BYTES: usize = 8 << 20;
 
 /// The global allocator: a region inside [`frame`], `A` everywhere else.

@@ -11,7 +11,7 @@ one: it needs no retraining.) Two rules are tried:
 
 - `best balanced`: the threshold with the best balanced accuracy on the other folds;
 - `false alarms <= 5 %`: the lowest threshold whose false-alarm rate on the other folds is at
-  most 5 % (the issue's bound), i.e. the most recall that bound allows there.
+  most 5 % (the false-alarm target of the model card), i.e. the most recall that bound allows there.
 
 The same two rules then pick the debounce too: how many frames in a row at or over the threshold
 turn the slip gate on (the live gate: 2), from 2 to 12, jointly with the threshold. A longer

@@ -7,8 +7,8 @@
 #
 # Needs python3 (venv) and ffmpeg. Seeded: a rerun on the same data gives the same numbers.
 # The cross-validation results go to target/train/*.json; the model card quotes them.
-# CPU only: about 40 minutes on 2 cores without the transformer ablation, about 2¼ hours with it
-# (drop --ablation below to skip it; TRAIN_THREADS=2 gives the transformer both cores).
+# CPU only; the transformer ablation takes most of the time (drop --ablation below to skip it;
+# TRAIN_THREADS=2 gives the transformer both cores). models/README.md says how long a run takes.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 dataset=${1:-../shared/data/gelsight-mini-slip}

@@ -2,8 +2,8 @@
 
 tract 0.21 packs each matrix of a batched MatMul apart, with its own heap allocations: the clip
 transformer's time attention (one patch over the window's 4 frames: 96 products of 4x16 by 16x4,
-48 patches x 2 heads, then 96 of 4x4 by 4x16) made about 6 400 of its 7 800 allocations per
-frame. A batched MatMul whose output matrices have a side of at most MAX_SIDE becomes
+48 patches x 2 heads, then 96 of 4x4 by 4x16) made most of its allocations per frame (the
+model card has the counts). A batched MatMul whose output matrices have a side of at most MAX_SIDE becomes
 
     ReduceSum(Mul(Unsqueeze(A, -1), Unsqueeze(B, -3)), axis -2)
 
@@ -22,8 +22,8 @@ from onnx import helper, numpy_helper, shape_inference
 
 MAX_SIDE = 8
 # Beyond this many values the multiply-and-sum intermediate costs more than the packing saves:
-# `wide`'s time attention (192 products of 8x16 by 16x8, 196 608 values) ran 14 ms a frame so
-# written against 10-11 ms as MatMul.
+# `wide`'s time attention (192 products of 8x16 by 16x8, 196 608 values) ran slower so written
+# than as MatMul (models/EXPERIMENTS.md).
 MAX_PRODUCT = 1 << 17
 
 

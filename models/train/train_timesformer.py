@@ -59,10 +59,10 @@ def layer_norm(x, w, b):
 
 
 def softmax(x):
-    # Written out too: tract's Softmax op runs row by row and cost 12 of 18 ms per frame. And no
+    # Written out too: tract's Softmax op runs row by row and was most of a frame's cost. And no
     # Exp node: tract evaluates Exp with libm's expf from plain (SSE) code right after its AVX
-    # matrix kernels, which leave the AVX upper state set, and there each expf is ~45x slower
-    # (the four Exp nodes took 9 of 15 ms per frame in a per-node profile). For z <= 0,
+    # matrix kernels, which leave the AVX upper state set, and there each expf is many times
+    # slower (the model card has the profile). For z <= 0,
     # exp(z) = sigmoid(z) / sigmoid(-z) is the same function, accurate to float rounding (the
     # denominator stays in [0.5, 1)), and tract runs Sigmoid with its own vectorised kernel.
     z = x - x.max(-1, keepdim=True).values

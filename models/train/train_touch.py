@@ -10,9 +10,9 @@ frame with s_t >= PRESSED as "contact". Frames in between are left out (not clea
 
 Model: a small CNN on the 48x64 block-mean images (the input of server/perception/preprocess.rs)
 of the frame and of the untouched reference; it decides contact against the reference, as the
-live detector does (the reference is taken while the finger is open). A first version that saw
-the frame alone reached only 0.64 balanced accuracy object-held-out: what untouched gel looks
-like differs between sensors and illuminations. Evaluated with 4-fold cross-validation by object.
+live detector does (the reference is taken while the finger is open): what untouched gel looks
+like differs between sensors and illuminations, so the frame alone does not tell contact well
+(models/EXPERIMENTS.md). Evaluated with 4-fold cross-validation by object.
 
 Usage:
   python models/train/train_touch.py --clips target/train/clips [--export models/touch.onnx] [--json F]

@@ -133,8 +133,8 @@ impl<P: Port> Bus<P> {
         }
     }
 
-    /// 4 ms for the servo and the host's scheduler: the SDK allows 2 ms; a loaded 2-core PC needs
-    /// more.
+    /// The time an answer may take, for the servo and the host's scheduler: twice what ROBOTIS's
+    /// SDK allows, because a loaded control PC schedules the reading thread late.
     pub const SERVO_ALLOWANCE: Duration = Duration::from_millis(4);
 
     /// Changes the time allowed for the servo to answer (a virtual servo is a thread that a busy

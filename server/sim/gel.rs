@@ -13,8 +13,8 @@ use crate::sensor::{FRAME_HEIGHT, FRAME_WIDTH};
 
 const W: usize = FRAME_WIDTH as usize;
 const H: usize = FRAME_HEIGHT as usize;
-/// Marker grid of the GelSight Mini's marker gel at 320×240 (8×10, 32 px apart, as in the shared
-/// recordings).
+/// Marker grid of the GelSight Mini's marker gel at 320×240 (8×10, 32 px apart, as in the real
+/// recordings the models learn from).
 const MARKER_COLS: usize = 10;
 const MARKER_ROWS: usize = 8;
 const MARKER_PITCH: f32 = 32.0;

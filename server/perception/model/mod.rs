@@ -117,11 +117,9 @@ fn run(plan: &Plan, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
 /// tract-linalg 0.21's x86-64 assembly kernels (matrix products, sigmoid, tanh) return with the
 /// upper halves of the AVX registers still set: they never issue `vzeroupper`. Until something
 /// clears them, every call from this thread's ordinary (SSE-encoded) code into glibc's AVX maths
-/// routines pays a register-state penalty on each call. Measured on this project's x86-64
-/// machine: `expf` over 18 432 values took 3.7 ms instead of 0.08 ms, 45× slower. Our own
-/// per-frame code measured no different with or without the clearing (the slip features' maths
-/// runs between model runs); it is cleared so that no later code on the control thread pays for
-/// tract's kernels. `vzeroupper` costs a few cycles.
+/// routines pays a register-state penalty on each call, which makes `expf` and its kin many
+/// times slower (the model card has the measurement). It is cleared so that no later code on
+/// the control thread pays for tract's kernels. `vzeroupper` costs a few cycles.
 fn clear_upper_avx_state() {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx") {

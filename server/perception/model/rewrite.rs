@@ -15,8 +15,8 @@ pub(super) fn rewrite(model: TypedModel) -> TypedModel {
 /// tract 0.21's optimised kernel for element-wise ops on operands of one shape (`OptBinUnicast`)
 /// indexes past its 4-value scratch buffer on some graphs: our clip transformer's written-out
 /// layer norm ([1,1,32] × [1,1,32]) panics there, and 0.23.10 has the same code. Every such node
-/// runs tract's generic element-wise op instead: the same arithmetic (the clip model's logits
-/// agree with the unoptimised plan's to 1e-6), a few microseconds slower on these small tensors.
+/// runs tract's generic element-wise op instead: the same arithmetic (a test compares the logits
+/// with the unoptimised plan's), a little slower on these small tensors.
 pub(super) fn without_unicast_kernels(mut model: TypedModel) -> TypedModel {
     for node in model.nodes_mut() {
         if let Some(unicast) = node.op_as::<OptBinUnicast>() {
@@ -28,8 +28,7 @@ pub(super) fn without_unicast_kernels(mut model: TypedModel) -> TypedModel {
 
 /// tract 0.21 reduces with `Max`, and with `Sum` over any axis but the last, through a generic
 /// path that builds an ndarray slice, and allocates its description, for every output value:
-/// each ReduceMax of the clip transformer's softmaxes made 388 heap allocations per frame for its
-/// 384 rows, and they were the plan's most expensive nodes. (Which axis a reduction runs over
+/// a softmax's ReduceMax allocates once per row, and those were the plan's most expensive nodes. (Which axis a reduction runs over
 /// after optimisation is tract's choice: it moves axes to save transposes.) Every f32 `Max` or
 /// `Sum` over one axis runs as [`AxisReduce`] instead: one allocation, its output, and a plain
 /// loop.

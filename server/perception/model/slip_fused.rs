@@ -1,9 +1,9 @@
 //! The fused slip detector: the mean of the feature GRU's and the clip transformer's
 //! probabilities, frame by frame. Both see every frame, each with its own history.
 //!
-//! Why the mean: cross-validated on the same object-held-out folds (`models/train/fuse_slip.py`),
-//! it had the best balanced accuracy of the rows and fewer false alarms than either model alone;
-//! see `models/MODEL_CARD.md` for the figures and how little they say with 150 grasps.
+//! Why the mean: of the fusions cross-validated on the same object-held-out folds
+//! (`models/train/fuse_slip.py`), it was chosen; `models/EXPERIMENTS.md` has the figures and
+//! `models/MODEL_CARD.md` how little they say with 150 grasps.
 
 use super::{LearnedSlip, WindowSlip};
 use crate::perception::SlipDetector;

@@ -1,7 +1,7 @@
 //! The learned slip detector: the per-frame features of [`features`](crate::perception::features)
 //! into a small causal GRU (`models/slip.onnx`, trained by `models/train/train_slip.py`), run one
 //! frame at a time with its hidden state carried from frame to frame. The model is tiny (a few
-//! thousand weights), so a frame costs the feature extraction plus a few microseconds.
+//! thousand weights): a frame costs little more than the feature extraction.
 //!
 //! The file may hold one GRU or several run side by side (`train_slip.py --seeds`, whose `logit`
 //! is the logit of their mean probability); to the service both are one model whose `state` is
