@@ -4,11 +4,11 @@
 //!
 //! Run: `cargo bench --bench servo`. Targets: READ median ≤ 0.2 ms, tick I/O median ≤ 0.5 ms.
 
-use sixthfinger::config::SimConfig;
 use sixthfinger::servo::bus::{Bus, SerialPort};
 use sixthfinger::servo::finger::{Mx64Finger, Profile};
 use sixthfinger::servo::mx64::{self, TendonRange};
 use sixthfinger::servo::FingerActuator;
+use sixthfinger::sim::Config as SimConfig;
 use sixthfinger::sim::{mx64::VirtualMx64, pty::PtyServo, Sim};
 use sixthfinger::units::Milliamps;
 use std::path::Path;

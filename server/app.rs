@@ -6,10 +6,9 @@ use crate::config::{Config, SensorKind, ServoKind};
 use crate::control::trial_recording::TrialRecorder;
 use crate::control::{self, ControlSetup, Hardware};
 use crate::perception::Perception;
-use crate::sensor::replay::{Pace, ReplaySource};
 use crate::sensor::TactileSource;
 use crate::servo::bus::{Bus, SerialPort};
-use crate::servo::finger::{Mx64Finger, Profile};
+use crate::servo::finger::Mx64Finger;
 use crate::servo::FingerActuator;
 use crate::sim::{mx64::VirtualMx64, pty::PtyServo, tactile::sim_source, Sim};
 use crate::store::{recorder, Store};
@@ -59,8 +58,7 @@ fn open_servo(config: &Config, path: &str, baud: u32, allowance: Duration) -> an
     let port = SerialPort::open(path, baud)?;
     let bus = Bus::new(port, port_latency(path)).with_allowance(allowance);
     let s = &config.servo;
-    let profile = Profile { velocity: s.profile_velocity, acceleration: s.profile_acceleration };
-    let finger = Mx64Finger::init(bus, s.id, s.range(), config.safety.hard_max_current_ma, profile)
+    let finger = Mx64Finger::init(bus, s.id, s.range(), config.safety.hard_max_current_ma, s.profile())
         .with_context(|| format!("cannot set up the MX-64 (ID {}) on {path}", s.id))?;
     Ok(Box::new(finger))
 }
@@ -68,23 +66,28 @@ fn open_servo(config: &Config, path: &str, baud: u32, allowance: Duration) -> an
 /// Time the virtual MX-64 may take to answer.
 const VIRTUAL_SERVO_ALLOWANCE: Duration = Duration::from_millis(50);
 
-fn build_hardware(config: &Config) -> anyhow::Result<Hardware> {
-    let sim = Sim::new(&config.sim, Instant::now());
-    let source: Box<dyn TactileSource> = match config.hardware.sensor {
-        SensorKind::Sim => Box::new(sim_source(sim.clone(), &config.sim)),
-        SensorKind::Replay => {
-            let r = &config.replay;
-            let pace = if r.real_time { Pace::RealTime } else { Pace::AsFastAsPossible };
-            Box::new(ReplaySource::open(&r.path, pace, r.looping).context("cannot open the replay recording")?)
-        }
+/// The simulator, where anything is simulated: the handle the API's test hooks use, and the
+/// virtual MX-64, which must outlive the driver that talks to it.
+struct Simulator {
+    sim: Sim,
+    _servo: Option<PtyServo>,
+}
+
+fn build_hardware(config: &Config) -> anyhow::Result<(Hardware, Option<Simulator>)> {
+    let simulated = config.hardware.sensor == SensorKind::Sim || config.hardware.servo == ServoKind::Sim;
+    let sim = simulated.then(|| Sim::new(&config.sim, Instant::now()));
+    let source: Box<dyn TactileSource> = match (config.hardware.sensor, &sim) {
+        (SensorKind::Sim, Some(sim)) => Box::new(sim_source(sim.clone(), &config.sim)),
+        (SensorKind::Sim, None) => unreachable!("a simulated sensor makes a simulator"),
+        (SensorKind::Replay, _) => Box::new(config.replay.open().context("cannot open the replay recording")?),
         #[cfg(feature = "gelsight")]
-        SensorKind::Gelsight => Box::new(crate::sensor::gelsight::source(&config.gelsight)),
+        (SensorKind::Gelsight, _) => Box::new(crate::sensor::gelsight::source(&config.gelsight)),
         #[cfg(not(feature = "gelsight"))]
-        SensorKind::Gelsight => unreachable!("refused by Config::validate"),
+        (SensorKind::Gelsight, _) => unreachable!("refused by Config::validate"),
     };
-    let (actuator, virtual_servo) = match config.hardware.servo {
+    let (actuator, virtual_servo) = match (config.hardware.servo, &sim) {
         // The simulated mode runs the real driver against a virtual MX-64 on a pty.
-        ServoKind::Sim => {
+        (ServoKind::Sim, Some(sim)) => {
             let device = VirtualMx64::new(sim.clone(), config.servo.id, config.servo.range());
             let servo = PtyServo::spawn(device, sim.clone()).context("cannot start the virtual MX-64")?;
             let path = servo.path().to_string_lossy().into_owned();
@@ -92,11 +95,13 @@ fn build_hardware(config: &Config) -> anyhow::Result<Hardware> {
             // take to schedule it, rather than fault on a late answer.
             (open_servo(config, &path, 1_000_000, VIRTUAL_SERVO_ALLOWANCE)?, Some(servo))
         }
-        ServoKind::Mx64 => {
+        (ServoKind::Sim, None) => unreachable!("a simulated servo makes a simulator"),
+        (ServoKind::Mx64, _) => {
             (open_servo(config, &config.servo.port, config.servo.baud, Bus::<SerialPort>::SERVO_ALLOWANCE)?, None)
         }
     };
-    Ok(Hardware { source, actuator, sim: Some(sim), virtual_servo })
+    let simulator = sim.map(|sim| Simulator { sim, _servo: virtual_servo });
+    Ok((Hardware { source, actuator }, simulator))
 }
 
 /// The detectors of `perception.detector`, built once at start-up (before any hardware is
@@ -143,10 +148,11 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         None => config.grasp.clone(),
     };
     let (records_tx, records_rx) = tokio::sync::mpsc::unbounded_channel();
+    let (hardware, simulator) = build_hardware(&config)?;
     let control = control::spawn(ControlSetup {
-        hardware: build_hardware(&config)?,
+        hardware,
         perception,
-        settings: settings.clone(),
+        settings,
         config: config.control.clone(),
         next_grasp_id: store.next_grasp_id().await?,
         records: records_tx,
@@ -173,8 +179,8 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         hard_max_current: hard_max,
         telemetry_hz: config.stream.telemetry_hz,
         viewer_timeout: Duration::from_millis(config.stream.viewer_timeout_ms as u64),
-        simulated: matches!(config.hardware.servo, ServoKind::Sim) || matches!(config.hardware.sensor, SensorKind::Sim),
-        settings: Arc::new(tokio::sync::Mutex::new(settings)),
+        sim: simulator.as_ref().map(|s| s.sim.clone()),
+        settings_edit: Arc::new(tokio::sync::Mutex::new(())),
         shutdown: viewers_stop,
         recordings: config.recording.enabled.then(|| config.recordings_path()),
     };
@@ -211,6 +217,8 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
             Err(_) => tracing::warn!("some connections did not close within 5 s; stopping anyway"),
         }
         tokio::task::spawn_blocking(move || control.stop()).await?;
+        // The control thread has left the finger safe: its virtual servo may go now.
+        drop(simulator);
         recorder.await.context("the recorder task panicked")?;
         store.close().await;
         tracing::info!("stopped cleanly");

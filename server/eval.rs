@@ -13,7 +13,7 @@
 use crate::control::settings::GraspSettings;
 use crate::perception::detector_set::UnknownDetectorSet;
 use crate::perception::model::ModelError;
-use crate::perception::{DetectorSet, Perception};
+use crate::perception::{DetectorSet, Perception, SlipEvents};
 use crate::sensor::import::{read_labels, ImportError, VideoFrames};
 use crate::sensor::{Frame, FRAME_HEIGHT, FRAME_WIDTH};
 use serde::Serialize;
@@ -95,8 +95,7 @@ pub struct StreamingSlip<'a> {
     slip_threshold: f32,
     settle_frames: u64,
     contact_frames: u64,
-    /// The slip episode going on has counted.
-    counted: bool,
+    events: SlipEvents,
     started: bool,
 }
 
@@ -109,7 +108,7 @@ impl<'a> StreamingSlip<'a> {
             slip_threshold: settings.slip_threshold,
             settle_frames: (settle.as_secs_f64() * fps).ceil() as u64,
             contact_frames: 0,
-            counted: false,
+            events: SlipEvents::default(),
             started: false,
         }
     }
@@ -122,10 +121,8 @@ impl<'a> StreamingSlip<'a> {
         }
         let p = self.perception.process(frame, self.touch_threshold, self.slip_threshold);
         self.contact_frames = if p.in_contact { self.contact_frames + 1 } else { 0 };
-        // As the controller, which acts on slip from Holding on: an episode counts once, at its
-        // onset or, for one that began while the grip settled, at the end of the settle time.
-        let counts = p.slipping && self.contact_frames > self.settle_frames && !self.counted;
-        self.counted = p.slipping && (self.counted || counts);
+        // As the controller, which watches slip once the grip has settled.
+        let counts = self.events.update(p.slipping, self.contact_frames > self.settle_frames);
         (p.in_contact, p.slipping, counts)
     }
 }
@@ -191,7 +188,7 @@ pub fn eval_slip(
     let mut perception = perception(detector, models_dir)?;
     let rows = read_labels(&dataset.join("grasps.csv"))?;
     let settings = GraspSettings::default();
-    let settle = Duration::from_millis(crate::config::ControlConfig::default().settle_ms as u64);
+    let settle = Duration::from_millis(crate::control::Config::default().settle_ms as u64);
     let mut results = Vec::new();
     let mut ms = Vec::new();
     let mut grasps: Vec<(bool, bool)> = Vec::new(); // (label slip, predicted slip)

@@ -18,4 +18,6 @@ pub mod sensor;
 pub mod servo;
 pub mod sim;
 pub mod store;
+pub mod trial;
 pub mod units;
+pub mod validate;

@@ -320,7 +320,7 @@ fn sim_servo(id: u8) -> anyhow::Result<()> {
     use sixthfinger::servo::mx64::TendonRange;
     use sixthfinger::sim::{mx64::VirtualMx64, pty::PtyServo, Sim};
     use std::io::Write;
-    let sim = Sim::new(&sixthfinger::config::SimConfig::default(), std::time::Instant::now());
+    let sim = Sim::new(&sixthfinger::sim::Config::default(), std::time::Instant::now());
     let servo = PtyServo::spawn(VirtualMx64::new(sim.clone(), id, TendonRange::default()), sim)
         .context("cannot open a pseudo-terminal for the virtual servo")?;
     println!("{}", servo.path().display());

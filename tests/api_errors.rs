@@ -76,7 +76,7 @@ async fn malformed_and_impossible_requests() {
     assert_eq!(code, 409, "no grasp to log yet: {body}");
     assert!(error_of(&body).0.contains("run and release a grasp first"));
     let (code, body) = s.post("/api/v1/trials", json!({"outcome": "maybe"})).await;
-    assert_eq!((code, error_of(&body).1), (422, Some("maybe")), "{body}");
+    assert_eq!((code, error_of(&body).1), (422, Some("outcome")), "the field, not its value: {body}");
 
     let (code, body) = s.post("/api/v1/sim/pour", json!({"grams": 1e9})).await;
     assert_eq!((code, error_of(&body).1), (422, Some("grams")), "{body}");
@@ -84,5 +84,40 @@ async fn malformed_and_impossible_requests() {
     assert_eq!(code, 404, "{body}");
     let (code, body) = s.get("/api/v1/grasps/12345").await;
     assert_eq!(code, 404, "{body}");
+    s.stop().await;
+}
+
+/// Every rejection — of the path, the query, the method, the route — is the same JSON error.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_rejection_is_the_json_error_naming_its_field() {
+    let s = common::start().await;
+    let cases = [
+        (reqwest::Method::GET, "/api/v1/grasps/abc", 400, Some("id")),
+        (reqwest::Method::GET, "/api/v1/grasps/abc/recording", 400, Some("id")),
+        (reqwest::Method::GET, "/api/v1/grasps?limit=x", 400, Some("limit")),
+        (reqwest::Method::GET, "/api/v1/trials?limit=-", 400, Some("limit")),
+        (reqwest::Method::GET, "/api/v1/trials?limit=0", 422, Some("limit")),
+        (reqwest::Method::GET, "/api/v1/stream?fps=-1", 400, Some("fps")),
+        (reqwest::Method::GET, "/api/v1/stream", 400, None),
+        (reqwest::Method::DELETE, "/api/v1/state", 405, None),
+        (reqwest::Method::GET, "/api/v1/grasp/start", 405, None),
+        (reqwest::Method::PATCH, "/api/v1/settings", 405, None),
+        (reqwest::Method::GET, "/api/v1/nope", 404, None),
+        (reqwest::Method::GET, "/api/v2/state", 404, None),
+        (reqwest::Method::GET, "/api", 404, None),
+    ];
+    for (method, path, status, field) in cases {
+        let r = s.http.request(method.clone(), s.url(path)).send().await.unwrap();
+        let code = r.status().as_u16();
+        let kind = r.headers().get("content-type").map(|v| v.to_str().unwrap().to_string());
+        let body: Value = r.json().await.unwrap_or(Value::Null);
+        assert_eq!(code, status, "{method} {path}: {body}");
+        assert_eq!(kind.as_deref(), Some("application/json"), "{method} {path}");
+        let (message, named) = error_of(&body);
+        assert!(!message.is_empty(), "{method} {path}: {body}");
+        assert_eq!(named, field, "{method} {path}: {body}");
+    }
+    let (code, body) = s.post("/api/v1/grasp/start", json!({"object_id": "abc"})).await;
+    assert_eq!((code, error_of(&body).1), (422, Some("object_id")), "{body}");
     s.stop().await;
 }

@@ -9,10 +9,11 @@ mod common;
 mod ffmpeg;
 
 use ffmpeg::have_ffmpeg;
-use sixthfinger::config::{Config, DetectorChoice};
+use sixthfinger::config::Config;
 use sixthfinger::eval::{eval_touch, load_frame};
 use sixthfinger::perception::features::FEATURES;
 use sixthfinger::perception::model::{FusedSlip, LearnedSlip, LearnedTouch, WindowSlip};
+use sixthfinger::perception::DetectorChoice;
 use sixthfinger::perception::{DetectorSet, SlipDetector, TouchDetector};
 use sixthfinger::sensor::import::VideoFrames;
 use sixthfinger::sensor::Frame;
@@ -145,8 +146,8 @@ fn avx_upper_in_use() -> Option<bool> {
 }
 
 /// tract's assembly kernels leave the AVX registers' upper halves set, which makes every later
-/// call into glibc's maths routines on that thread many times slower (45× for `expf` here):
-/// each model run must leave them cleared.
+/// call into glibc's maths routines on that thread many times slower: each model run must
+/// leave them cleared.
 #[cfg(target_arch = "x86_64")]
 #[test]
 fn every_model_run_leaves_the_avx_upper_state_clear() {

@@ -8,12 +8,14 @@ mod ffmpeg;
 
 use common::state_is;
 use ffmpeg::have_ffmpeg;
-use sixthfinger::config::SensorKind;
+use sixthfinger::config::{SensorKind, ServoKind};
 use sixthfinger::perception::Perception;
 use sixthfinger::sensor::import::{import_dataset, ImportError};
 use sixthfinger::sensor::recording::{partial_path, Recording};
 use sixthfinger::sensor::replay::{Pace, ReplaySource};
 use sixthfinger::sensor::{SensorError, TactileSource};
+use sixthfinger::servo::mx64::TendonRange;
+use sixthfinger::sim::{mx64::VirtualMx64, pty::PtyServo, Config as SimConfig, Sim};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -296,4 +298,45 @@ async fn a_recording_replays_as_the_sensor_of_the_service() {
     assert_eq!(t["sensor"], "replay");
     replay.stop().await;
     drop(data);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn on_real_hardware_there_is_no_simulator_to_drive() {
+    // Real hardware as the service sees it: a recording as the sensor and an MX-64 on a serial
+    // port (a virtual one that this test owns, so nothing in the service is simulated).
+    let s = common::start().await;
+    let (_, body) = s.press("/api/v1/grasp/start").await;
+    let id = body["grasp_id"].as_i64().unwrap();
+    s.wait_for(5.0, "holding", |t| state_is(t, "holding")).await;
+    s.press("/api/v1/grasp/release").await;
+    s.wait_for(5.0, "idle", |t| state_is(t, "idle")).await;
+    let data = s.stop().await;
+    let dir = data.path().join(format!("recordings/grasp-{id:06}"));
+    let sim = Sim::new(&SimConfig::default(), std::time::Instant::now());
+    let servo = PtyServo::spawn(VirtualMx64::new(sim.clone(), 1, TendonRange::default()), sim).unwrap();
+    let port = servo.path().to_string_lossy().into_owned();
+    let real = common::start_with(move |c| {
+        c.hardware.sensor = SensorKind::Replay;
+        c.replay.path = dir;
+        c.hardware.servo = ServoKind::Mx64;
+        c.servo.port = port;
+    })
+    .await;
+    let t = real.wait_for(3.0, "replayed frames", |t| t["frame_seq"].as_u64() > Some(2)).await;
+    assert!(t["servo"].as_str().unwrap().starts_with("mx64"), "{t}");
+    for (method, path, body) in [
+        (reqwest::Method::GET, "/api/v1/sim", None),
+        (reqwest::Method::POST, "/api/v1/sim/pour", Some(serde_json::json!({"grams": 50}))),
+        (reqwest::Method::PUT, "/api/v1/sim/object", Some(serde_json::json!({"mass_g": 300, "friction": 0.5}))),
+        (reqwest::Method::PUT, "/api/v1/sim/faults", Some(serde_json::json!({"servo_silent": true}))),
+    ] {
+        let (code, answer) = real.send(method.clone(), path, body).await;
+        assert_eq!(code, 404, "{method} {path}: {answer}");
+        assert_eq!(answer["error"]["code"], "not_simulated", "{method} {path}: {answer}");
+        assert!(answer["error"]["message"].as_str().unwrap().contains("real hardware"), "{answer}");
+    }
+    let page = real.http.get(real.url("/")).send().await.unwrap().text().await.unwrap();
+    assert!(!page.contains("Pour water"), "no simulator panel on real hardware");
+    real.stop().await;
+    drop((servo, data));
 }

@@ -1,11 +1,11 @@
 //! The real MX-64 driver against the virtual MX-64 on a pseudo-terminal: the whole finger cycle
 //! through the serial port, and every injected fault surfacing as a typed error at once.
 
-use sixthfinger::config::SimConfig;
 use sixthfinger::servo::bus::{Bus, SerialPort};
 use sixthfinger::servo::finger::{Mx64Finger, Profile};
 use sixthfinger::servo::mx64::TendonRange;
 use sixthfinger::servo::{ActuatorError, FingerActuator, HardwareAlert};
+use sixthfinger::sim::Config as SimConfig;
 use sixthfinger::sim::{mx64::VirtualMx64, pty::PtyServo, Sim, SimCommand, SimFaults};
 use sixthfinger::units::{Closure, Milliamps};
 use std::time::{Duration, Instant};

@@ -7,9 +7,9 @@ one slip probability per frame; trained with a multiple-instance loss, since the
 grasp and the frame where slip starts is not marked: a slip video must have some frame with a high
 probability, a stable video none.
 
-Evaluation mirrors `sixthfinger eval slip`: the contact gate (DiffTouch: contact_share >= 1.2 %
-to enter, 2 frames up, 3 down), the slip gate (p >= threshold for 2 frames) and the settle time
-(5 frames of contact before a slip event counts); a video is `slip` if an event fires.
+Evaluation mirrors `sixthfinger eval slip` through slip_gate.py (the service's gates, their constants
+from models/slip_gate.json): the contact gate over the touch baseline's changed share, the slip gate
+and the settle time before a slip event counts; a video is `slip` if an event fires.
 
 Usage:
   python models/train/train_slip.py --features target/train/features.csv [--export models/slip.onnx]
@@ -26,9 +26,10 @@ import numpy as np
 import torch
 from torch import nn
 
+import slip_gate
+from slip_gate import first_alarm
+
 SEED = 7
-SETTLE_FRAMES = 5
-CONTACT_ON, CONTACT_OFF = 0.012, 0.0101
 
 
 def load(path):
@@ -67,43 +68,8 @@ def object_folds(objects, folds):
 
 
 def contact_gate(share):
-    """The live contact decision per frame (Hysteresis(2, 3) of the touch baseline)."""
-    on, up, down, out = False, 0, 0, []
-    for s in share:
-        if not on:
-            up = up + 1 if s >= CONTACT_ON else 0
-            if up >= 2:
-                on, down = True, 0
-        else:
-            down = down + 1 if s < CONTACT_OFF else 0
-            if down >= 3:
-                on, up = False, 0
-        out.append(on)
-    return np.asarray(out)
-
-
-def first_alarm(prob, contact, threshold, on_frames=2):
-    """The first frame where a counted slip event fires, or None (mirrors eval::StreamingSlip): the
-    first frame past the settle time at which the slip gate is on, as the controller acts on a
-    slip from Holding on, also one that began while it settled. The live gate turns on after
-    `on_frames` = 2 frames at or over the threshold (other values are for calibrate_slip.py)."""
-    slipping, up, down, contact_frames = False, 0, 0, 0
-    for t, (p, c) in enumerate(zip(prob, contact)):
-        contact_frames = contact_frames + 1 if c else 0
-        if not c:
-            slipping, up, down = False, 0, 0
-            continue
-        if not slipping:
-            up = up + 1 if p >= threshold else 0
-            if up >= on_frames:
-                slipping, down = True, 0
-        else:
-            down = down + 1 if p < 0.6 * threshold else 0
-            if down >= 3:
-                slipping, up = False, 0
-        if slipping and contact_frames > SETTLE_FRAMES:
-            return t
-    return None
+    """The live contact decision per frame, as an array (slip_gate.contact_gate)."""
+    return np.asarray(slip_gate.contact_gate(share))
 
 
 def target(label, x):

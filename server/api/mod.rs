@@ -7,11 +7,11 @@ mod pages;
 mod records;
 pub mod stream;
 
-pub use error::{ApiJson, ApiResult, AppError};
+pub use error::{ApiJson, ApiPath, ApiQuery, ApiResult, AppError};
 
 use crate::control::settings::{GraspSettings, SettingsPatch};
 use crate::control::{Command, ControlHandle, Telemetry};
-use crate::sim::{SimCommand, SimFaults, SimStatus};
+use crate::sim::{self, Sim, SimCommand, SimFaults, SimStatus};
 use crate::store::Store;
 use crate::units::Milliamps;
 use axum::body::Bytes;
@@ -35,10 +35,11 @@ pub struct AppState {
     pub hard_max_current: Milliamps,
     pub telemetry_hz: u32,
     pub viewer_timeout: std::time::Duration,
-    pub simulated: bool,
-    /// The grasp settings in force; the lock also serialises changes so two edits cannot
-    /// interleave.
-    pub settings: Arc<tokio::sync::Mutex<GraspSettings>>,
+    /// The simulator's test hooks, where anything is simulated; `None` on real hardware.
+    pub sim: Option<Sim>,
+    /// Held while settings change, so that two edits cannot interleave. The settings in force
+    /// are the control thread's, as its telemetry publishes them.
+    pub settings_edit: Arc<tokio::sync::Mutex<()>>,
     /// Turns true when the service stops, so open streams close.
     pub shutdown: tokio::sync::watch::Receiver<bool>,
     /// Where grasp recordings go; `None` when recording is off.
@@ -65,7 +66,8 @@ pub fn app(state: AppState, static_dir: PathBuf) -> Router {
         .route("/sim/pour", post(sim_pour))
         .route("/sim/object", put(sim_object))
         .route("/sim/faults", put(sim_faults))
-        .fallback(|| async { AppError::not_found("no such API endpoint: see README.md for the API") });
+        .fallback(|| async { AppError::not_found("no such API endpoint: see README.md for the API") })
+        .method_not_allowed_fallback(method_not_allowed);
     Router::new()
         .route("/", get(pages::dashboard))
         .route("/stats", get(pages::stats))
@@ -76,8 +78,28 @@ pub fn app(state: AppState, static_dir: PathBuf) -> Router {
                 .layer(SetResponseHeaderLayer::overriding(header::CACHE_CONTROL, HeaderValue::from_static("no-cache")))
                 .service(ServeDir::new(static_dir)),
         )
+        .fallback(not_found)
         .layer(TraceLayer::new_for_http())
         .with_state(state)
+}
+
+async fn method_not_allowed(method: axum::http::Method, uri: axum::http::Uri) -> AppError {
+    AppError::new(
+        StatusCode::METHOD_NOT_ALLOWED,
+        "method_not_allowed",
+        format!("{} does not take {method}: see README.md for the API", uri.path()),
+    )
+}
+
+/// Anything outside the API, the pages and the static files; JSON under `/api`, as the API's own.
+async fn not_found(uri: axum::http::Uri) -> axum::response::Response {
+    use axum::response::IntoResponse;
+    if uri.path().starts_with("/api") {
+        AppError::not_found(format!("no such API endpoint {}: the API is under /api/v1 (see README.md)", uri.path()))
+            .into_response()
+    } else {
+        (StatusCode::NOT_FOUND, "not found").into_response()
+    }
 }
 
 async fn get_state(State(s): State<AppState>) -> Json<Telemetry> {
@@ -98,7 +120,8 @@ fn optional_body<T: serde::de::DeserializeOwned + Default>(body: &Bytes) -> ApiR
     if body.iter().all(u8::is_ascii_whitespace) {
         return Ok(T::default());
     }
-    serde_json::from_slice(body).map_err(|e| AppError::bad_body(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()))
+    serde_path_to_error::deserialize(&mut serde_json::Deserializer::from_slice(body))
+        .map_err(|e| AppError::bad_body(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()))
 }
 
 async fn start_grasp(State(s): State<AppState>, body: Bytes) -> ApiResult<Json<serde_json::Value>> {
@@ -135,7 +158,7 @@ async fn estop(State(s): State<AppState>) -> ApiResult<Json<serde_json::Value>> 
 }
 
 async fn get_settings(State(s): State<AppState>) -> Json<GraspSettings> {
-    Json(s.settings.lock().await.clone())
+    Json(s.control.telemetry.borrow().settings.clone())
 }
 
 async fn put_settings(
@@ -143,23 +166,31 @@ async fn put_settings(
     ApiJson(body): ApiJson<serde_json::Map<String, serde_json::Value>>,
 ) -> ApiResult<Json<GraspSettings>> {
     let patch = SettingsPatch::from_json(&body)?;
-    let mut current = s.settings.lock().await;
-    let settings = current.patched(&patch);
+    let _editing = s.settings_edit.lock().await;
+    let settings = s.control.telemetry.borrow().settings.patched(&patch);
     settings.validate(s.hard_max_current)?;
     // Saved first: a setting the thread runs with must survive a restart.
     s.store.save_settings(&settings).await?;
     let update = settings.clone();
+    // The thread publishes the new settings before it answers: a GET after this sees them.
     s.control.request(|reply| Command::UpdateSettings { settings: update, reply }).await?;
-    *current = settings.clone();
     Ok(Json(settings))
 }
 
-async fn sim(s: &AppState, command: Option<SimCommand>) -> ApiResult<Json<SimStatus>> {
-    Ok(Json(s.control.request(|reply| Command::Sim { command, reply }).await?))
+/// The simulator, or the 404 that says this service runs on real hardware.
+fn simulator(s: &AppState) -> ApiResult<&Sim> {
+    s.sim.as_ref().ok_or_else(|| {
+        AppError::new(
+            StatusCode::NOT_FOUND,
+            "not_simulated",
+            "this service runs on real hardware: the simulator's routes (/api/v1/sim/…) exist only when \
+             hardware.sensor or hardware.servo is \"sim\"",
+        )
+    })
 }
 
 async fn sim_status(State(s): State<AppState>) -> ApiResult<Json<SimStatus>> {
-    sim(&s, None).await
+    Ok(Json(simulator(&s)?.status()))
 }
 
 #[derive(Deserialize)]
@@ -170,14 +201,15 @@ struct PourBody {
 
 /// Adds mass to the simulated object, as water poured into a held cup.
 async fn sim_pour(State(s): State<AppState>, ApiJson(b): ApiJson<PourBody>) -> ApiResult<Json<SimStatus>> {
+    let sim = simulator(&s)?;
     if !(b.grams.is_finite() && b.grams.abs() <= 2000.0) {
         return Err(AppError::invalid("grams", format!("grams must be between -2000 and 2000, got {}", b.grams)));
     }
-    let mass = sim(&s, None).await?.0.object_mass_g;
+    let mass = sim.status().object_mass_g;
     if mass + b.grams < 1.0 {
         return Err(AppError::invalid("grams", format!("the object weighs {mass} g: cannot remove {} g", -b.grams)));
     }
-    sim(&s, Some(SimCommand::Pour { grams: b.grams })).await
+    Ok(Json(sim.apply(&SimCommand::Pour { grams: b.grams })))
 }
 
 #[derive(Deserialize)]
@@ -188,15 +220,12 @@ struct ObjectBody {
 }
 
 async fn sim_object(State(s): State<AppState>, ApiJson(b): ApiJson<ObjectBody>) -> ApiResult<Json<SimStatus>> {
-    if !(b.mass_g > 0.0 && b.mass_g <= 5000.0) {
-        return Err(AppError::invalid("mass_g", format!("mass_g must be between 0 and 5000, got {}", b.mass_g)));
-    }
-    if !(b.friction > 0.05 && b.friction <= 2.0) {
-        return Err(AppError::invalid("friction", format!("friction must be between 0.05 and 2, got {}", b.friction)));
-    }
-    sim(&s, Some(SimCommand::SetObject { mass_g: b.mass_g, friction: b.friction })).await
+    let sim = simulator(&s)?;
+    sim::check_mass("mass_g", b.mass_g)?;
+    sim::check_friction("friction", b.friction)?;
+    Ok(Json(sim.apply(&SimCommand::SetObject { mass_g: b.mass_g, friction: b.friction })))
 }
 
 async fn sim_faults(State(s): State<AppState>, ApiJson(f): ApiJson<SimFaults>) -> ApiResult<Json<SimStatus>> {
-    sim(&s, Some(SimCommand::SetFaults(f))).await
+    Ok(Json(simulator(&s)?.apply(&SimCommand::SetFaults(f))))
 }

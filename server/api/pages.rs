@@ -31,7 +31,7 @@ pub struct StatsPage {
 }
 
 pub async fn dashboard(State(s): State<AppState>) -> Dashboard {
-    Dashboard { version: VERSION, sim: s.simulated }
+    Dashboard { version: VERSION, sim: s.sim.is_some() }
 }
 
 pub async fn stats(State(s): State<AppState>) -> Result<StatsPage, AppError> {
@@ -48,5 +48,5 @@ pub async fn stats(State(s): State<AppState>) -> Result<StatsPage, AppError> {
             failures: o.failures,
         })
         .collect();
-    Ok(StatsPage { version: VERSION, sim: s.simulated, rows })
+    Ok(StatsPage { version: VERSION, sim: s.sim.is_some(), rows })
 }

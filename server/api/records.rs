@@ -1,11 +1,17 @@
 //! Patients, objects, trials, grasps and success rates: thin handlers over the store.
 
-use super::{ApiJson, ApiResult, AppError, AppState};
+use super::{ApiJson, ApiPath, ApiQuery, ApiResult, AppError, AppState};
 use crate::store::{Grasp, GraspEvent, NewObject, NewPatient, NewTrial, Object, ObjectStats, Patient, Trial};
-use axum::extract::{Path, Query, State};
+use axum::extract::State;
 use axum::http::StatusCode;
 use axum::Json;
 use serde::{Deserialize, Serialize};
+
+/// A grasp's id in the path.
+#[derive(Deserialize)]
+pub struct GraspId {
+    id: i64,
+}
 
 #[derive(Deserialize)]
 pub struct Limit {
@@ -44,7 +50,7 @@ pub async fn add_patient(
     Ok((StatusCode::CREATED, Json(s.store.add_patient(&p).await?)))
 }
 
-pub async fn trials(State(s): State<AppState>, Query(l): Query<Limit>) -> ApiResult<Json<Vec<Trial>>> {
+pub async fn trials(State(s): State<AppState>, ApiQuery(l): ApiQuery<Limit>) -> ApiResult<Json<Vec<Trial>>> {
     Ok(Json(s.store.trials(l.get()?).await?))
 }
 
@@ -55,7 +61,7 @@ pub async fn add_trial(
     Ok((StatusCode::CREATED, Json(s.store.add_trial(&t).await?)))
 }
 
-pub async fn grasps(State(s): State<AppState>, Query(l): Query<Limit>) -> ApiResult<Json<Vec<Grasp>>> {
+pub async fn grasps(State(s): State<AppState>, ApiQuery(l): ApiQuery<Limit>) -> ApiResult<Json<Vec<Grasp>>> {
     Ok(Json(s.store.grasps(l.get()?).await?))
 }
 
@@ -66,7 +72,10 @@ pub struct GraspDetail {
     events: Vec<GraspEvent>,
 }
 
-pub async fn grasp(State(s): State<AppState>, Path(id): Path<i64>) -> ApiResult<Json<GraspDetail>> {
+pub async fn grasp(
+    State(s): State<AppState>,
+    ApiPath(GraspId { id }): ApiPath<GraspId>,
+) -> ApiResult<Json<GraspDetail>> {
     let grasp = s.store.grasp(id).await?;
     let events = s.store.grasp_events(id).await?;
     Ok(Json(GraspDetail { grasp, events }))
@@ -82,7 +91,10 @@ pub struct RecordingInfo {
 }
 
 /// Where a grasp's tactile recording is, and what it holds.
-pub async fn grasp_recording(State(s): State<AppState>, Path(id): Path<i64>) -> ApiResult<Json<RecordingInfo>> {
+pub async fn grasp_recording(
+    State(s): State<AppState>,
+    ApiPath(GraspId { id }): ApiPath<GraspId>,
+) -> ApiResult<Json<RecordingInfo>> {
     s.store.grasp(id).await?;
     let Some(root) = &s.recordings else {
         return Err(AppError::not_found("recording is off on this installation ([recording] enabled = false)"));

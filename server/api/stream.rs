@@ -6,11 +6,12 @@
 //! frames and lagged events instead of queueing them, and one that stops reading altogether is
 //! dropped after `stream.viewer_timeout_ms`. Nothing here can reach back into the control thread.
 
-use super::AppState;
+use super::{ApiQuery, ApiResult, AppState};
 use crate::sensor::Frame;
 use axum::body::Bytes;
+use axum::extract::ws::rejection::WebSocketUpgradeRejection;
 use axum::extract::ws::{Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
-use axum::extract::{Query, State};
+use axum::extract::State;
 use axum::response::Response;
 use futures_util::{SinkExt, StreamExt};
 use serde::{Deserialize, Serialize};
@@ -19,6 +20,33 @@ use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::{broadcast, watch};
 use tokio::time::{Instant, MissedTickBehavior};
+
+/// `[stream]`: what viewers get.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// JPEG quality of the frames sent to viewers (1–100).
+    pub jpeg_quality: u8,
+    /// Telemetry messages per second sent to each viewer.
+    pub telemetry_hz: u32,
+    /// A viewer that takes no data for this long is disconnected.
+    pub viewer_timeout_ms: u32,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config { jpeg_quality: 80, telemetry_hz: 25, viewer_timeout_ms: 10_000 }
+    }
+}
+
+impl Config {
+    pub fn validate(&self) -> Result<(), crate::validate::Invalid> {
+        use crate::validate::in_range;
+        in_range("jpeg_quality", self.jpeg_quality, 1, 100)?;
+        in_range("telemetry_hz", self.telemetry_hz, 1, 100)?;
+        in_range("viewer_timeout_ms", self.viewer_timeout_ms, 100, 600_000)
+    }
+}
 
 /// Highest frame rate a viewer can ask for.
 pub const MAX_FPS: u32 = 25;
@@ -86,12 +114,16 @@ struct Tagged<'a, T: Serialize> {
 struct EventMessage<'a> {
     #[serde(rename = "type")]
     kind: &'a str,
-    event: &'a crate::control::Event,
+    event: &'a crate::trial::Event,
 }
 
-pub async fn stream(ws: WebSocketUpgrade, Query(q): Query<StreamQuery>, State(s): State<AppState>) -> Response {
+pub async fn stream(
+    ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
+    ApiQuery(q): ApiQuery<StreamQuery>,
+    State(s): State<AppState>,
+) -> ApiResult<Response> {
     let fps = q.fps.unwrap_or(MAX_FPS).min(MAX_FPS);
-    ws.on_upgrade(move |socket| viewer(socket, s, fps))
+    Ok(ws?.on_upgrade(move |socket| viewer(socket, s, fps)))
 }
 
 /// Counts a viewer for the encoder while it lives.

@@ -7,7 +7,8 @@
 
 use super::force::ForcePolicy;
 use super::settings::GraspSettings;
-use crate::config::ControlConfig;
+use crate::perception::SlipEvents;
+pub use crate::trial::{EndReason, EventKind};
 use crate::units::{Closure, Milliamps};
 use serde::Serialize;
 use std::time::{Duration, Instant};
@@ -52,49 +53,6 @@ pub struct ActuatorGoal {
     pub current: Milliamps,
 }
 
-/// How a grasp ended, as stored with its trial.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum EndReason {
-    /// Released on command.
-    Released,
-    /// Closed fully, or for too long, without touching anything.
-    NoContact,
-    /// Contact was lost while holding (the object fell).
-    ContactLost,
-    EStop,
-    Fault,
-    /// The service stopped during the grasp.
-    Aborted,
-}
-
-impl EndReason {
-    pub fn as_str(&self) -> &'static str {
-        match self {
-            EndReason::Released => "released",
-            EndReason::NoContact => "no_contact",
-            EndReason::ContactLost => "contact_lost",
-            EndReason::EStop => "estop",
-            EndReason::Fault => "fault",
-            EndReason::Aborted => "aborted",
-        }
-    }
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum EventKind {
-    State,
-    Touch,
-    Slip,
-    ForceStep,
-    Fault,
-    GraspSaved,
-    Info,
-    /// Something needs attention but the grasp goes on (the tactile sensor is gone).
-    Alarm,
-}
-
 /// Something worth a line in the event log.
 #[derive(Clone, Debug, PartialEq)]
 pub struct MachineEvent {
@@ -110,8 +68,6 @@ pub struct Observation {
     pub in_contact: bool,
     /// Slip is going on (debounced), as of the newest frame.
     pub slipping: bool,
-    /// A new slip episode starts at the newest frame (true on its tick only).
-    pub slip_onset: bool,
     /// When the newest frame, the one `slipping` judges, was captured.
     pub seen_at: Instant,
     pub closure: Closure,
@@ -127,8 +83,8 @@ pub struct Timing {
     pub contact_lost: Duration,
 }
 
-impl From<&ControlConfig> for Timing {
-    fn from(c: &ControlConfig) -> Timing {
+impl From<&super::Config> for Timing {
+    fn from(c: &super::Config) -> Timing {
         let ms = |v: u32| Duration::from_millis(v as u64);
         Timing {
             closing_timeout: ms(c.closing_timeout_ms),
@@ -168,6 +124,7 @@ pub struct GraspMachine {
     last_contact: Instant,
     at_cap_reported: bool,
     slip_count: u32,
+    slip_events: SlipEvents,
     peak_current: Milliamps,
     /// A grasp is in progress (from start until its end is recorded).
     active: bool,
@@ -190,6 +147,7 @@ impl GraspMachine {
             last_contact: now,
             at_cap_reported: false,
             slip_count: 0,
+            slip_events: SlipEvents::default(),
             peak_current: Milliamps::ZERO,
             active: false,
             end: None,
@@ -265,6 +223,7 @@ impl GraspMachine {
             s => return Err(CommandError::Busy(s.as_str())),
         }
         self.slip_count = 0;
+        self.slip_events.reset();
         self.peak_current = Milliamps::ZERO;
         self.last_raise = None;
         self.at_cap_reported = false;
@@ -394,9 +353,8 @@ impl GraspMachine {
             self.open(now, EndReason::ContactLost, "contact lost: the object slipped out");
             return;
         }
-        // A slip event: a new onset, or a slip that was already going on when the grip settled
-        // (it began in Touching, where slip is not watched, and has no onset of its own here).
-        if obs.slip_onset || (obs.slipping && self.state == GraspState::Holding) {
+        // Slip is watched from Holding on: a slip that began while the grip settled counts now.
+        if self.slip_events.update(obs.slipping, true) {
             self.slip_count += 1;
             self.emit(EventKind::Slip, format!("slip #{}", self.slip_count));
         }
@@ -451,7 +409,6 @@ mod tests {
                 now,
                 in_contact: false,
                 slipping: false,
-                slip_onset: false,
                 seen_at: now,
                 closure: Closure(0.0),
                 present_current: Milliamps(0),
@@ -474,7 +431,6 @@ mod tests {
                     self.obs.seen_at = self.now - self.frame_age;
                 }
                 self.m.tick(&self.obs);
-                self.obs.slip_onset = false;
             }
         }
         fn kinds(&mut self) -> Vec<EventKind> {
@@ -496,7 +452,6 @@ mod tests {
         r.run(200);
         assert_eq!(r.m.state(), GraspState::Holding);
         r.obs.slipping = true;
-        r.obs.slip_onset = true;
         r.run(10);
         assert_eq!(r.m.state(), GraspState::Regrip);
         assert_eq!(r.m.goal().current, Milliamps(600));
@@ -530,7 +485,6 @@ mod tests {
         r.run(10);
         // The slip starts while the grip settles: its onset comes in Touching.
         r.obs.slipping = true;
-        r.obs.slip_onset = true;
         r.run(10);
         assert_eq!(r.m.state(), GraspState::Touching);
         r.run(200);
@@ -556,7 +510,6 @@ mod tests {
         assert_eq!(r.m.state(), GraspState::Holding);
         r.run(30);
         r.obs.slipping = true;
-        r.obs.slip_onset = true;
         r.run(10); // a frame tick
         assert_eq!(r.m.goal().current, Milliamps(600), "the first step at once");
         // 150 ms later the newest frame was captured 120 ms after the one that prompted the step.
@@ -679,7 +632,7 @@ mod tests {
                     0 => { let _ = r.m.start(r.now); }
                     1 => r.m.release(r.now),
                     2 => { r.obs.in_contact = !r.obs.in_contact; }
-                    3 => { r.obs.slipping = true; r.obs.slip_onset = true; }
+                    3 => { r.obs.slipping = true; }
                     4 => { r.obs.slipping = false; }
                     5 => {
                         let s = GraspSettings {

@@ -12,6 +12,22 @@ use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender, TryS
 use std::sync::Arc;
 use std::time::Duration;
 
+/// `[recording]`: whether and where each grasp is recorded.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Record every grasp's tactile frames and telemetry.
+    pub enabled: bool,
+    /// Folder of the recordings; relative paths are inside `server.data_dir`.
+    pub dir: PathBuf,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config { enabled: true, dir: PathBuf::from("recordings") }
+    }
+}
+
 /// The controller's view at one frame, a line of `telemetry.jsonl`.
 #[derive(Clone, Copy, Debug, Serialize)]
 pub struct FrameTelemetry {

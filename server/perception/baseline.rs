@@ -70,10 +70,15 @@ impl TouchDetector for DiffTouch {
     }
 
     fn touch_probability(&mut self, frame: &Frame) -> f32 {
-        // About 1 % of the image changed is a light touch (a 15 px contact patch).
-        logistic(self.changed_fraction(frame), 0.012, 0.003)
+        logistic(self.changed_fraction(frame), DIFF_TOUCH_CENTRE, DIFF_TOUCH_WIDTH)
     }
 }
+
+/// The changed share of the image at touch probability 0.5: about 1 % is a light touch (a 15 px
+/// contact patch). The training's contact gate works on this share (`models/slip_gate.json`).
+pub const DIFF_TOUCH_CENTRE: f32 = 0.012;
+/// How sharply the touch probability rises around [`DIFF_TOUCH_CENTRE`].
+pub const DIFF_TOUCH_WIDTH: f32 = 0.003;
 
 /// Marker pixels are darker than this luma.
 const MARKER_LUMA: u8 = 50;

@@ -136,6 +136,83 @@ impl std::fmt::Display for Fallback {
 }
 
 /// A name that is not a detector set.
+/// `perception.detector`: a [`DetectorSet`] by name, or "auto".
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub enum DetectorChoice {
+    /// The baselines with the simulated sensor, `fused` with real gel (a GelSight Mini or a
+    /// replayed recording): the models were trained on real GelSight frames, not on the
+    /// simulator's renderings, and the simulated closed-loop tests are tuned to the baselines. Of
+    /// the learned sets, `fused` scores best in the model card.
+    #[default]
+    Auto,
+    Fixed(DetectorSet),
+}
+
+impl DetectorChoice {
+    /// The detector set for a sensor that shows real gel (`true`) or the simulator's (`false`).
+    pub fn resolve(self, real_gel: bool) -> DetectorSet {
+        match self {
+            DetectorChoice::Fixed(set) => set,
+            DetectorChoice::Auto if real_gel => DetectorSet::Fused,
+            DetectorChoice::Auto => DetectorSet::Baseline,
+        }
+    }
+}
+
+impl TryFrom<String> for DetectorChoice {
+    type Error = String;
+    fn try_from(s: String) -> Result<Self, String> {
+        if s == "auto" {
+            return Ok(DetectorChoice::Auto);
+        }
+        s.parse()
+            .map(DetectorChoice::Fixed)
+            .map_err(|_| format!("unknown detector \"{s}\": use auto, {}", NAMES.join(", ")))
+    }
+}
+
+impl From<DetectorChoice> for String {
+    fn from(c: DetectorChoice) -> String {
+        match c {
+            DetectorChoice::Auto => "auto".into(),
+            DetectorChoice::Fixed(set) => set.name().into(),
+        }
+    }
+}
+
+/// `[perception]`: which touch and slip detectors the service runs, and where their models are.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// "auto", or a detector set: "baseline", "model", "timesformer", "fused" (see
+    /// [`DetectorChoice`]).
+    pub detector: DetectorChoice,
+    /// Folder of touch.onnx, slip.onnx and slip_timesformer.onnx (with its .json). A relative
+    /// path is resolved against the working directory of the process; an installation names an
+    /// absolute one. A missing model falls back to its baseline, with a warning.
+    pub models_dir: std::path::PathBuf,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config { detector: DetectorChoice::Auto, models_dir: std::path::PathBuf::from("models") }
+    }
+}
+
+impl Config {
+    pub fn validate(&self) -> Result<(), crate::validate::Invalid> {
+        if self.models_dir.as_os_str().is_empty() {
+            return Err(crate::validate::Invalid::new(
+                "models_dir",
+                "\"\"",
+                "must name the folder of the model files, e.g. \"models\" or \"/usr/local/share/sixthfinger/models\"",
+            ));
+        }
+        Ok(())
+    }
+}
+
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 #[error("unknown detector \"{0}\": available are {names}", names = NAMES.join(", "))]
 pub struct UnknownDetectorSet(pub String);

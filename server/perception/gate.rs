@@ -1,5 +1,82 @@
-//! Debouncing with hysteresis: a decision turns on after `on_frames` consecutive frames above the
-//! on-threshold and off after `off_frames` consecutive frames below the off-threshold.
+//! The live gates that turn per-frame probabilities into decisions, and the one rule that counts
+//! slip events. The controller, `eval` and the Python training (`models/train/slip_gate.py`, which
+//! reads the same constants from `models/slip_gate.json`) all decide with these.
+//!
+//! A gate is a hysteresis: a decision turns on after `on_frames` consecutive frames at or above
+//! the threshold and off after `off_frames` consecutive frames below `off_ratio` × threshold.
+
+/// How a gate debounces one probability.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GateRule {
+    pub on_frames: u32,
+    pub off_frames: u32,
+    pub off_ratio: f32,
+}
+
+/// Contact: two frames to touch, three to let go.
+pub const CONTACT: GateRule = GateRule { on_frames: 2, off_frames: 3, off_ratio: 0.7 };
+/// Slip: two frames to start, three quiet ones to stop; watched only in contact.
+pub const SLIP: GateRule = GateRule { on_frames: 2, off_frames: 3, off_ratio: 0.6 };
+
+/// The contact and slip decisions of a frame stream.
+#[derive(Clone, Debug)]
+pub struct Gates {
+    contact: Hysteresis,
+    slip: Hysteresis,
+}
+
+impl Default for Gates {
+    fn default() -> Self {
+        Gates { contact: Hysteresis::of(CONTACT), slip: Hysteresis::of(SLIP) }
+    }
+}
+
+impl Gates {
+    /// Both decisions start over (a new grasp).
+    pub fn reset(&mut self) {
+        self.contact.reset();
+        self.slip.reset();
+    }
+
+    /// The slip decision starts over (frames resume after a gap); contact stays.
+    pub fn reset_slip(&mut self) {
+        self.slip.reset();
+    }
+
+    /// One frame's probabilities; returns (in contact, slipping).
+    pub fn update(&mut self, touch: f32, slip: f32, touch_threshold: f32, slip_threshold: f32) -> (bool, bool) {
+        let (in_contact, _) = self.contact.feed(CONTACT, touch, touch_threshold);
+        if !in_contact {
+            self.slip.reset();
+            return (false, false);
+        }
+        let (slipping, _) = self.slip.feed(SLIP, slip, slip_threshold);
+        (true, slipping)
+    }
+}
+
+/// Slip events as the controller counts them: each episode of the slip decision counts once — at
+/// its onset while slip is watched, or, for one already going on when watching begins (it began
+/// while the grip settled), at that moment.
+#[derive(Clone, Debug, Default)]
+pub struct SlipEvents {
+    /// The episode going on has been counted.
+    counted: bool,
+}
+
+impl SlipEvents {
+    pub fn reset(&mut self) {
+        self.counted = false;
+    }
+
+    /// One step of the slip decision; true when a slip event counts here. Feeding the same
+    /// decision again (ticks between frames) counts nothing more.
+    pub fn update(&mut self, slipping: bool, watching: bool) -> bool {
+        let counts = slipping && watching && !self.counted;
+        self.counted = slipping && (self.counted || counts);
+        counts
+    }
+}
 
 #[derive(Clone, Debug)]
 pub struct Hysteresis {
@@ -14,9 +91,18 @@ impl Hysteresis {
         Hysteresis { on_frames, off_frames, active: false, run: 0 }
     }
 
+    pub fn of(rule: GateRule) -> Hysteresis {
+        Hysteresis::new(rule.on_frames, rule.off_frames)
+    }
+
     pub fn reset(&mut self) {
         self.active = false;
         self.run = 0;
+    }
+
+    /// Feeds one probability against `threshold` under `rule`; returns (active, turned_on_now).
+    fn feed(&mut self, rule: GateRule, p: f32, threshold: f32) -> (bool, bool) {
+        self.update(p >= threshold, p < rule.off_ratio * threshold)
     }
 
     /// Feeds one frame's comparison results; returns (active, turned_on_now).
@@ -36,6 +122,53 @@ impl Hysteresis {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_slip_episode_counts_once_at_its_onset_or_when_watching_begins() {
+        let mut e = SlipEvents::default();
+        assert!(!e.update(true, false), "not watched: the grip is settling");
+        assert!(e.update(true, true), "already going on when watching begins: counts then");
+        assert!(!e.update(true, true), "one episode, however long");
+        assert!(!e.update(false, true));
+        assert!(e.update(true, true), "a new onset");
+        let mut e = SlipEvents::default();
+        assert!(!e.update(true, false));
+        assert!(!e.update(false, false), "began and ended while settling: never counted");
+        assert!(!e.update(false, true));
+    }
+
+    #[test]
+    fn slip_is_only_decided_in_contact() {
+        let mut g = Gates::default();
+        assert_eq!(g.update(0.9, 0.9, 0.5, 0.5), (false, false));
+        assert_eq!(g.update(0.9, 0.9, 0.5, 0.5), (true, false), "contact after two frames; slip's first");
+        assert_eq!(g.update(0.9, 0.9, 0.5, 0.5), (true, true));
+        assert_eq!(g.update(0.36, 0.9, 0.5, 0.5), (true, true), "0.36 is above the contact's off level 0.35");
+        for _ in 0..2 {
+            assert_eq!(g.update(0.1, 0.9, 0.5, 0.5), (true, true));
+        }
+        assert_eq!(g.update(0.1, 0.9, 0.5, 0.5), (false, false), "out of contact: slip starts over");
+        g.update(0.9, 0.9, 0.5, 0.5);
+        assert_eq!(g.update(0.9, 0.9, 0.5, 0.5), (true, false), "two frames again before slip");
+    }
+
+    /// `models/slip_gate.json` is what the Python training reads: it must say what this file does.
+    #[test]
+    fn the_constants_file_of_the_training_says_the_same() {
+        let text = include_str!("../../models/slip_gate.json");
+        let v: serde_json::Value = serde_json::from_str(text).unwrap();
+        for (name, rule) in [("contact", CONTACT), ("slip", SLIP)] {
+            let g = &v[name];
+            assert_eq!(g["on_frames"].as_u64(), Some(rule.on_frames as u64), "{name}");
+            assert_eq!(g["off_frames"].as_u64(), Some(rule.off_frames as u64), "{name}");
+            assert_eq!(g["off_ratio"].as_f64().map(|r| r as f32), Some(rule.off_ratio), "{name}");
+        }
+        let d = &v["difftouch"];
+        assert_eq!(d["centre"].as_f64().map(|c| c as f32), Some(super::super::baseline::DIFF_TOUCH_CENTRE));
+        assert_eq!(d["width"].as_f64().map(|w| w as f32), Some(super::super::baseline::DIFF_TOUCH_WIDTH));
+        let settle = crate::control::Config::default().settle_ms;
+        assert_eq!(v["settle_ms"].as_u64(), Some(settle as u64), "the controller's default settle time");
+    }
 
     #[test]
     fn single_spike_does_not_fire() {

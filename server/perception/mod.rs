@@ -12,8 +12,8 @@ pub mod model;
 pub mod preprocess;
 
 use crate::sensor::Frame;
-pub use detector_set::{DetectorSet, Fallback};
-pub use gate::Hysteresis;
+pub use detector_set::{Config, DetectorChoice, DetectorSet, Fallback};
+pub use gate::{Gates, Hysteresis, SlipEvents};
 
 /// Decides contact in a frame, against a no-contact reference image where the detector needs one.
 pub trait TouchDetector: Send {
@@ -52,21 +52,18 @@ pub struct Percept {
     pub in_contact: bool,
     /// Slip is going on (debounced).
     pub slipping: bool,
-    /// A new slip event starts at this frame.
-    pub slip_onset: bool,
 }
 
 /// Touch and slip detectors with the debouncing that turns their probabilities into decisions.
 pub struct Perception {
     touch: Box<dyn TouchDetector>,
     slip: Box<dyn SlipDetector>,
-    contact_gate: Hysteresis,
-    slip_gate: Hysteresis,
+    gates: Gates,
 }
 
 impl Perception {
     pub fn new(touch: Box<dyn TouchDetector>, slip: Box<dyn SlipDetector>) -> Perception {
-        Perception { touch, slip, contact_gate: Hysteresis::new(2, 3), slip_gate: Hysteresis::new(2, 3) }
+        Perception { touch, slip, gates: Gates::default() }
     }
 
     /// The non-learned baselines.
@@ -83,8 +80,7 @@ impl Perception {
     pub fn reset(&mut self, reference: &Frame) {
         self.touch.set_reference(reference);
         self.slip.reset();
-        self.contact_gate.reset();
-        self.slip_gate.reset();
+        self.gates.reset();
     }
 
     /// Whether the touch detector needs an untouched reference (see [`Perception::reset`]).
@@ -101,7 +97,7 @@ impl Perception {
     /// starts over; the untouched-gel reference and the contact decision stay.
     pub fn resume_after_gap(&mut self) {
         self.slip.reset();
-        self.slip_gate.reset();
+        self.gates.reset_slip();
     }
 
     /// Prepares the calling thread to rate frames without allocating: call it once on the thread
@@ -116,14 +112,8 @@ impl Perception {
     pub fn process(&mut self, frame: &Frame, touch_threshold: f32, slip_threshold: f32) -> Percept {
         let (touch, slip) =
             crate::frame_arena::frame(|| (self.touch.touch_probability(frame), self.slip.slip_probability(frame)));
-        let (in_contact, _) = self.contact_gate.update(touch >= touch_threshold, touch < 0.7 * touch_threshold);
-        let (slipping, slip_onset) = if in_contact {
-            self.slip_gate.update(slip >= slip_threshold, slip < 0.6 * slip_threshold)
-        } else {
-            self.slip_gate.reset();
-            (false, false)
-        };
-        Percept { touch, slip, in_contact, slipping, slip_onset }
+        let (in_contact, slipping) = self.gates.update(touch, slip, touch_threshold, slip_threshold);
+        Percept { touch, slip, in_contact, slipping }
     }
 }
 

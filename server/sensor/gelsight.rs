@@ -1,126 +1,53 @@
-//! The GelSight Mini over V4L2 (nokhwa), cargo feature `gelsight`.
-//!
-//! Opens the camera found by name or USB id (`super::discovery`), asks for its one mode (MJPEG
-//! 3280×2464 at 25 fps), switches auto exposure and auto white balance off where the camera
-//! offers the controls, and hands the raw MJPEG of each frame to the reduced-scale decoder
-//! (`super::decode`). Frames are stamped when the driver hands them over, before decoding. A
-//! failing read closes the device; [`CaptureSource`] reopens it with back-off.
+//! The GelSight Mini: its `[gelsight]` section, and (cargo feature `gelsight`) its capture over
+//! V4L2 in [`camera`].
 
-use super::capture::{Backoff, Camera, CaptureSource, Captured};
-use super::decode::decode_frame;
-use super::discovery::{find_sensor, video_devices_in, Selector};
-use super::{FRAME_HEIGHT, FRAME_WIDTH};
-use crate::config::GelSightConfig;
-use nokhwa::pixel_format::RgbFormat;
-use nokhwa::utils::{
-    CameraFormat, CameraIndex, ControlValueSetter, FrameFormat, KnownCameraControl, RequestedFormat,
-    RequestedFormatType, Resolution,
-};
-use std::path::Path;
-use std::time::{Duration, Instant};
+use crate::validate::{in_range, Invalid};
+use serde::{Deserialize, Serialize};
 
-/// V4L2 control ids the UVC driver uses for the camera's auto modes (linux/v4l2-controls.h).
-const V4L2_CID_EXPOSURE_AUTO: u128 = 0x009a_0901;
-const V4L2_CID_EXPOSURE_ABSOLUTE: u128 = 0x009a_0902;
-const V4L2_CID_AUTO_WHITE_BALANCE: u128 = 0x0098_090c;
-const V4L2_CID_WHITE_BALANCE_TEMPERATURE: u128 = 0x0098_091a;
-/// `V4L2_EXPOSURE_MANUAL` of the exposure_auto menu.
-const EXPOSURE_MANUAL: i64 = 1;
+#[cfg(feature = "gelsight")]
+mod camera;
+#[cfg(feature = "gelsight")]
+pub use camera::source;
 
-/// Undecodable frames in a row that are skipped before the stream counts as broken.
-const MAX_BAD_FRAMES: u32 = 4;
-
-pub struct GelSightCamera {
-    config: GelSightConfig,
-    camera: Option<nokhwa::Camera>,
+/// `[gelsight]`: which camera, its fixed exposure and white balance, and when it counts as lost.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Which camera: "auto" (the first GelSight Mini, by USB id 0c45:636d or name), a piece of
+    /// its V4L2 name (e.g. the serial "28DJ-3ENE"), a USB id "vvvv:pppp", or a /dev path.
+    pub device: String,
+    /// No frame for this long counts as a lost sensor (the camera delivers 25 frames a second).
+    pub stall_ms: u32,
+    /// Manual exposure (V4L2 exposure_absolute, 100 µs units) with auto exposure off.
+    pub exposure: i64,
+    /// Manual white balance temperature, kelvin, with auto white balance off.
+    pub white_balance_k: i64,
+    /// First wait before reopening a lost camera; it doubles up to `reconnect_max_ms`.
+    pub reconnect_first_ms: u32,
+    pub reconnect_max_ms: u32,
 }
 
-/// The GelSight Mini as the control thread sees it: captured on its own thread, reconnecting.
-pub fn source(config: &GelSightConfig) -> CaptureSource {
-    let backoff = Backoff {
-        first: Duration::from_millis(config.reconnect_first_ms as u64),
-        max: Duration::from_millis(config.reconnect_max_ms as u64),
-    };
-    let stall = Some(Duration::from_millis(config.stall_ms as u64));
-    let config = config.clone();
-    CaptureSource::spawn("gelsight", move || GelSightCamera { config, camera: None }, backoff, stall)
-}
-
-impl GelSightCamera {
-    fn set_controls(&self, camera: &mut nokhwa::Camera) {
-        let c = &self.config;
-        let controls = [
-            ("exposure_auto (manual)", V4L2_CID_EXPOSURE_AUTO, ControlValueSetter::Integer(EXPOSURE_MANUAL)),
-            ("exposure_absolute", V4L2_CID_EXPOSURE_ABSOLUTE, ControlValueSetter::Integer(c.exposure)),
-            ("white_balance_automatic (off)", V4L2_CID_AUTO_WHITE_BALANCE, ControlValueSetter::Boolean(false)),
-            (
-                "white_balance_temperature",
-                V4L2_CID_WHITE_BALANCE_TEMPERATURE,
-                ControlValueSetter::Integer(c.white_balance_k),
-            ),
-        ];
-        for (name, id, value) in controls {
-            // Cameras differ in what they expose; a missing control is worth a line, not a failure.
-            if let Err(e) = camera.set_camera_control(KnownCameraControl::Other(id), value) {
-                tracing::warn!("GelSight: cannot set {name}: {e}; lighting may drift");
-            }
+impl Default for Config {
+    fn default() -> Self {
+        Config {
+            device: "auto".into(),
+            stall_ms: 100,
+            exposure: 180,
+            white_balance_k: 4500,
+            reconnect_first_ms: 20,
+            reconnect_max_ms: 1000,
         }
     }
 }
 
-impl Camera for GelSightCamera {
-    fn open(&mut self) -> Result<String, String> {
-        let devices = video_devices_in(Path::new("/sys/class/video4linux"));
-        let device = find_sensor(&devices, &Selector::parse(&self.config.device))?;
-        let n: u32 = device
-            .path
-            .to_string_lossy()
-            .trim_start_matches("/dev/video")
-            .parse()
-            .map_err(|_| format!("{} is not a /dev/videoN node", device.path.display()))?;
-        let mode = CameraFormat::new(Resolution::new(3280, 2464), FrameFormat::MJPEG, 25);
-        let format = RequestedFormat::new::<RgbFormat>(RequestedFormatType::Closest(mode));
-        let mut camera = nokhwa::Camera::new(CameraIndex::Index(n), format)
-            .map_err(|e| format!("cannot open {} ({}): {e}", device.path.display(), device.name))?;
-        self.set_controls(&mut camera);
-        camera.open_stream().map_err(|e| format!("cannot start streaming from {}: {e}", device.path.display()))?;
-        let f = camera.camera_format();
-        let found = format!(
-            "{} \"{}\" {}×{} {:?} @ {} fps",
-            device.path.display(),
-            device.name,
-            f.width(),
-            f.height(),
-            f.format(),
-            f.frame_rate()
-        );
-        self.camera = Some(camera);
-        Ok(found)
-    }
-
-    fn grab(&mut self) -> Result<Captured, String> {
-        let camera = self.camera.as_mut().ok_or("grab before open")?;
-        let mut rgb = vec![0u8; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
-        // A torn USB transfer gives one broken JPEG: skip it. Several in a row mean the stream is
-        // broken, and the capture thread reopens it.
-        let mut bad = 0;
-        loop {
-            let jpeg = camera.frame_raw().map_err(|e| format!("camera read failed: {e}"))?;
-            let captured = Instant::now();
-            match decode_frame(&jpeg, &mut rgb) {
-                Ok(()) => return Ok(Captured { captured, width: FRAME_WIDTH, height: FRAME_HEIGHT, rgb, truth: None }),
-                Err(e) if bad < MAX_BAD_FRAMES => {
-                    bad += 1;
-                    tracing::warn!("GelSight: skipping a bad frame: {e}");
-                }
-                Err(e) => return Err(format!("{MAX_BAD_FRAMES} bad frames in a row from the camera: {e}")),
-            }
+impl Config {
+    pub fn validate(&self) -> Result<(), Invalid> {
+        in_range("stall_ms", self.stall_ms, 20, 10_000)?;
+        in_range("reconnect_first_ms", self.reconnect_first_ms, 1, 10_000)?;
+        in_range("reconnect_max_ms", self.reconnect_max_ms, self.reconnect_first_ms, 60_000)?;
+        if !(2_000..=10_000).contains(&self.white_balance_k) {
+            return Err(Invalid::new("white_balance_k", self.white_balance_k, "must be between 2000 and 10000 K"));
         }
-    }
-
-    fn close(&mut self) {
-        if let Some(mut c) = self.camera.take() {
-            let _ = c.stop_stream();
-        }
+        in_range("exposure", self.exposure, 1, 10_000)
     }
 }

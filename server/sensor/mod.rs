@@ -5,7 +5,6 @@
 pub mod capture;
 pub mod decode;
 pub mod discovery;
-#[cfg(feature = "gelsight")]
 pub mod gelsight;
 pub mod import;
 pub mod recording;

@@ -5,6 +5,45 @@ use super::{Frame, SensorError, TactileSource};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
+/// `[replay]`: the recording played as the sensor (`hardware.sensor = "replay"`).
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// The recording folder to play (see docs/recordings.md).
+    pub path: std::path::PathBuf,
+    /// Play at the recorded speed (true) or as fast as the controller polls (false).
+    pub real_time: bool,
+    /// Start again at the end instead of reporting the sensor lost.
+    #[serde(rename = "loop")]
+    pub looping: bool,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config { path: std::path::PathBuf::new(), real_time: true, looping: true }
+    }
+}
+
+impl Config {
+    /// Checks that `path` is a recording; only when the replay is the sensor.
+    pub fn validate(&self) -> Result<(), crate::validate::Invalid> {
+        if !self.path.join("meta.json").is_file() {
+            return Err(crate::validate::Invalid::new(
+                "path",
+                format!("\"{}\"", self.path.display()),
+                "must name a recording folder (one with meta.json), e.g. data/recordings/grasp-000001",
+            ));
+        }
+        Ok(())
+    }
+
+    /// Opens the recording for playback at the configured pace.
+    pub fn open(&self) -> Result<ReplaySource, RecordingError> {
+        let pace = if self.real_time { Pace::RealTime } else { Pace::AsFastAsPossible };
+        ReplaySource::open(&self.path, pace, self.looping)
+    }
+}
+
 /// How fast a replay runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]

@@ -13,16 +13,19 @@
 use super::bus::{Bus, BusError, Port};
 use super::mx64::{self, hw_error, TendonRange};
 use super::protocol::StatusError;
-use super::{ActuatorError, ActuatorStatus, FingerActuator, HardwareAlert};
+use super::{ActuatorError, ActuatorStatus, FingerActuator, HardwareAlert, HardwareFault, Unsupported};
 use crate::units::{Closure, Milliamps};
+use crate::validate::{in_range, Invalid};
 use std::time::{Duration, Instant};
 
 impl From<BusError> for ActuatorError {
     fn from(e: BusError) -> ActuatorError {
         match e {
-            BusError::Timeout { .. } => ActuatorError::NoResponse(e.to_string()),
-            BusError::Status { error: StatusError::ResultFail, .. } => ActuatorError::Hardware(e.to_string()),
-            _ => ActuatorError::Link(e.to_string()),
+            BusError::Timeout { .. } => ActuatorError::NoResponse(e),
+            BusError::Status { error: StatusError::ResultFail, .. } => {
+                ActuatorError::Hardware(HardwareFault::Refused(e))
+            }
+            _ => ActuatorError::Link(e),
         }
     }
 }
@@ -38,6 +41,89 @@ fn alert_of(bits: u8) -> HardwareAlert {
         HardwareAlert::MotorEncoder
     } else {
         HardwareAlert::InputVoltage
+    }
+}
+
+/// `[servo]`: the servo on the bus and the finger's tendon range.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Serial port of the U2D2 (ignored by the simulator, which makes its own).
+    pub port: String,
+    /// Must match the servo's Baud Rate register (57600 from the factory).
+    pub baud: u32,
+    pub id: u8,
+    /// Goal/Present Position of the open finger, ticks.
+    pub open_position: i64,
+    /// Goal/Present Position of the fully closed finger (end of tendon travel), ticks.
+    pub closed_position: i64,
+    /// Profile Velocity of moves, 0.229 rpm per unit (0 = unlimited).
+    pub profile_velocity: u32,
+    /// Profile Acceleration of moves, 214.577 rev/min² per unit (0 = unlimited).
+    pub profile_acceleration: u32,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        let range = TendonRange::default();
+        Config {
+            port: "/dev/ttyUSB0".into(),
+            baud: 1_000_000,
+            id: 1,
+            open_position: range.open,
+            closed_position: range.closed,
+            profile_velocity: 0,
+            profile_acceleration: 0,
+        }
+    }
+}
+
+/// Fewest ticks between the open and the closed position: less is not a tendon's travel.
+const MIN_TRAVEL: i64 = 256;
+
+impl Config {
+    pub fn range(&self) -> TendonRange {
+        TendonRange { open: self.open_position, closed: self.closed_position }
+    }
+
+    pub fn profile(&self) -> Profile {
+        Profile { velocity: self.profile_velocity, acceleration: self.profile_acceleration }
+    }
+
+    /// Checks each value against the MX-64's control table. `needs_port`: a real servo is used.
+    pub fn validate(&self, needs_port: bool) -> Result<(), Invalid> {
+        in_range("id", self.id as i64, mx64::ID.min, mx64::ID.max)?;
+        if !mx64::BAUD_RATES.contains(&self.baud) {
+            return Err(Invalid::new(
+                "baud",
+                self.baud,
+                format!("must be one the MX-64 supports: {:?}", mx64::BAUD_RATES),
+            ));
+        }
+        let (lo, hi) = (mx64::GOAL_POSITION.min, mx64::GOAL_POSITION.max);
+        let inside = |p: i64| (lo..=hi).contains(&p);
+        if (self.closed_position - self.open_position).abs() < MIN_TRAVEL
+            || !inside(self.open_position)
+            || !inside(self.closed_position)
+        {
+            return Err(Invalid::new(
+                "closed_position",
+                self.closed_position,
+                format!("open and closed positions must lie within ±{hi} ticks and at least {MIN_TRAVEL} ticks apart"),
+            ));
+        }
+        let v = &mx64::PROFILE_VELOCITY;
+        in_range("profile_velocity", self.profile_velocity as i64, v.min, v.max)?;
+        let a = &mx64::PROFILE_ACCELERATION;
+        in_range("profile_acceleration", self.profile_acceleration as i64, a.min, a.max)?;
+        if needs_port && self.port.trim().is_empty() {
+            return Err(Invalid::new(
+                "port",
+                "\"\"",
+                "name the U2D2's serial port, e.g. /dev/ttyUSB0 (see `sixthfinger devices`)",
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -75,11 +161,7 @@ impl<P: Port> Mx64Finger<P> {
             Ok(answer) => answer,
             Err(e @ BusError::Timeout { .. }) => {
                 if bus.answers_protocol_1(id).unwrap_or(false) {
-                    return Err(ActuatorError::Link(format!(
-                        "servo ID {id} on {port} answers Protocol 1.0, not 2.0. With the factory firmware (model 310) \
-                         flash the MX(2.0) firmware with DYNAMIXEL Wizard 2.0 (Tools → Firmware Recovery, MX-64); \
-                         with MX(2.0) firmware set Protocol Type (address 13) back to 2 in DYNAMIXEL Wizard"
-                    )));
+                    return Err(ActuatorError::Unsupported(Unsupported::AnswersProtocol1 { id, port }));
                 }
                 return Err(e.into());
             }
@@ -88,16 +170,9 @@ impl<P: Port> Mx64Finger<P> {
         match model {
             mx64::MODEL_NUMBER => {}
             mx64::MODEL_NUMBER_PROTOCOL_1 => {
-                return Err(ActuatorError::Link(format!(
-                    "servo ID {id} on {port} is an MX-64 with Protocol 1.0 firmware (model 310): flash the MX(2.0) \
-                     firmware with DYNAMIXEL Wizard 2.0 (Tools → Firmware Recovery)"
-                )))
+                return Err(ActuatorError::Unsupported(Unsupported::Protocol1Firmware { id, port }))
             }
-            other => {
-                return Err(ActuatorError::Link(format!(
-                    "servo ID {id} on {port} is model {other}, not an MX-64(2.0) (model 311)"
-                )))
-            }
+            other => return Err(ActuatorError::Unsupported(Unsupported::OtherModel { id, port, model: other })),
         }
         let limit_raw = mx64::current_to_raw(current_limit).clamp(0, mx64::CURRENT_LIMIT_MAX);
         bus.write(id, mx64::TORQUE_ENABLE.addr, &[0])?;

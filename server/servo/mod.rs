@@ -1,5 +1,6 @@
 //! The finger actuator: what the control thread asks of the servo, whatever drives it.
-//! Today: the simulated finger (`crate::sim::finger`); the Dynamixel MX-64 driver joins here.
+//! One implementation: [`finger::Mx64Finger`], the Dynamixel MX-64(2.0) driver, which runs the
+//! same on a real servo and on the simulator's virtual MX-64.
 //!
 //! The actuator works like the MX-64's current-based position mode (operating mode 5): it moves
 //! towards a goal position, and the goal current caps its force. Closing on an object with a goal
@@ -10,6 +11,8 @@ pub mod discovery;
 pub mod finger;
 pub mod mx64;
 pub mod protocol;
+
+pub use finger::Config;
 
 use crate::units::{Closure, Milliamps};
 use std::time::Instant;
@@ -48,15 +51,46 @@ impl std::fmt::Display for HardwareAlert {
     }
 }
 
-/// An actuator failure; the control thread turns it into the Fault state.
+/// The servo's hardware error: an alert it raised while answering, or a transaction it refused
+/// because of one.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum HardwareFault {
+    #[error("{0}")]
+    Alert(HardwareAlert),
+    #[error("{0}")]
+    Refused(bus::BusError),
+}
+
+/// A servo on the bus that this driver cannot drive, and how to make it one it can.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum Unsupported {
+    #[error(
+        "servo ID {id} on {port} answers Protocol 1.0, not 2.0. With the factory firmware (model 310) \
+         flash the MX(2.0) firmware with DYNAMIXEL Wizard 2.0 (Tools → Firmware Recovery, MX-64); \
+         with MX(2.0) firmware set Protocol Type (address 13) back to 2 in DYNAMIXEL Wizard"
+    )]
+    AnswersProtocol1 { id: u8, port: String },
+    #[error(
+        "servo ID {id} on {port} is an MX-64 with Protocol 1.0 firmware (model 310): flash the MX(2.0) \
+         firmware with DYNAMIXEL Wizard 2.0 (Tools → Firmware Recovery)"
+    )]
+    Protocol1Firmware { id: u8, port: String },
+    #[error("servo ID {id} on {port} is model {model}, not an MX-64(2.0) (model 311)")]
+    OtherModel { id: u8, port: String, model: u16 },
+}
+
+/// An actuator failure, with the facts of the transaction that failed; the control thread turns
+/// it into the Fault state (`control::safety` says how).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ActuatorError {
     #[error("servo did not answer: {0}")]
-    NoResponse(String),
+    NoResponse(bus::BusError),
     #[error("servo reported a hardware error: {0}; torque is off until it is rebooted")]
-    Hardware(String),
+    Hardware(HardwareFault),
     #[error("servo link failed: {0}")]
-    Link(String),
+    Link(bus::BusError),
+    #[error("servo link failed: {0}")]
+    Unsupported(Unsupported),
 }
 
 /// The finger's motor, owned by the control thread.

@@ -1,9 +1,11 @@
-//! The embedded simulator: one shared mechanical [`physics::World`] seen by a simulated finger
-//! actuator ([`finger::SimFinger`]) and a simulated tactile sensor ([`tactile::SimTactile`]).
-//! Physics and rendering are kept apart (`physics.rs` vs `gel.rs`) so either can deepen alone.
+//! The embedded simulator: one shared mechanical [`physics::World`] seen by a virtual MX-64 on a
+//! pseudo-terminal ([`mx64::VirtualMx64`] behind [`pty::PtyServo`], which the real driver talks
+//! to) and a simulated camera ([`tactile::sim_source`]). Physics and rendering are kept apart
+//! (`physics.rs` vs `gel.rs`) so either can deepen alone.
 //!
-//! Both halves live on the control thread; the mutex only serialises the two of them and the
-//! control thread's handling of [`SimCommand`]s, never the web side.
+//! `app` wires it: the devices run on their own threads, and the API holds a [`Sim`] handle for
+//! the test hooks (pour, object, faults). The control thread does not know it is simulated. The
+//! mutex is held for a few field updates at a time, so no side waits on another for long.
 
 pub mod gel;
 pub mod mx64;
@@ -11,10 +13,64 @@ pub mod physics;
 pub mod pty;
 pub mod tactile;
 
-use crate::config::SimConfig;
+use crate::validate::Invalid;
 use serde::{Deserialize, Serialize};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Instant;
+
+/// `[sim]`: the simulated object and camera.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Mass of the simulated object.
+    pub object_mass_g: f64,
+    /// Static friction coefficient between gel and object.
+    pub friction: f64,
+    /// Seed of the sensor noise, so simulated runs repeat.
+    pub seed: u64,
+    /// Simulated camera frame rate.
+    pub fps: f64,
+    /// Shape of the simulated object where it touches the gel: sphere, cylinder, box, textured.
+    pub indenter: gel::Indenter,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config { object_mass_g: 200.0, friction: 0.6, seed: 1, fps: 25.0, indenter: Default::default() }
+    }
+}
+
+/// Heaviest object the simulated finger is given.
+pub const MAX_MASS_G: f64 = 5_000.0;
+
+/// An object's mass: above 0 and at most [`MAX_MASS_G`].
+pub fn check_mass(key: &str, grams: f64) -> Result<(), Invalid> {
+    if grams > 0.0 && grams <= MAX_MASS_G {
+        Ok(())
+    } else {
+        Err(Invalid::new(key, grams, format!("must be between 0 and {MAX_MASS_G} g")))
+    }
+}
+
+/// A static friction coefficient: above 0.05 (nothing could be held) and at most 2.
+pub fn check_friction(key: &str, friction: f64) -> Result<(), Invalid> {
+    if friction > 0.05 && friction <= 2.0 {
+        Ok(())
+    } else {
+        Err(Invalid::new(key, friction, "must be between 0.05 and 2"))
+    }
+}
+
+impl Config {
+    pub fn validate(&self) -> Result<(), Invalid> {
+        check_mass("object_mass_g", self.object_mass_g)?;
+        check_friction("friction", self.friction)?;
+        if !(self.fps >= 1.0 && self.fps <= 120.0) {
+            return Err(Invalid::new("fps", self.fps, "must be between 1 and 120"));
+        }
+        Ok(())
+    }
+}
 
 /// Faults the simulator can inject, to exercise the controller's fault handling.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -71,7 +127,7 @@ pub struct Sim {
 }
 
 impl Sim {
-    pub fn new(config: &SimConfig, epoch: Instant) -> Sim {
+    pub fn new(config: &Config, epoch: Instant) -> Sim {
         let world = physics::World::new(config.object_mass_g / 1000.0, config.friction);
         Sim { state: Arc::new(Mutex::new(SimState { world, faults: SimFaults::default() })), epoch }
     }

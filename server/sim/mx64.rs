@@ -363,7 +363,7 @@ impl VirtualMx64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::SimConfig;
+    use crate::sim::Config as SimConfig;
 
     fn servo() -> VirtualMx64 {
         VirtualMx64::new(Sim::new(&SimConfig::default(), Instant::now()), 1, TendonRange::default())

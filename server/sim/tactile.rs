@@ -5,8 +5,8 @@
 //! normal force).
 
 use super::gel::{GelRenderer, Indenter};
+use super::Config as SimConfig;
 use super::Sim;
-use crate::config::SimConfig;
 use crate::sensor::capture::{Backoff, Camera, CaptureSource, Captured};
 use crate::sensor::{Truth, FRAME_HEIGHT, FRAME_WIDTH};
 use std::time::{Duration, Instant};

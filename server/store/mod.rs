@@ -3,9 +3,8 @@
 
 pub mod recorder;
 
-use crate::control::grasp::EventKind;
 use crate::control::settings::GraspSettings;
-use crate::control::Record;
+use crate::trial::{EventKind, Record};
 use crate::units::unix_ms_now;
 use serde::{Deserialize, Serialize};
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous};

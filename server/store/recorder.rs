@@ -2,8 +2,7 @@
 //! order, so the control loop never waits on the disk.
 
 use super::Store;
-use crate::control::grasp::EventKind;
-use crate::control::{Event, Record};
+use crate::trial::{Event, EventKind, Record};
 use std::time::Instant;
 use tokio::sync::{broadcast, mpsc};
 

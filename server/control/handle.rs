@@ -1,0 +1,98 @@
+//! The control thread as the rest of the service sees it: what it starts with, how it is
+//! started and stopped, and the handle through which the web side commands and watches it.
+
+use super::messages::{Command, ControlError, Reply, Telemetry};
+use super::settings::GraspSettings;
+use super::thread::Controller;
+use super::trial_recording::TrialRecorder;
+use super::Config;
+use crate::perception::Perception;
+use crate::sensor::{Frame, TactileSource};
+use crate::servo::FingerActuator;
+use crate::trial::{Event, Record};
+use std::sync::mpsc::{self, SyncSender, TrySendError};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+use tokio::sync::{broadcast, oneshot, watch};
+
+/// The devices the control thread owns.
+pub struct Hardware {
+    pub source: Box<dyn TactileSource>,
+    pub actuator: Box<dyn FingerActuator>,
+}
+
+/// The web side's view of the control thread.
+#[derive(Clone)]
+pub struct ControlHandle {
+    commands: SyncSender<Command>,
+    pub telemetry: watch::Receiver<Telemetry>,
+    pub events: broadcast::Sender<Event>,
+    pub frames: watch::Receiver<Option<Arc<Frame>>>,
+    /// Service start: the zero of every `t_ms`.
+    pub epoch: Instant,
+}
+
+impl ControlHandle {
+    /// Sends a command and waits for its answer (the thread answers within a tick or two).
+    pub async fn request<T>(&self, make: impl FnOnce(Reply<T>) -> Command) -> Result<T, ControlError> {
+        let (tx, rx) = oneshot::channel();
+        match self.commands.try_send(make(tx)) {
+            Ok(()) => {}
+            Err(TrySendError::Full(_)) => return Err(ControlError::Busy),
+            Err(TrySendError::Disconnected(_)) => return Err(ControlError::Stopped),
+        }
+        match tokio::time::timeout(Duration::from_secs(2), rx).await {
+            Ok(Ok(answer)) => answer,
+            Ok(Err(_)) | Err(_) => Err(ControlError::Stopped),
+        }
+    }
+
+    /// Asks the thread to stop after its current tick.
+    pub fn shutdown(&self) {
+        let _ = self.commands.send(Command::Shutdown);
+    }
+}
+
+/// The running control thread.
+pub struct ControlThread {
+    pub handle: ControlHandle,
+    join: JoinHandle<()>,
+}
+
+impl ControlThread {
+    /// Stops the thread and waits for it (it leaves the actuator safe).
+    pub fn stop(self) {
+        self.handle.shutdown();
+        if self.join.join().is_err() {
+            tracing::error!("the control thread panicked");
+        }
+    }
+}
+
+/// Everything the control thread starts with.
+pub struct ControlSetup {
+    pub hardware: Hardware,
+    pub perception: Perception,
+    pub settings: GraspSettings,
+    pub config: Config,
+    /// The id the next grasp gets (one past the largest in the database).
+    pub next_grasp_id: i64,
+    pub records: tokio::sync::mpsc::UnboundedSender<Record>,
+    /// Where each grasp's tactile recording goes; `None` records nothing.
+    pub recorder: Option<TrialRecorder>,
+}
+
+/// Starts the control thread.
+pub fn spawn(setup: ControlSetup) -> std::io::Result<ControlThread> {
+    let epoch = Instant::now();
+    let (cmd_tx, cmd_rx) = mpsc::sync_channel(64);
+    let (events, _) = broadcast::channel(256);
+    let (frames_tx, frames_rx) = watch::channel(None);
+    let (telemetry_tx, telemetry_rx) = watch::channel(Telemetry::default());
+    let controller = Controller::new(setup, epoch, cmd_rx, events.clone(), frames_tx, telemetry_tx);
+    controller.publish();
+    let join = std::thread::Builder::new().name("control".into()).spawn(move || controller.run())?;
+    let handle = ControlHandle { commands: cmd_tx, telemetry: telemetry_rx, events, frames: frames_rx, epoch };
+    Ok(ControlThread { handle, join })
+}

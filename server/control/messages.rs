@@ -1,0 +1,83 @@
+//! What goes in and out of the control thread: the commands it takes (each with where to send
+//! its answer), why it refuses one, and the telemetry it publishes every tick.
+
+use super::grasp::{CommandError, GraspState};
+use super::settings::GraspSettings;
+use super::stats::{LatencyStats, TickStats};
+use crate::servo::ActuatorError;
+use crate::units::{Closure, Milliamps};
+use serde::Serialize;
+use tokio::sync::oneshot;
+
+/// The latest state of the finger, published every tick.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Telemetry {
+    pub tick: u64,
+    /// Milliseconds since the service started.
+    pub t_ms: u64,
+    pub state: GraspState,
+    pub fault: Option<String>,
+    /// Set while the tactile sensor is gone: why, and what the finger does meanwhile.
+    pub sensor_alarm: Option<String>,
+    pub grasp_id: Option<i64>,
+    pub object_id: Option<i64>,
+    pub patient_id: Option<i64>,
+    pub goal_current_ma: Milliamps,
+    pub present_current_ma: Milliamps,
+    pub closure: Closure,
+    pub temperature_c: f32,
+    pub touch: f32,
+    pub slip: f32,
+    pub in_contact: bool,
+    pub slip_count: u32,
+    pub peak_current_ma: Milliamps,
+    pub frame_seq: Option<u64>,
+    pub frame_age_ms: Option<f64>,
+    pub tick_stats: TickStats,
+    pub latency: LatencyStats,
+    pub sensor: String,
+    pub servo: String,
+    pub touch_detector: &'static str,
+    pub slip_detector: &'static str,
+    pub settings: GraspSettings,
+}
+
+/// Why the control thread did not do what was asked.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ControlError {
+    #[error(transparent)]
+    Refused(#[from] CommandError),
+    #[error("no tactile frame has arrived yet: the sensor is not delivering images, so touch cannot be detected")]
+    NoFrame,
+    #[error("the tactile sensor is gone ({0})")]
+    SensorLost(String),
+    #[error("the servo refused: {0}")]
+    Actuator(#[from] ActuatorError),
+    #[error("the control thread is busy; try again")]
+    Busy,
+    #[error("the control thread has stopped (see the service log); restart the service")]
+    Stopped,
+}
+
+pub type Reply<T> = oneshot::Sender<Result<T, ControlError>>;
+
+/// Requests to the control thread; each carries where to send its answer.
+pub enum Command {
+    StartGrasp {
+        object_id: Option<i64>,
+        patient_id: Option<i64>,
+        reply: Reply<i64>,
+    },
+    Release {
+        reply: Reply<()>,
+    },
+    EStop {
+        reply: Reply<()>,
+    },
+    /// Already validated by the caller.
+    UpdateSettings {
+        settings: GraspSettings,
+        reply: Reply<()>,
+    },
+    Shutdown,
+}

@@ -1,0 +1,491 @@
+//! The control thread: the only owner of the hardware and of the grasp state.
+//!
+//! Each tick (`Controller::step`): drain commands → poll the tactile source → perceive → read the
+//! servo status → advance the grasp machine → write changed goals → publish. Publishing never
+//! waits: the latest telemetry and frame go out through `watch` (`send_replace`), events through
+//! `broadcast` (a slow viewer lags and skips ahead), database records through an unbounded queue
+//! that a store task drains. So no viewer and no disk can delay a tick. Between ticks the thread
+//! waits on the tactile source, and a frame that arrives runs the next tick at once. The rules
+//! that keep the finger safe are in `safety.rs`; this file applies them.
+
+use super::grasp::{ActuatorGoal, GraspMachine, GraspState, Observation, Timing};
+use super::handle::{ControlSetup, Hardware};
+use super::messages::{Command, ControlError, Telemetry};
+use super::safety::{self, ReadFailure, SensorWatch, ServoReads};
+use super::stats::{LatencyRecorder, LatencyStats, TickRecorder, TickStats};
+use super::trial_recording::{FrameTelemetry, TrialRecorder};
+use super::Config;
+use crate::perception::{Percept, Perception};
+use crate::sensor::recording::Meta;
+use crate::sensor::Frame;
+use crate::servo::{ActuatorError, ActuatorStatus, HardwareFault};
+use crate::trial::{EndReason, Event, EventKind, Record};
+use crate::units::unix_ms_now;
+use std::sync::mpsc::{Receiver, TryRecvError};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tokio::sync::{broadcast, watch};
+
+/// The grasp in progress, as the database knows it.
+#[derive(Clone, Copy)]
+struct ActiveGrasp {
+    id: i64,
+    object_id: Option<i64>,
+    patient_id: Option<i64>,
+}
+
+pub(super) struct Controller {
+    hw: Hardware,
+    perception: Perception,
+    machine: GraspMachine,
+    config: Config,
+    epoch: Instant,
+    commands: Receiver<Command>,
+    events: broadcast::Sender<Event>,
+    frames: watch::Sender<Option<Arc<Frame>>>,
+    telemetry: watch::Sender<Telemetry>,
+    records: tokio::sync::mpsc::UnboundedSender<Record>,
+    tick: u64,
+    stats: TickRecorder,
+    tick_stats: TickStats,
+    latency: LatencyRecorder,
+    latency_stats: LatencyStats,
+    next_grasp_id: i64,
+    grasp: Option<ActiveGrasp>,
+    last_frame: Option<Arc<Frame>>,
+    last_frame_at: Instant,
+    percept: Percept,
+    status: ActuatorStatus,
+    applied: Option<ActuatorGoal>,
+    sensor: SensorWatch,
+    recorder: Option<TrialRecorder>,
+    reads: ServoReads,
+}
+
+impl Controller {
+    pub(super) fn new(
+        setup: ControlSetup,
+        epoch: Instant,
+        commands: Receiver<Command>,
+        events: broadcast::Sender<Event>,
+        frames: watch::Sender<Option<Arc<Frame>>>,
+        telemetry: watch::Sender<Telemetry>,
+    ) -> Controller {
+        let timing = Timing::from(&setup.config);
+        let ms = |v: u32| Duration::from_millis(v as u64);
+        let (tick, sensor_timeout) = (ms(setup.config.tick_ms), ms(setup.config.sensor_timeout_ms));
+        Controller {
+            hw: setup.hardware,
+            perception: setup.perception,
+            machine: GraspMachine::new(setup.settings, timing, epoch),
+            config: setup.config,
+            epoch,
+            commands,
+            events,
+            frames,
+            telemetry,
+            records: setup.records,
+            tick: 0,
+            stats: TickRecorder::default(),
+            tick_stats: TickStats::default(),
+            latency: LatencyRecorder::default(),
+            latency_stats: LatencyStats::default(),
+            next_grasp_id: setup.next_grasp_id,
+            grasp: None,
+            last_frame: None,
+            last_frame_at: epoch,
+            percept: Percept::default(),
+            status: ActuatorStatus::default(),
+            applied: None,
+            sensor: SensorWatch::new(sensor_timeout),
+            recorder: setup.recorder,
+            reads: ServoReads::new(tick),
+        }
+    }
+
+    pub(super) fn run(mut self) {
+        tracing::info!(sensor = self.hw.source.name(), servo = self.hw.actuator.name(), "control thread started");
+        self.perception.warm_up();
+        let period = Duration::from_millis(self.config.tick_ms as u64);
+        let mut next = Instant::now();
+        let mut previous: Option<Instant> = None;
+        loop {
+            let start = Instant::now();
+            let keep_going = self.step(start);
+            let busy = start.elapsed();
+            if let Some(p) = previous {
+                self.stats.record(start - p, busy);
+            }
+            previous = Some(start);
+            if self.tick % 25 == 0 {
+                self.tick_stats = self.stats.stats();
+                let allocating = self.latency_stats.frames_allocating;
+                self.latency_stats = self.latency.stats();
+                if allocating == 0 && self.latency_stats.frames_allocating > 0 {
+                    tracing::warn!(
+                        "rating frames fell back on the system allocator ({} so far): the frame arena's \
+                         {} MiB region was full (models too large for it) or taken; detection goes on, with less \
+                         predictable timing (see docs/architecture.md)",
+                        self.latency_stats.frames_allocating,
+                        crate::frame_arena::REGION_BYTES >> 20
+                    );
+                }
+            }
+            self.publish();
+            if !keep_going {
+                break;
+            }
+            next += period;
+            let now = Instant::now();
+            if next > now {
+                // Between ticks, wait on the camera: a frame that arrives before the next tick is
+                // perceived and acted on at once, and the ticks fall in step with the frames from
+                // then on (one early tick per frame at most: 100 Hz becomes at most 125 with a
+                // 25 fps camera). Not sooner than a tenth of a period after the last tick
+                // started, so that a source that kept saying "ready" could not make the loop spin.
+                crate::sensor::sleep_until(start + period / 10);
+                if self.hw.source.wait_until(next) {
+                    next = Instant::now();
+                }
+            } else {
+                self.stats.overruns += 1;
+                next = now;
+            }
+        }
+        tracing::info!("control thread stopping");
+        // Dropping the controller leaves the finger safe (see `Drop`).
+    }
+
+    /// One tick. Returns false when asked to shut down.
+    fn step(&mut self, now: Instant) -> bool {
+        self.tick += 1;
+        loop {
+            match self.commands.try_recv() {
+                Ok(Command::Shutdown) | Err(TryRecvError::Disconnected) => return false,
+                Ok(cmd) => self.handle(cmd, now),
+                Err(TryRecvError::Empty) => break,
+            }
+        }
+        self.poll_sensor(now);
+        match self.hw.actuator.read_status(now) {
+            Ok(s) => {
+                self.reads.answered();
+                if let Some(alert) = safety::new_alert(self.status.alert, s.alert) {
+                    self.actuator_fault(now, ActuatorError::Hardware(HardwareFault::Alert(alert)));
+                }
+                self.status = s;
+            }
+            Err(e) => match self.reads.failed(now) {
+                ReadFailure::Fault => self.actuator_fault(now, e),
+                ReadFailure::Noise { failing_for } => {
+                    tracing::warn!("servo status read failed (failing for {} ms): {e}", failing_for.as_millis())
+                }
+            },
+        }
+        let obs = Observation {
+            now,
+            in_contact: self.percept.in_contact,
+            // The debounced slip state holds until the next frame says otherwise: a slip that
+            // goes on must not look stopped on the ticks between frames.
+            slipping: self.percept.slipping,
+            seen_at: self.last_frame_at,
+            closure: self.status.closure,
+            present_current: self.status.present_current,
+        };
+        let blind = self.sensor.freezes(self.machine.state());
+        let grip = self.machine.goal().current;
+        if !blind {
+            self.machine.tick(&obs);
+        }
+        // A grip change this tick decided (touch, force step) came from the newest frame.
+        let decided = self.machine.goal().current != grip && self.machine.state().is_grasping();
+        self.apply_goal(now);
+        if decided && self.applied == Some(self.machine.goal()) {
+            let written = Instant::now();
+            self.latency.grip_change(written.saturating_duration_since(self.last_frame_at));
+            if self.machine.goal().current > grip && self.machine.state() == GraspState::Regrip {
+                self.latency.grip_raised(written);
+            }
+        }
+        if !self.machine.state().is_grasping() {
+            self.latency.grasp_over();
+        }
+        self.flush(now);
+        true
+    }
+
+    /// Polls the tactile source and perceives a new frame.
+    fn poll_sensor(&mut self, now: Instant) {
+        match self.hw.source.poll_frame(now) {
+            Ok(Some(frame)) => {
+                if let Some(gap) = self.sensor.frame(now) {
+                    self.sensor_back(now, gap);
+                }
+                let s = self.machine.settings();
+                let (touch, slip) = (s.touch_threshold, s.slip_threshold);
+                let started = Instant::now();
+                self.percept = self.perception.process(&frame, touch, slip);
+                let done = Instant::now();
+                self.latency.frame(done - started, done.saturating_duration_since(frame.captured));
+                self.last_frame_at = frame.captured;
+                if let Some(truth) = frame.truth {
+                    let gripping =
+                        matches!(self.machine.state(), GraspState::Touching | GraspState::Holding | GraspState::Regrip);
+                    self.latency.truth(gripping && truth.contact && truth.slipping, frame.captured);
+                }
+                let frame = Arc::new(frame);
+                self.record_frame(&frame);
+                self.last_frame = Some(frame.clone());
+                self.frames.send_replace(Some(frame));
+            }
+            Ok(None) => {
+                if let Some(why) = self.sensor.silence(now, self.last_frame_at) {
+                    self.sensor_alarm(now, &why);
+                }
+            }
+            Err(e) => self.sensor_alarm(now, &e.to_string()),
+        }
+    }
+
+    /// The sensor is gone: raise the alarm once, keep the grip, and wait for frames.
+    fn sensor_alarm(&mut self, now: Instant, why: &str) {
+        let holding = self.machine.state().is_grasping().then(|| self.machine.goal().current);
+        if let Some(alarm) = self.sensor.lost(now, why, holding) {
+            self.note(now, EventKind::Alarm, alarm);
+        }
+    }
+
+    fn sensor_back(&mut self, now: Instant, gap: Duration) {
+        let gap = gap.as_millis();
+        self.perception.resume_after_gap();
+        let message = if self.machine.state().is_grasping() {
+            self.machine.resume_after_sensor_gap(now);
+            format!("tactile sensor {} back after {gap} ms: slip detection resumed", self.hw.source.name())
+        } else {
+            format!("tactile sensor {} back after {gap} ms", self.hw.source.name())
+        };
+        self.note(now, EventKind::Info, message);
+    }
+
+    fn actuator_fault(&mut self, now: Instant, e: ActuatorError) {
+        let action = safety::on_servo_failure(&e);
+        self.machine.fault(now, action.message, action.torque_off);
+        // Make the next goal write happen again once the servo answers.
+        self.applied = None;
+    }
+
+    fn handle(&mut self, cmd: Command, now: Instant) {
+        match cmd {
+            // State-changing commands publish before they answer, so a client that reads the
+            // state after the answer sees the change.
+            Command::StartGrasp { object_id, patient_id, reply } => {
+                let result = self.start(now, object_id, patient_id);
+                self.publish();
+                let _ = reply.send(result);
+            }
+            Command::Release { reply } => {
+                self.machine.release(now);
+                self.publish();
+                let _ = reply.send(Ok(()));
+            }
+            Command::EStop { reply } => {
+                self.machine.estop(now);
+                // Torque off now, not at the end of the tick.
+                self.apply_goal(now);
+                self.publish();
+                let _ = reply.send(Ok(()));
+            }
+            Command::UpdateSettings { settings, reply } => {
+                self.machine.apply_settings(settings);
+                self.publish();
+                let _ = reply.send(Ok(()));
+            }
+            Command::Shutdown => unreachable!("handled by step"),
+        }
+    }
+
+    fn start(&mut self, now: Instant, object_id: Option<i64>, patient_id: Option<i64>) -> Result<i64, ControlError> {
+        if let Some(alarm) = self.sensor.alarm() {
+            return Err(ControlError::SensorLost(alarm.to_string()));
+        }
+        let reference = self.last_frame.clone().ok_or(ControlError::NoFrame)?;
+        self.machine.start(now)?;
+        self.perception.reset(&reference);
+        self.percept = Percept::default();
+        let id = self.next_grasp_id;
+        self.next_grasp_id += 1;
+        self.grasp = Some(ActiveGrasp { id, object_id, patient_id });
+        if let Some(r) = self.recorder.as_mut() {
+            let mut meta = Meta::new(self.hw.source.name(), reference.width, reference.height, 25.0);
+            (meta.grasp_id, meta.object_id, meta.patient_id) = (Some(id), object_id, patient_id);
+            r.start(id, meta);
+        }
+        let settings = self.machine.settings().clone();
+        let _ = self.records.send(Record::GraspStarted { id, at_ms: unix_ms_now(), object_id, patient_id, settings });
+        Ok(id)
+    }
+
+    /// Writes whatever part of the goal changed since the last write.
+    fn apply_goal(&mut self, now: Instant) {
+        let goal = self.machine.goal();
+        let last = self.applied;
+        let result = (|| -> Result<(), ActuatorError> {
+            let a = self.hw.actuator.as_mut();
+            if last.map(|l| l.torque) != Some(goal.torque) && !goal.torque {
+                a.disable()?;
+            }
+            if last.map(|l| l.current) != Some(goal.current) {
+                a.set_goal_current(goal.current)?;
+            }
+            if last.map(|l| l.position) != Some(goal.position) {
+                a.set_goal_position(goal.position)?;
+            }
+            if last.map(|l| l.torque) != Some(goal.torque) && goal.torque {
+                a.enable()?;
+            }
+            Ok(())
+        })();
+        match result {
+            Ok(()) => self.applied = Some(goal),
+            Err(e) => {
+                if self.machine.state() != GraspState::Fault {
+                    self.actuator_fault(now, e);
+                }
+            }
+        }
+    }
+
+    fn t_ms(&self, now: Instant) -> u64 {
+        now.saturating_duration_since(self.epoch).as_millis() as u64
+    }
+
+    /// Logs, broadcasts and (during a grasp) records an event of the controller's own.
+    fn note(&mut self, now: Instant, kind: EventKind, message: String) {
+        tracing::warn!("{message}");
+        let grasp_id = self.grasp.map(|g| g.id);
+        if let Some(id) = grasp_id {
+            let _ = self.records.send(Record::Event {
+                grasp_id: id,
+                at_ms: unix_ms_now(),
+                kind,
+                message: message.clone(),
+                current: None,
+            });
+        }
+        let _ = self.events.send(Event { t_ms: self.t_ms(now), grasp_id, kind, message, current_ma: None });
+    }
+
+    /// Publishes the machine's events and records a grasp that ended.
+    fn flush(&mut self, now: Instant) {
+        let t_ms = self.t_ms(now);
+        let grasp_id = self.grasp.map(|g| g.id);
+        let at_ms = unix_ms_now();
+        for e in self.machine.drain_events() {
+            if e.kind == EventKind::Fault {
+                tracing::error!("{}", e.message);
+            } else {
+                tracing::debug!("{}", e.message);
+            }
+            if let Some(id) = grasp_id {
+                let _ = self.records.send(Record::Event {
+                    grasp_id: id,
+                    at_ms,
+                    kind: e.kind,
+                    message: e.message.clone(),
+                    current: e.current,
+                });
+            }
+            let _ = self.events.send(Event { t_ms, grasp_id, kind: e.kind, message: e.message, current_ma: e.current });
+        }
+        if let Some(reason) = self.machine.take_ended() {
+            self.record_end(reason);
+        }
+    }
+
+    /// Hands a frame of the grasp in progress to the recorder (never waits).
+    fn record_frame(&mut self, frame: &Arc<Frame>) {
+        let (Some(r), Some(g)) = (self.recorder.as_mut(), self.grasp) else { return };
+        let p = self.percept;
+        let telemetry = FrameTelemetry {
+            seq: frame.seq,
+            t_ms: frame.captured.saturating_duration_since(self.epoch).as_millis() as u64,
+            state: self.machine.state(),
+            goal_current_ma: self.machine.goal().current,
+            present_current_ma: self.status.present_current,
+            closure: self.status.closure,
+            touch: p.touch,
+            slip: p.slip,
+            in_contact: p.in_contact,
+            slipping: p.slipping,
+        };
+        r.frame(g.id, frame, telemetry);
+    }
+
+    /// Records the end of the grasp in progress, if any.
+    fn record_end(&mut self, reason: EndReason) {
+        if let Some(grasp) = self.grasp.take() {
+            if let Some(r) = self.recorder.as_mut() {
+                r.end(grasp.id);
+            }
+            let _ = self.records.send(Record::GraspEnded {
+                id: grasp.id,
+                at_ms: unix_ms_now(),
+                reason,
+                peak_current: self.machine.peak_current(),
+                slip_count: self.machine.slip_count(),
+            });
+        }
+    }
+
+    /// Publishes the latest telemetry (never blocks).
+    pub(super) fn publish(&self) {
+        self.telemetry.send_replace(self.telemetry());
+    }
+
+    fn telemetry(&self) -> Telemetry {
+        let now = Instant::now();
+        let (touch_detector, slip_detector) = self.perception.names();
+        Telemetry {
+            tick: self.tick,
+            t_ms: self.t_ms(now),
+            state: self.machine.state(),
+            fault: self.machine.fault_reason().map(str::to_string),
+            sensor_alarm: self.sensor.alarm().map(str::to_string),
+            grasp_id: self.grasp.map(|g| g.id),
+            object_id: self.grasp.and_then(|g| g.object_id),
+            patient_id: self.grasp.and_then(|g| g.patient_id),
+            goal_current_ma: self.machine.goal().current,
+            present_current_ma: self.status.present_current,
+            closure: self.status.closure,
+            temperature_c: self.status.temperature_c,
+            touch: self.percept.touch,
+            slip: self.percept.slip,
+            in_contact: self.percept.in_contact,
+            slip_count: self.machine.slip_count(),
+            peak_current_ma: self.machine.peak_current(),
+            frame_seq: self.last_frame.as_ref().map(|f| f.seq),
+            frame_age_ms: self
+                .last_frame
+                .as_ref()
+                .map(|f| now.saturating_duration_since(f.captured).as_secs_f64() * 1e3),
+            tick_stats: self.tick_stats,
+            latency: self.latency_stats,
+            sensor: self.hw.source.name().to_string(),
+            servo: self.hw.actuator.name().to_string(),
+            touch_detector,
+            slip_detector,
+            settings: self.machine.settings().clone(),
+        }
+    }
+}
+
+impl Drop for Controller {
+    /// Leaves the finger safe on shutdown and on panic: an unfinished grasp is recorded as
+    /// aborted and the torque goes off (the tendon slackens and the finger opens).
+    fn drop(&mut self) {
+        self.record_end(EndReason::Aborted);
+        if let Err(e) = self.hw.actuator.disable() {
+            tracing::error!("could not turn the servo torque off at shutdown: {e}");
+        }
+    }
+}
