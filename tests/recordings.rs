@@ -278,9 +278,8 @@ async fn every_grasp_is_recorded_with_telemetry_and_ground_truth() {
     assert!(lines.windows(2).all(|w| w[1]["seq"].as_u64() > w[0]["seq"].as_u64()));
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_recording_replays_as_the_sensor_of_the_service() {
-    // Record a grasp, then serve that recording as the sensor.
+/// Runs one grasp on the simulator; returns its data folder and the grasp's recording in it.
+async fn record_a_grasp() -> (tempfile::TempDir, PathBuf) {
     let s = common::start().await;
     let (_, body) = s.press("/api/v1/grasp/start").await;
     let id = body["grasp_id"].as_i64().unwrap();
@@ -289,6 +288,13 @@ async fn a_recording_replays_as_the_sensor_of_the_service() {
     s.wait_for(5.0, "idle", |t| state_is(t, "idle")).await;
     let data = s.stop().await;
     let dir = data.path().join(format!("recordings/grasp-{id:06}"));
+    (data, dir)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_recording_replays_as_the_sensor_of_the_service() {
+    // Record a grasp, then serve that recording as the sensor.
+    let (data, dir) = record_a_grasp().await;
     let replay = common::start_with(move |c| {
         c.hardware.sensor = SensorKind::Replay;
         c.replay.path = dir;
@@ -304,14 +310,7 @@ async fn a_recording_replays_as_the_sensor_of_the_service() {
 async fn on_real_hardware_there_is_no_simulator_to_drive() {
     // Real hardware as the service sees it: a recording as the sensor and an MX-64 on a serial
     // port (a virtual one that this test owns, so nothing in the service is simulated).
-    let s = common::start().await;
-    let (_, body) = s.press("/api/v1/grasp/start").await;
-    let id = body["grasp_id"].as_i64().unwrap();
-    s.wait_for(5.0, "holding", |t| state_is(t, "holding")).await;
-    s.press("/api/v1/grasp/release").await;
-    s.wait_for(5.0, "idle", |t| state_is(t, "idle")).await;
-    let data = s.stop().await;
-    let dir = data.path().join(format!("recordings/grasp-{id:06}"));
+    let (data, dir) = record_a_grasp().await;
     let sim = Sim::new(&SimConfig::default(), std::time::Instant::now());
     let servo = PtyServo::spawn(VirtualMx64::new(sim.clone(), 1, TendonRange::default()), sim).unwrap();
     let port = servo.path().to_string_lossy().into_owned();
