@@ -1,11 +1,13 @@
-// sixthfinger dashboard: native ES modules (js/) with no build step and no dependencies.
+// sixthfinger dashboard: native ES modules with no build step; the one library, uPlot, is
+// vendored under vendor/ (see web/vendor.sh and web/README.md).
 //
 // The page runs on a clinic PC, and colleagues on slow links also watch it, so
 // every network path has to fail gently: REST errors show up as dismissable
 // notices, the WebSocket reconnects by itself, and while the socket is down
 // we poll /state so the buttons still reflect what the finger is doing.
 // There are deliberately NO keyboard shortcuts. A stray key must never move
-// the finger. (No module here listens for keys.)
+// the finger. (No module here listens for keys, and uPlot has no keyboard
+// handling; its mouse cursor is off too, as a live chart has nothing to point at.)
 //
 // This module only wires the others together: each panel's module owns its own state, and
 // what one needs from another is passed to it here.

@@ -1,26 +1,103 @@
 // The grip-current chart: present and goal current over the last 10 s, the current cap as a
-// dashed line and slips as markers, drawn on a canvas.
+// dashed line and slips as markers. Drawn by uPlot (vendored in ../vendor/uplot, see
+// web/vendor.sh) on its own canvas, sized to its container.
 
-const CHART_WINDOW_MS = 10_000;
+import uPlot from "../vendor/uplot/uPlot.esm.js";
 
-const chart = { canvas: null, samples: [], slips: [], cap: 0, pending: false, colors: null };
+const WINDOW_MS = 10_000;
+const FONT = "11px system-ui, sans-serif";
 
-/** Draws the chart into `canvas`, following window size and light/dark mode. */
-export function initChart(canvas) {
-  chart.canvas = canvas;
+const chart = {
+  plot: null,
+  el: null,
+  // Samples, oldest first, as uPlot wants them: one array per series.
+  t: [], present: [], goal: [],
+  slips: [],          // server times of the slips in the window
+  cap: 0,             // max_current_ma, from the telemetry's settings
+  top: 110,           // the y scale's top
+  pending: false,
+  colors: null,
+};
+
+/** Reads colours from CSS custom properties so the chart follows light/dark mode. */
+function colors() {
+  if (!chart.colors) {
+    const cs = getComputedStyle(document.documentElement);
+    const v = (n) => cs.getPropertyValue(n).trim();
+    chart.colors = { present: v("--chart-present"), goal: v("--chart-goal"), cap: v("--danger"),
+      slip: v("--warn"), grid: v("--border"), text: v("--muted") };
+  }
+  return chart.colors;
+}
+
+/** Builds the chart in `el` (an empty block whose CSS gives its size). */
+export function initChart(el) {
+  chart.el = el;
+  const opts = {
+    width: el.clientWidth,
+    height: el.clientHeight,
+    padding: [8, 14, 0, 0], // room above for the slip markers, right for the "now" label
+    legend: { show: false }, // the card has its own legend
+    // A live chart has nothing to hover or zoom: every frame moves it.
+    cursor: { show: false, drag: { x: false, y: false } },
+    select: { show: false },
+    scales: {
+      // drawChart sets the window explicitly; this is for before the first sample.
+      x: { time: false, range: (u, min, max) => (min == null ? [-WINDOW_MS, 0] : [min, max]) },
+      y: { range: () => [0, chart.top] },
+    },
+    axes: [
+      {
+        font: FONT, size: 18, gap: 4, stroke: () => colors().text,
+        ticks: { show: false }, grid: { show: false },
+        splits: (u, i, min, max) => [min, (min + max) / 2, max],
+        values: (u, splits) => splits.map((v) => {
+          const ago = Math.round((u.scales.x.max - v) / 1000);
+          return ago === 0 ? "now" : `−${ago} s`;
+        }),
+      },
+      {
+        font: FONT, size: 44, gap: 6, stroke: () => colors().text,
+        ticks: { show: false }, grid: { stroke: () => colors().grid, width: 1 },
+        splits: () => (chart.cap > 0 ? [0, chart.cap / 2, chart.cap] : [0]),
+        values: (u, splits) => splits.map((v) => String(Math.round(v))),
+      },
+    ],
+    series: [
+      {},
+      // Goal current is a step function: drawn stepped so that force steps read as steps.
+      { label: "goal", stroke: () => colors().goal, width: 1.5, paths: uPlot.paths.stepped({ align: 1 }), points: { show: false } },
+      { label: "present", stroke: () => colors().present, width: 2, points: { show: false } },
+    ],
+    // Under the series, as before: the cap and the slips.
+    hooks: { drawAxes: [drawCapAndSlips] },
+  };
+  chart.plot = new uPlot(opts, data(), el);
+  new ResizeObserver(() => {
+    const width = el.clientWidth, height = el.clientHeight;
+    if (width && height && (width !== chart.plot.width || height !== chart.plot.height)) chart.plot.setSize({ width, height });
+  }).observe(el);
   // Re-read chart colours when the OS switches between light and dark.
-  matchMedia("(prefers-color-scheme: dark)").addEventListener?.("change", () => { chart.colors = null; scheduleChart(); });
-  window.addEventListener("resize", scheduleChart);
+  matchMedia("(prefers-color-scheme: dark)").addEventListener?.("change", () => { chart.colors = null; chart.plot.redraw(false, false); });
+  scheduleChart();
+}
+
+function data() {
+  return [chart.t, chart.goal, chart.present];
 }
 
 /** Adds a telemetry sample and forgets what fell out of the window. */
 export function pushSample(t) {
-  const last = chart.samples.at(-1);
-  if (last && t.t_ms < last.t) resetChart(); // server restarted
-  chart.samples.push({ t: t.t_ms, p: t.present_current_ma, g: t.goal_current_ma });
+  const n = chart.t.length;
+  if (n && t.t_ms < chart.t[n - 1]) resetChart(); // server restarted
+  chart.t.push(t.t_ms);
+  chart.present.push(t.present_current_ma);
+  chart.goal.push(t.goal_current_ma);
   if (t.settings) chart.cap = t.settings.max_current_ma;
-  const cutoff = t.t_ms - CHART_WINDOW_MS;
-  while (chart.samples.length && chart.samples[0].t < cutoff) chart.samples.shift();
+  const cutoff = t.t_ms - WINDOW_MS;
+  let old = 0;
+  while (old < chart.t.length && chart.t[old] < cutoff) old++;
+  if (old) for (const a of data()) a.splice(0, old);
   while (chart.slips.length && chart.slips[0] < cutoff) chart.slips.shift();
   scheduleChart();
 }
@@ -32,104 +109,53 @@ export function markSlip(tMs) {
 }
 
 function resetChart() {
-  chart.samples.length = 0;
+  for (const a of data()) a.length = 0;
   chart.slips.length = 0;
 }
 
 /** Draws at most once per animation frame. Background tabs then cost nothing. */
 function scheduleChart() {
-  if (chart.pending) return;
+  if (chart.pending || !chart.plot) return;
   chart.pending = true;
   requestAnimationFrame(drawChart);
 }
 
-/** Reads colours from CSS custom properties so the chart follows light/dark mode. */
-function chartColors() {
-  if (!chart.colors) {
-    const cs = getComputedStyle(document.documentElement);
-    const v = (n) => cs.getPropertyValue(n).trim();
-    chart.colors = { present: v("--chart-present"), goal: v("--chart-goal"), cap: v("--danger"),
-      slip: v("--warn"), grid: v("--border"), text: v("--muted") };
-  }
-  return chart.colors;
-}
-
 function drawChart() {
   chart.pending = false;
-  const canvas = chart.canvas;
-  const w = canvas.clientWidth, h = canvas.clientHeight;
-  if (!w || !h) return;
-  const dpr = window.devicePixelRatio || 1;
-  if (canvas.width !== Math.round(w * dpr) || canvas.height !== Math.round(h * dpr)) {
-    canvas.width = Math.round(w * dpr);
-    canvas.height = Math.round(h * dpr);
-  }
-  const ctx = canvas.getContext("2d");
-  ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
-  ctx.clearRect(0, 0, w, h);
-  const c = chartColors();
-  const pts = chart.samples;
-  const now = pts.length ? pts[pts.length - 1].t : 0;
-  const t0 = now - CHART_WINDOW_MS;
   let top = chart.cap || 100;
-  for (const s of pts) top = Math.max(top, s.p, s.g);
-  top *= 1.1;
-  const L = 44, R = 6, T = 8, B = 18;
-  const x = (t) => L + ((t - t0) / CHART_WINDOW_MS) * (w - L - R);
-  const y = (v) => h - B - (v / top) * (h - T - B);
+  for (let i = 0; i < chart.t.length; i++) top = Math.max(top, chart.present[i], chart.goal[i]);
+  chart.top = top * 1.1;
+  const now = chart.t.at(-1) ?? 0;
+  chart.plot.batch(() => {
+    chart.plot.setData(data(), false);
+    chart.plot.setScale("x", { min: now - WINDOW_MS, max: now });
+  });
+}
 
-  // Axes and labels.
-  ctx.font = "11px system-ui, sans-serif";
-  ctx.fillStyle = c.text;
-  ctx.strokeStyle = c.grid;
-  ctx.lineWidth = 1;
-  ctx.textBaseline = "middle";
-  ctx.textAlign = "right";
-  for (const v of [0, chart.cap / 2, chart.cap].filter((v, i) => i === 0 || v > 0)) {
-    ctx.beginPath(); ctx.moveTo(L, y(v) + 0.5); ctx.lineTo(w - R, y(v) + 0.5); ctx.stroke();
-    ctx.fillText(String(Math.round(v)), L - 6, y(v));
-  }
-  ctx.textAlign = "center";
-  ctx.textBaseline = "alphabetic";
-  ctx.fillText("−10 s", L + 14, h - 4);
-  ctx.fillText("−5 s", x(now - 5000), h - 4);
-  ctx.textAlign = "right";
-  ctx.fillText("now", w - R, h - 4);
-
-  // Cap as a dashed line.
+/** The cap as a dashed line, and each slip as a vertical marker with a small triangle at the top. */
+function drawCapAndSlips(u) {
+  const c = colors();
+  const ctx = u.ctx;
+  const r = uPlot.pxRatio;
+  const { left, top, width, height } = u.bbox;
+  ctx.save();
+  ctx.beginPath();
+  ctx.rect(left, top, width, height);
+  ctx.clip();
+  ctx.lineWidth = r;
   if (chart.cap) {
-    ctx.save();
-    ctx.setLineDash([6, 4]);
+    const y = Math.round(u.valToPos(chart.cap, "y", true));
+    ctx.setLineDash([6 * r, 4 * r]);
     ctx.strokeStyle = c.cap;
-    ctx.beginPath(); ctx.moveTo(L, y(chart.cap)); ctx.lineTo(w - R, y(chart.cap)); ctx.stroke();
-    ctx.restore();
+    ctx.beginPath(); ctx.moveTo(left, y); ctx.lineTo(left + width, y); ctx.stroke();
+    ctx.setLineDash([]);
   }
-
-  // Slip events as vertical markers with a small triangle at the top.
   ctx.strokeStyle = c.slip;
   ctx.fillStyle = c.slip;
   for (const ts of chart.slips) {
-    if (ts < t0) continue;
-    const sx = Math.round(x(ts)) + 0.5;
-    ctx.beginPath(); ctx.moveTo(sx, T); ctx.lineTo(sx, h - B); ctx.stroke();
-    ctx.beginPath(); ctx.moveTo(sx - 4, T); ctx.lineTo(sx + 4, T); ctx.lineTo(sx, T + 6); ctx.fill();
+    const x = Math.round(u.valToPos(ts, "x", true)) + 0.5;
+    ctx.beginPath(); ctx.moveTo(x, top); ctx.lineTo(x, top + height); ctx.stroke();
+    ctx.beginPath(); ctx.moveTo(x - 4 * r, top); ctx.lineTo(x + 4 * r, top); ctx.lineTo(x, top + 6 * r); ctx.fill();
   }
-
-  if (pts.length < 2) return;
-  // Goal current is a step function: draw it stepped so that force steps read as steps.
-  ctx.strokeStyle = c.goal;
-  ctx.lineWidth = 1.5;
-  ctx.beginPath();
-  ctx.moveTo(x(pts[0].t), y(pts[0].g));
-  for (let i = 1; i < pts.length; i++) {
-    ctx.lineTo(x(pts[i].t), y(pts[i - 1].g));
-    ctx.lineTo(x(pts[i].t), y(pts[i].g));
-  }
-  ctx.stroke();
-  ctx.strokeStyle = c.present;
-  ctx.lineWidth = 2;
-  ctx.lineJoin = "round";
-  ctx.beginPath();
-  pts.forEach((s, i) => (i ? ctx.lineTo(x(s.t), y(s.p)) : ctx.moveTo(x(s.t), y(s.p))));
-  ctx.stroke();
+  ctx.restore();
 }
