@@ -228,6 +228,20 @@ async fn dashboard_streams_and_runs_a_grasp(kind: Kind) {
     b.js("const o = document.querySelector('#object'); o.value = [...o.options].find(x => x.textContent.includes('water bottle')).value; o.dispatchEvent(new Event('change'));").await;
     b.click("#start").await;
     b.until(5.0, "holding shown", &state_is("holding")).await;
+    // The grip-current chart (uPlot) draws the present current: its colour is on the chart's canvas.
+    b.until(
+        3.0,
+        "present current drawn on the chart",
+        "const c = document.querySelector('#current-chart canvas'); if (!c || !c.width || !c.height) return false; \
+         const hex = getComputedStyle(document.documentElement).getPropertyValue('--chart-present').trim(); \
+         const want = [1, 3, 5].map((i) => parseInt(hex.slice(i, i + 2), 16)); \
+         const px = c.getContext('2d').getImageData(0, 0, c.width, c.height).data; \
+         let n = 0; \
+         for (let i = 0; i < px.length; i += 4) \
+           if (px[i + 3] > 200 && want.every((v, k) => Math.abs(px[i + k] - v) < 16)) n++; \
+         return n > 50",
+    )
+    .await;
     // The touch's grip change was written: the footer has both latencies.
     b.until(
         3.0,
