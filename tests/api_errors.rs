@@ -63,7 +63,7 @@ async fn malformed_and_impossible_requests() {
     let (code, _) = s.post("/api/v1/objects", json!({"name": "mug"})).await;
     assert_eq!(code, 201);
     let (code, body) = s.post("/api/v1/objects", json!({"name": "mug"})).await;
-    assert_eq!(code, 409, "duplicate name: {body}");
+    assert_eq!((code, error_of(&body).1), (409, Some("name")), "duplicate name: {body}");
     let (code, body) = s.post("/api/v1/objects", json!({"name": "brick", "mass_g": -3})).await;
     assert_eq!((code, error_of(&body).1), (422, Some("mass_g")), "{body}");
 
@@ -117,6 +117,8 @@ async fn every_rejection_is_the_json_error_naming_its_field() {
         assert!(!message.is_empty(), "{method} {path}: {body}");
         assert_eq!(named, field, "{method} {path}: {body}");
     }
+    let (_, body) = s.send(reqwest::Method::DELETE, "/api/v1/state", None).await;
+    assert!(error_of(&body).0.contains("/api/v1/state does not take DELETE"), "the whole path: {body}");
     let (code, body) = s.post("/api/v1/grasp/start", json!({"object_id": "abc"})).await;
     assert_eq!((code, error_of(&body).1), (422, Some("object_id")), "{body}");
     s.stop().await;

@@ -74,7 +74,9 @@ impl From<StoreError> for AppError {
     fn from(e: StoreError) -> AppError {
         match e {
             StoreError::NotFound(m) => AppError::not_found(m),
-            StoreError::Conflict(m) => AppError::new(StatusCode::CONFLICT, "conflict", m),
+            StoreError::Conflict { field, message } => {
+                AppError { status: StatusCode::CONFLICT, code: "conflict", message, field: Some(field.into()) }
+            }
             StoreError::Invalid { field, message } => AppError::invalid(field, format!("{field}: {message}")),
             other => AppError::new(
                 StatusCode::INTERNAL_SERVER_ERROR,

@@ -83,7 +83,10 @@ pub fn app(state: AppState, static_dir: PathBuf) -> Router {
         .with_state(state)
 }
 
-async fn method_not_allowed(method: axum::http::Method, uri: axum::http::Uri) -> AppError {
+async fn method_not_allowed(
+    method: axum::http::Method,
+    axum::extract::OriginalUri(uri): axum::extract::OriginalUri,
+) -> AppError {
     AppError::new(
         StatusCode::METHOD_NOT_ALLOWED,
         "method_not_allowed",

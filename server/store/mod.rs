@@ -15,8 +15,9 @@ use std::time::Duration;
 pub enum StoreError {
     #[error("{0}")]
     NotFound(String),
-    #[error("{0}")]
-    Conflict(String),
+    /// The request clashes with what is stored; `field` is the value to change.
+    #[error("{message}")]
+    Conflict { field: &'static str, message: String },
     #[error("{field}: {message}")]
     Invalid { field: &'static str, message: String },
     #[error("database error: {0}")]
@@ -241,7 +242,7 @@ impl Store {
             .bind(unix_ms_now())
             .fetch_one(&self.pool)
             .await;
-        unique(r, || format!("a patient with code `{code}` already exists"))
+        unique(r, "code", || format!("a patient with code `{code}` already exists"))
     }
 
     pub async fn objects(&self) -> Result<Vec<Object>> {
@@ -267,7 +268,7 @@ impl Store {
             .bind(unix_ms_now())
             .fetch_one(&self.pool)
             .await;
-        unique(r, || format!("an object named `{name}` already exists"))
+        unique(r, "name", || format!("an object named `{name}` already exists"))
     }
 
     pub async fn grasps(&self, limit: i64) -> Result<Vec<Grasp>> {
@@ -350,23 +351,26 @@ impl Store {
                 )
                 .fetch_optional(&self.pool)
                 .await?;
-                let (id,) = id.ok_or_else(|| {
-                    StoreError::Conflict(
-                        "no finished grasp is waiting for an outcome: run and release a grasp first, or name grasp_id"
-                            .into(),
-                    )
+                let (id,) = id.ok_or_else(|| StoreError::Conflict {
+                    field: "grasp_id",
+                    message: "no finished grasp is waiting for an outcome: run and release a grasp first, or name \
+                                  grasp_id"
+                        .into(),
                 })?;
                 self.grasp(id).await?
             }
         };
         if grasp.ended_at_ms.is_none() {
-            return Err(StoreError::Conflict(format!(
-                "grasp #{} is still running: release it before logging its outcome",
-                grasp.id
-            )));
+            return Err(StoreError::Conflict {
+                field: "grasp_id",
+                message: format!("grasp #{} is still running: release it before logging its outcome", grasp.id),
+            });
         }
         if let Some(trial) = grasp.trial_id {
-            return Err(StoreError::Conflict(format!("grasp #{} already has trial #{trial}", grasp.id)));
+            return Err(StoreError::Conflict {
+                field: "grasp_id",
+                message: format!("grasp #{} already has trial #{trial}", grasp.id),
+            });
         }
         let object_id = t.object_id.or(grasp.object_id).ok_or(StoreError::Invalid {
             field: "object_id",
@@ -396,7 +400,7 @@ impl Store {
         .bind(unix_ms_now())
         .fetch_one(&self.pool)
         .await;
-        let (id,) = unique(r, || format!("grasp #{} already has a trial", grasp.id))?;
+        let (id,) = unique(r, "grasp_id", || format!("grasp #{} already has a trial", grasp.id))?;
         self.trial(id).await
     }
 
@@ -452,10 +456,16 @@ fn required<'a>(field: &'static str, value: &'a str, max: usize) -> Result<&'a s
     Ok(v)
 }
 
-/// Turns a UNIQUE violation into a conflict with a message for the user.
-fn unique<T>(r: std::result::Result<T, sqlx::Error>, message: impl FnOnce() -> String) -> Result<T> {
+/// Turns a UNIQUE violation of `field` into a conflict with a message for the user.
+fn unique<T>(
+    r: std::result::Result<T, sqlx::Error>,
+    field: &'static str,
+    message: impl FnOnce() -> String,
+) -> Result<T> {
     match r {
-        Err(sqlx::Error::Database(e)) if e.is_unique_violation() => Err(StoreError::Conflict(message())),
+        Err(sqlx::Error::Database(e)) if e.is_unique_violation() => {
+            Err(StoreError::Conflict { field, message: message() })
+        }
         other => Ok(other?),
     }
 }
