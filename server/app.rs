@@ -183,6 +183,7 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         settings_edit: Arc::new(tokio::sync::Mutex::new(())),
         shutdown: viewers_stop,
         recordings: config.recording.enabled.then(|| config.recordings_path()),
+        hosts: api::guard::Hosts::new(config.server.bind.ip(), &config.server.hosts),
     };
     let router = api::app(state, config.server.static_dir.clone());
     let bind = config.server.bind;

@@ -46,6 +46,9 @@ pub struct ServerConfig {
     pub static_dir: PathBuf,
     /// There is no login yet: binding to a non-loopback address needs this explicit opt-in.
     pub allow_unauthenticated_lan: bool,
+    /// Names and addresses browsers use to reach the service, besides localhost, the loopback
+    /// addresses and the bind address; a request naming another host is refused.
+    pub hosts: Vec<String>,
 }
 
 impl Default for ServerConfig {
@@ -56,6 +59,7 @@ impl Default for ServerConfig {
             database: PathBuf::from("sixthfinger.db"),
             static_dir: PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/web/static")),
             allow_unauthenticated_lan: false,
+            hosts: Vec::new(),
         }
     }
 }
@@ -166,6 +170,25 @@ impl Config {
                  bind 127.0.0.1, or set server.allow_unauthenticated_lan = true on a closed clinic network",
             ));
         }
+        if let Some(bad) = s.hosts.iter().find(|h| h.is_empty() || h.contains(['/', ' ', '\t']) || h.contains("://")) {
+            return Err(invalid(
+                "server.hosts",
+                format!("{bad:?}"),
+                "each entry is a host name or address as a browser's address bar shows it, without scheme or \
+                 path, e.g. \"finger-1.clinic.lan\" or \"192.168.1.20\"",
+            ));
+        }
+        if s.bind.ip().is_unspecified() && s.hosts.is_empty() {
+            return Err(invalid(
+                "server.hosts",
+                "[]",
+                format!(
+                    "bind {} serves every address of this machine: name the ones browsers use, e.g. \
+                     hosts = [\"192.168.1.20\", \"finger-1.clinic.lan\"]",
+                    s.bind
+                ),
+            ));
+        }
         if s.data_dir.as_os_str().is_empty() {
             return Err(invalid("server.data_dir", "\"\"", "must name a folder (it is created if missing)"));
         }
@@ -241,7 +264,12 @@ mod tests {
         let c = Config::from_toml("[server]\nbind = \"0.0.0.0:8080\"\n").unwrap();
         assert!(c.validate().unwrap_err().to_string().contains("server.bind"));
         let c = Config::from_toml("[server]\nbind = \"0.0.0.0:8080\"\nallow_unauthenticated_lan = true\n").unwrap();
-        c.validate().unwrap();
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("server.hosts") && e.contains("every address"), "{e}");
+        let lan = "[server]\nbind = \"0.0.0.0:8080\"\nallow_unauthenticated_lan = true\nhosts = [\"192.168.1.20\"]\n";
+        Config::from_toml(lan).unwrap().validate().unwrap();
+        let url = "[server]\nhosts = [\"http://finger.lan\"]\n";
+        assert!(Config::from_toml(url).unwrap().validate().unwrap_err().to_string().contains("without scheme"));
     }
 
     #[test]

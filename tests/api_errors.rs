@@ -107,7 +107,13 @@ async fn every_rejection_is_the_json_error_naming_its_field() {
         (reqwest::Method::GET, "/api", 404, None),
     ];
     for (method, path, status, field) in cases {
-        let r = s.http.request(method.clone(), s.url(path)).send().await.unwrap();
+        let r = s
+            .http
+            .request(method.clone(), s.url(path))
+            .header("content-type", "application/json")
+            .send()
+            .await
+            .unwrap();
         let code = r.status().as_u16();
         let kind = r.headers().get("content-type").map(|v| v.to_str().unwrap().to_string());
         let body: Value = r.json().await.unwrap_or(Value::Null);

@@ -3,6 +3,7 @@
 //! none of them touches hardware.
 
 mod error;
+pub mod guard;
 mod pages;
 mod records;
 pub mod stream;
@@ -44,6 +45,8 @@ pub struct AppState {
     pub shutdown: tokio::sync::watch::Receiver<bool>,
     /// Where grasp recordings go; `None` when recording is off.
     pub recordings: Option<PathBuf>,
+    /// The names this service answers to (see [`guard`]).
+    pub hosts: guard::Hosts,
 }
 
 /// The whole application as a router, for a server or for in-process tests.
@@ -79,6 +82,7 @@ pub fn app(state: AppState, static_dir: PathBuf) -> Router {
                 .service(ServeDir::new(static_dir)),
         )
         .fallback(not_found)
+        .layer(axum::middleware::from_fn_with_state(state.hosts.clone(), guard::guard))
         .layer(TraceLayer::new_for_http())
         .with_state(state)
 }

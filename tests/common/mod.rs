@@ -48,8 +48,9 @@ impl TestServer {
         (status, r.json().await.unwrap_or(Value::Null))
     }
 
+    /// A request as the dashboard's script sends it: JSON, also without a body.
     pub async fn send(&self, method: reqwest::Method, path: &str, body: Option<Value>) -> (u16, Value) {
-        let mut req = self.http.request(method, self.url(path));
+        let mut req = self.http.request(method, self.url(path)).header("content-type", "application/json");
         if let Some(b) = body {
             req = req.json(&b);
         }

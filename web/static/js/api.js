@@ -18,10 +18,10 @@ export async function api(method, path, body) {
   const ctrl = new AbortController();
   const timer = setTimeout(() => ctrl.abort(), REQUEST_TIMEOUT_MS);
   const opts = { method, headers: { Accept: "application/json" }, signal: ctrl.signal };
-  if (body !== undefined) {
-    opts.headers["Content-Type"] = "application/json";
-    opts.body = JSON.stringify(body);
-  }
+  // Every request that changes something says it is JSON, also without a body: the server
+  // refuses any other, so that no other web site can send it.
+  if (method !== "GET") opts.headers["Content-Type"] = "application/json";
+  if (body !== undefined) opts.body = JSON.stringify(body);
   let res;
   try {
     res = await fetch(API + path, opts);
