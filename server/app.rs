@@ -132,8 +132,10 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
     config.validate()?;
     let perception = build_perception(&config)?;
     let db_path = config.database_path();
-    let store =
-        Store::open(&db_path).await.with_context(|| format!("cannot open the database {}", db_path.display()))?;
+    let store = Store::open(&db_path)
+        .await
+        .with_context(|| format!("cannot open the database {}", db_path.display()))?
+        .with(&config.store);
     let hard_max = config.safety.hard_max_current_ma;
     let settings = match store.load_settings().await? {
         Some(saved) => match saved.validate(hard_max) {

@@ -8,6 +8,7 @@ use crate::perception::{self, DetectorSet};
 use crate::sensor::{gelsight, replay};
 use crate::servo;
 use crate::sim;
+use crate::store;
 use crate::validate::Invalid;
 use serde::{Deserialize, Serialize};
 use std::net::SocketAddr;
@@ -31,6 +32,7 @@ pub struct Config {
     pub replay: replay::Config,
     pub recording: trial_recording::Config,
     pub stream: stream::Config,
+    pub store: store::text::Config,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -222,6 +224,7 @@ impl Config {
         }
         section("perception", self.perception.validate())?;
         section("stream", self.stream.validate())?;
+        section("store", self.store.validate())?;
         Ok(())
     }
 }

@@ -129,3 +129,34 @@ async fn every_rejection_is_the_json_error_naming_its_field() {
     assert_eq!((code, error_of(&body).1), (422, Some("object_id")), "{body}");
     s.stop().await;
 }
+
+/// Text is what it says: codes, not names; no control characters; one spelling of each name.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn stored_text_is_normalised_capped_and_patient_codes_are_codes() {
+    let s = common::start().await;
+    let long = "n".repeat(2001);
+    let cases = [
+        ("/api/v1/patients", json!({"code": "Jane Doe\u{0}"}), "code"),
+        ("/api/v1/patients", json!({"code": "Jane Doe"}), "code"),
+        ("/api/v1/patients", json!({"code": "P-1", "notes": long}), "notes"),
+        ("/api/v1/patients", json!({"code": "P-1", "notes": "ok\u{1b}[31m"}), "notes"),
+        ("/api/v1/objects", json!({"name": "cup\u{7}"}), "name"),
+        ("/api/v1/objects", json!({"name": "cup\nmug"}), "name"),
+        ("/api/v1/objects", json!({"name": "x".repeat(101)}), "name"),
+        ("/api/v1/objects", json!({"name": "cup", "notes": long}), "notes"),
+    ];
+    for (path, body, field) in cases {
+        let (code, answer) = s.post(path, body.clone()).await;
+        assert_eq!((code, error_of(&answer).1), (422, Some(field)), "{body} → {answer}");
+    }
+    let (code, body) = s.post("/api/v1/patients", json!({"code": "P-017", "notes": "left hand\nweek 3"})).await;
+    assert_eq!(code, 201, "{body}");
+    assert_eq!(body["notes"], "left hand\nweek 3");
+    let (code, body) = s.post("/api/v1/objects", json!({"name": "Tasse\u{0301}"})).await;
+    assert_eq!((code, body["name"].as_str()), (201, Some("Tass\u{e9}")), "stored as NFC: {body}");
+    let (code, body) = s.post("/api/v1/objects", json!({"name": "Tass\u{e9}"})).await;
+    assert_eq!((code, error_of(&body).1), (409, Some("name")), "the same name, however it was typed: {body}");
+    let (_, patients) = s.get("/api/v1/patients").await;
+    assert_eq!(patients.as_array().map(Vec::len), Some(1), "nothing refused was stored: {patients}");
+    s.stop().await;
+}

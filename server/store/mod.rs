@@ -2,6 +2,7 @@
 //! building needs no database.
 
 pub mod recorder;
+pub mod text;
 
 use crate::control::settings::GraspSettings;
 use crate::trial::{EventKind, Record};
@@ -157,6 +158,7 @@ const TRIAL_SELECT: &str =
 #[derive(Clone)]
 pub struct Store {
     pool: SqlitePool,
+    patient_codes: std::sync::Arc<(regex::Regex, String)>,
 }
 
 impl Store {
@@ -179,12 +181,22 @@ impl Store {
             .busy_timeout(Duration::from_secs(5));
         let pool = SqlitePoolOptions::new().max_connections(4).connect_with(options).await?;
         sqlx::migrate!("./migrations").run(&pool).await?;
-        let store = Store { pool };
+        let codes = text::Config::default();
+        let pattern = codes.patient_codes().expect("the default pattern compiles");
+        let store = Store { pool, patient_codes: std::sync::Arc::new((pattern, codes.patient_code_pattern)) };
         let aborted = store.abort_unfinished().await?;
         if aborted > 0 {
             tracing::warn!("{aborted} grasp(s) were still running when the service last stopped; marked aborted");
         }
         Ok(store)
+    }
+
+    /// The same store, accepting the records `config` allows (already validated).
+    pub fn with(mut self, config: &text::Config) -> Store {
+        if let Ok(pattern) = config.patient_codes() {
+            self.patient_codes = std::sync::Arc::new((pattern, config.patient_code_pattern.clone()));
+        }
+        self
     }
 
     pub async fn close(&self) {
@@ -235,10 +247,12 @@ impl Store {
     }
 
     pub async fn add_patient(&self, p: &NewPatient) -> Result<Patient> {
-        let code = required("code", &p.code, 64)?;
+        let (pattern, written) = &*self.patient_codes;
+        let code = text::patient_code(&p.code, pattern, written)?;
+        let notes = text::notes("notes", &p.notes)?;
         let r = sqlx::query_as("INSERT INTO patients (code, notes, created_at_ms) VALUES (?, ?, ?) RETURNING id, code, notes, created_at_ms")
-            .bind(code)
-            .bind(&p.notes)
+            .bind(&code)
+            .bind(notes)
             .bind(unix_ms_now())
             .fetch_one(&self.pool)
             .await;
@@ -252,7 +266,8 @@ impl Store {
     }
 
     pub async fn add_object(&self, o: &NewObject) -> Result<Object> {
-        let name = required("name", &o.name, 100)?;
+        let name = text::name("name", &o.name, 100)?;
+        let notes = text::notes("notes", &o.notes)?;
         if let Some(m) = o.mass_g {
             if !(m > 0.0 && m <= 10_000.0) {
                 return Err(StoreError::Invalid {
@@ -262,9 +277,9 @@ impl Store {
             }
         }
         let r = sqlx::query_as("INSERT INTO objects (name, mass_g, notes, created_at_ms) VALUES (?, ?, ?, ?) RETURNING id, name, mass_g, notes, created_at_ms")
-            .bind(name)
+            .bind(&name)
             .bind(o.mass_g)
-            .bind(&o.notes)
+            .bind(notes)
             .bind(unix_ms_now())
             .fetch_one(&self.pool)
             .await;
@@ -396,7 +411,7 @@ impl Store {
         .bind(object_id)
         .bind(patient_id)
         .bind(t.outcome.as_str())
-        .bind(&t.notes)
+        .bind(text::notes("notes", &t.notes)?)
         .bind(unix_ms_now())
         .fetch_one(&self.pool)
         .await;
@@ -443,17 +458,6 @@ fn event_kind(kind: EventKind) -> &'static str {
         EventKind::Info => "info",
         EventKind::Alarm => "alarm",
     }
-}
-
-fn required<'a>(field: &'static str, value: &'a str, max: usize) -> Result<&'a str> {
-    let v = value.trim();
-    if v.is_empty() {
-        return Err(StoreError::Invalid { field, message: "must not be empty".into() });
-    }
-    if v.chars().count() > max {
-        return Err(StoreError::Invalid { field, message: format!("must be at most {max} characters") });
-    }
-    Ok(v)
 }
 
 /// Turns a UNIQUE violation of `field` into a conflict with a message for the user.
