@@ -160,3 +160,34 @@ async fn stored_text_is_normalised_capped_and_patient_codes_are_codes() {
     assert_eq!(patients.as_array().map(Vec::len), Some(1), "nothing refused was stored: {patients}");
     s.stop().await;
 }
+
+/// A change that makes the finger safer does not wait on the disk; one that lets it grip harder
+/// does, so that what the finger runs with survives a restart.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_safer_setting_takes_effect_even_when_the_database_cannot_keep_it() {
+    use sqlx::ConnectOptions;
+    let s = common::start().await;
+    // Another process holds the database's write lock (a stuck backup, a full disk).
+    let mut lock = sqlx::sqlite::SqliteConnectOptions::new()
+        .filename(s.dir.path().join("sixthfinger.db"))
+        .connect()
+        .await
+        .unwrap();
+    sqlx::query("BEGIN EXCLUSIVE").execute(&mut lock).await.unwrap();
+    let (code, body) = s.put("/api/v1/settings", json!({"max_current_ma": 900})).await;
+    assert_eq!(code, 500, "{body}");
+    let (message, _) = error_of(&body);
+    assert!(message.contains("in force") && message.contains("lost at a restart"), "{message}");
+    assert_eq!(s.state().await["settings"]["max_current_ma"], 900, "the lower cap applies at once");
+    let (code, body) = s.put("/api/v1/settings", json!({"max_current_ma": 1400})).await;
+    assert_eq!(code, 500, "{body}");
+    assert_eq!(s.state().await["settings"]["max_current_ma"], 900, "a higher cap waits until it is saved");
+    sqlx::query("ROLLBACK").execute(&mut lock).await.unwrap();
+    drop(lock);
+    let (code, body) = s.put("/api/v1/settings", json!({"max_current_ma": 1000})).await;
+    assert_eq!(code, 200, "{body}");
+    let dir = s.stop().await;
+    let s = common::start_in(dir, |_| {}).await;
+    assert_eq!(s.get("/api/v1/settings").await.1["max_current_ma"], 1000, "saved once the disk was back");
+    s.stop().await;
+}

@@ -151,3 +151,57 @@ async fn estop_turns_torque_off_and_needs_a_reset() {
     reset_to_idle(&s).await;
     s.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_estop_the_servo_does_not_take_is_an_error_that_says_so() {
+    let s = common::start().await;
+    holding(&s).await;
+    inject(&s, json!({"servo_silent": true})).await;
+    let (code, body) = s.press("/api/v1/estop").await;
+    assert_eq!((code, body["error"]["code"].as_str()), (502, Some("torque_off_failed")), "{body}");
+    let why = body["error"]["message"].as_str().unwrap();
+    assert!(why.contains("did not take the torque-off") && why.contains("power off"), "{why}");
+    // Once the servo answers again, the next e-stop is written and answered ok.
+    inject(&s, json!({})).await;
+    let (code, body) = s.press("/api/v1/estop").await;
+    assert_eq!(code, 200, "{body}");
+    s.wait_for(2.0, "finger open", |t| t["closure"].as_f64().unwrap() < 0.05).await;
+    reset_to_idle(&s).await;
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_estop_is_never_queued_behind_a_flood_of_commands() {
+    let s = std::sync::Arc::new(common::start().await);
+    holding(&s).await;
+    // Bursts of commands the finger refuses (a second start while holding), many at once, so
+    // that the command queue overflows.
+    let flooding = {
+        let s = s.clone();
+        tokio::spawn(async move {
+            let mut busy = 0;
+            for _ in 0..10 {
+                let burst = (0..300).map(|_| s.press("/api/v1/grasp/start"));
+                busy += futures_util::future::join_all(burst).await.iter().filter(|(c, _)| *c == 503).count();
+            }
+            busy
+        })
+    };
+    // Twenty presses through the flood, each answered at once: the first turns the torque off,
+    // the others find it off.
+    let mut slowest = std::time::Duration::ZERO;
+    for _ in 0..20 {
+        tokio::time::sleep(std::time::Duration::from_millis(40)).await;
+        let pressed = std::time::Instant::now();
+        let (code, body) = s.press("/api/v1/estop").await;
+        slowest = slowest.max(pressed.elapsed());
+        assert_eq!(code, 200, "an e-stop was refused in the flood: {body}");
+        let t = s.state().await;
+        assert!(state_is(&t, "fault") && t["fault"].as_str().unwrap().contains("e-stop"), "{t}");
+    }
+    let busy = flooding.await.unwrap();
+    eprintln!("slowest of 20 e-stops answered in {slowest:?} while {busy} flooding commands were refused as busy");
+    let s = std::sync::Arc::into_inner(s).unwrap();
+    reset_to_idle(&s).await;
+    s.stop().await;
+}

@@ -63,6 +63,7 @@ impl From<ControlError> for AppError {
                 (StatusCode::CONFLICT, "refused")
             }
             ControlError::Actuator(_) => (StatusCode::BAD_GATEWAY, "servo"),
+            ControlError::TorqueOffFailed(_) => (StatusCode::BAD_GATEWAY, "torque_off_failed"),
             ControlError::Busy => (StatusCode::SERVICE_UNAVAILABLE, "busy"),
             ControlError::Stopped => (StatusCode::SERVICE_UNAVAILABLE, "control_stopped"),
         };

@@ -160,7 +160,7 @@ async fn release(State(s): State<AppState>) -> ApiResult<Json<serde_json::Value>
 }
 
 async fn estop(State(s): State<AppState>) -> ApiResult<Json<serde_json::Value>> {
-    s.control.request(|reply| Command::EStop { reply }).await?;
+    s.control.estop().await?;
     Ok(Json(serde_json::json!({"ok": true})))
 }
 
@@ -174,13 +174,24 @@ async fn put_settings(
 ) -> ApiResult<Json<GraspSettings>> {
     let patch = SettingsPatch::from_json(&body)?;
     let _editing = s.settings_edit.lock().await;
-    let settings = s.control.telemetry.borrow().settings.patched(&patch);
+    let current = s.control.telemetry.borrow().settings.clone();
+    let settings = current.patched(&patch);
     settings.validate(s.hard_max_current)?;
-    // Saved first: a setting the thread runs with must survive a restart.
-    s.store.save_settings(&settings).await?;
-    let update = settings.clone();
     // The thread publishes the new settings before it answers: a GET after this sees them.
-    s.control.request(|reply| Command::UpdateSettings { settings: update, reply }).await?;
+    let apply = |settings: GraspSettings| s.control.request(|reply| Command::UpdateSettings { settings, reply });
+    if settings.no_riskier_than(&current) {
+        // A change that makes the finger safer must not wait on the disk: applied first.
+        apply(settings.clone()).await?;
+        s.store.save_settings(&settings).await.map_err(|e| {
+            let mut e = AppError::from(e);
+            e.message = format!("the new settings are in force, but {} (they are lost at a restart)", e.message);
+            e
+        })?;
+    } else {
+        // Saved first: a setting that lets the finger grip harder must survive a restart.
+        s.store.save_settings(&settings).await?;
+        apply(settings.clone()).await?;
+    }
     Ok(Json(settings))
 }
 

@@ -26,6 +26,8 @@ pub struct Hardware {
 #[derive(Clone)]
 pub struct ControlHandle {
     commands: SyncSender<Command>,
+    /// E-stops on their own path: never behind other commands, never refused as busy.
+    estops: mpsc::Sender<Reply<()>>,
     pub telemetry: watch::Receiver<Telemetry>,
     pub events: broadcast::Sender<Event>,
     pub frames: watch::Receiver<Option<Arc<Frame>>>,
@@ -42,6 +44,17 @@ impl ControlHandle {
             Err(TrySendError::Full(_)) => return Err(ControlError::Busy),
             Err(TrySendError::Disconnected(_)) => return Err(ControlError::Stopped),
         }
+        match tokio::time::timeout(Duration::from_secs(2), rx).await {
+            Ok(Ok(answer)) => answer,
+            Ok(Err(_)) | Err(_) => Err(ControlError::Stopped),
+        }
+    }
+
+    /// E-stop: torque off at the thread's next look, which comes before any other command.
+    /// Answers once the torque-off was written, or with why it could not be.
+    pub async fn estop(&self) -> Result<(), ControlError> {
+        let (tx, rx) = oneshot::channel();
+        self.estops.send(tx).map_err(|_| ControlError::Stopped)?;
         match tokio::time::timeout(Duration::from_secs(2), rx).await {
             Ok(Ok(answer)) => answer,
             Ok(Err(_)) | Err(_) => Err(ControlError::Stopped),
@@ -87,12 +100,14 @@ pub struct ControlSetup {
 pub fn spawn(setup: ControlSetup) -> std::io::Result<ControlThread> {
     let epoch = Instant::now();
     let (cmd_tx, cmd_rx) = mpsc::sync_channel(64);
+    let (estop_tx, estop_rx) = mpsc::channel();
     let (events, _) = broadcast::channel(256);
     let (frames_tx, frames_rx) = watch::channel(None);
     let (telemetry_tx, telemetry_rx) = watch::channel(Telemetry::default());
-    let controller = Controller::new(setup, epoch, cmd_rx, events.clone(), frames_tx, telemetry_tx);
+    let controller = Controller::new(setup, epoch, (cmd_rx, estop_rx), events.clone(), frames_tx, telemetry_tx);
     controller.publish();
     let join = std::thread::Builder::new().name("control".into()).spawn(move || controller.run())?;
-    let handle = ControlHandle { commands: cmd_tx, telemetry: telemetry_rx, events, frames: frames_rx, epoch };
+    let handle =
+        ControlHandle { commands: cmd_tx, estops: estop_tx, telemetry: telemetry_rx, events, frames: frames_rx, epoch };
     Ok(ControlThread { handle, join })
 }

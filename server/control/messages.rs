@@ -53,6 +53,11 @@ pub enum ControlError {
     SensorLost(String),
     #[error("the servo refused: {0}")]
     Actuator(#[from] ActuatorError),
+    #[error(
+        "e-stop pressed, but the servo did not take the torque-off ({0}): the finger may still be gripping; \
+         switch the servo's power off"
+    )]
+    TorqueOffFailed(ActuatorError),
     #[error("the control thread is busy; try again")]
     Busy,
     #[error("the control thread has stopped (see the service log); restart the service")]
@@ -69,9 +74,6 @@ pub enum Command {
         reply: Reply<i64>,
     },
     Release {
-        reply: Reply<()>,
-    },
-    EStop {
         reply: Reply<()>,
     },
     /// Already validated by the caller.

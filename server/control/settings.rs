@@ -38,6 +38,18 @@ impl Default for GraspSettings {
     }
 }
 
+impl GraspSettings {
+    /// Whether these settings can only make the finger grip less hard, or raise its grip less
+    /// often, than `before`: no current is higher and force steps come no sooner.
+    pub fn no_riskier_than(&self, before: &GraspSettings) -> bool {
+        self.approach_current_ma <= before.approach_current_ma
+            && self.initial_current_ma <= before.initial_current_ma
+            && self.force_step_ma <= before.force_step_ma
+            && self.max_current_ma <= before.max_current_ma
+            && self.refractory_ms >= before.refractory_ms
+    }
+}
+
 /// A setting that cannot be accepted, naming the field so a form or script can point at it.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("{field}: {reason}")]
@@ -150,6 +162,19 @@ mod tests {
     use super::*;
 
     const HARD: Milliamps = Milliamps(2000);
+
+    #[test]
+    fn lower_currents_and_slower_steps_are_no_riskier_and_nothing_else_is() {
+        let d = GraspSettings::default();
+        assert!(d.no_riskier_than(&d));
+        let safer = GraspSettings { max_current_ma: Milliamps(900), refractory_ms: 300, ..d.clone() };
+        assert!(safer.no_riskier_than(&d));
+        assert!(!d.no_riskier_than(&safer));
+        let step = GraspSettings { force_step_ma: Milliamps(150), ..d.clone() };
+        assert!(!step.no_riskier_than(&d), "a bigger force step grips harder sooner");
+        let quick = GraspSettings { refractory_ms: 100, ..d.clone() };
+        assert!(!quick.no_riskier_than(&d), "steps that come sooner");
+    }
 
     #[test]
     fn defaults_are_valid() {

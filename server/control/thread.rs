@@ -10,7 +10,7 @@
 
 use super::grasp::{ActuatorGoal, GraspMachine, GraspState, Observation, Timing};
 use super::handle::{ControlSetup, Hardware};
-use super::messages::{Command, ControlError, Telemetry};
+use super::messages::{Command, ControlError, Reply, Telemetry};
 use super::safety::{self, ReadFailure, SensorWatch, ServoReads};
 use super::stats::{LatencyRecorder, LatencyStats, TickRecorder, TickStats};
 use super::trial_recording::{FrameTelemetry, TrialRecorder};
@@ -41,6 +41,7 @@ pub(super) struct Controller {
     config: Config,
     epoch: Instant,
     commands: Receiver<Command>,
+    estops: Receiver<Reply<()>>,
     events: broadcast::Sender<Event>,
     frames: watch::Sender<Option<Arc<Frame>>>,
     telemetry: watch::Sender<Telemetry>,
@@ -66,7 +67,7 @@ impl Controller {
     pub(super) fn new(
         setup: ControlSetup,
         epoch: Instant,
-        commands: Receiver<Command>,
+        (commands, estops): (Receiver<Command>, Receiver<Reply<()>>),
         events: broadcast::Sender<Event>,
         frames: watch::Sender<Option<Arc<Frame>>>,
         telemetry: watch::Sender<Telemetry>,
@@ -81,6 +82,7 @@ impl Controller {
             config: setup.config,
             epoch,
             commands,
+            estops,
             events,
             frames,
             telemetry,
@@ -160,6 +162,8 @@ impl Controller {
     fn step(&mut self, now: Instant) -> bool {
         self.tick += 1;
         loop {
+            // An e-stop goes first, also between the commands queued before it.
+            self.take_estops(now);
             match self.commands.try_recv() {
                 Ok(Command::Shutdown) | Err(TryRecvError::Disconnected) => return false,
                 Ok(cmd) => self.handle(cmd, now),
@@ -199,7 +203,8 @@ impl Controller {
         }
         // A grip change this tick decided (touch, force step) came from the newest frame.
         let decided = self.machine.goal().current != grip && self.machine.state().is_grasping();
-        self.apply_goal(now);
+        // A failed write has become a fault; the next tick writes again.
+        let _ = self.apply_goal(now);
         if decided && self.applied == Some(self.machine.goal()) {
             let written = Instant::now();
             self.latency.grip_change(written.saturating_duration_since(self.last_frame_at));
@@ -288,19 +293,27 @@ impl Controller {
                 self.publish();
                 let _ = reply.send(Ok(()));
             }
-            Command::EStop { reply } => {
-                self.machine.estop(now);
-                // Torque off now, not at the end of the tick.
-                self.apply_goal(now);
-                self.publish();
-                let _ = reply.send(Ok(()));
-            }
             Command::UpdateSettings { settings, reply } => {
                 self.machine.apply_settings(settings);
                 self.publish();
                 let _ = reply.send(Ok(()));
             }
             Command::Shutdown => unreachable!("handled by step"),
+        }
+    }
+
+    /// Every e-stop pressed since the last look: torque off now, not at the end of the tick, and
+    /// each answered with whether the servo took it.
+    fn take_estops(&mut self, now: Instant) {
+        let mut answer = None;
+        while let Ok(reply) = self.estops.try_recv() {
+            let result = answer.get_or_insert_with(|| {
+                self.machine.estop(now);
+                let written = self.apply_goal(now).map_err(ControlError::TorqueOffFailed);
+                self.publish();
+                written
+            });
+            let _ = reply.send(result.clone());
         }
     }
 
@@ -325,8 +338,9 @@ impl Controller {
         Ok(id)
     }
 
-    /// Writes whatever part of the goal changed since the last write.
-    fn apply_goal(&mut self, now: Instant) {
+    /// Writes whatever part of the goal changed since the last write. A failure is a fault
+    /// already; the error is returned for a caller that must answer with it (e-stop).
+    fn apply_goal(&mut self, now: Instant) -> Result<(), ActuatorError> {
         let goal = self.machine.goal();
         let last = self.applied;
         let result = (|| -> Result<(), ActuatorError> {
@@ -345,14 +359,15 @@ impl Controller {
             }
             Ok(())
         })();
-        match result {
+        match &result {
             Ok(()) => self.applied = Some(goal),
             Err(e) => {
                 if self.machine.state() != GraspState::Fault {
-                    self.actuator_fault(now, e);
+                    self.actuator_fault(now, e.clone());
                 }
             }
         }
+        result
     }
 
     fn t_ms(&self, now: Instant) -> u64 {
