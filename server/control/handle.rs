@@ -10,7 +10,7 @@ use crate::perception::Perception;
 use crate::sensor::{Frame, TactileSource};
 use crate::servo::FingerActuator;
 use crate::trial::{Event, Record};
-use std::sync::mpsc::{self, SyncSender, TrySendError};
+use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -83,6 +83,16 @@ impl ControlThread {
     }
 }
 
+/// The control thread's ends of its channels: what it is asked, and where it publishes (none of
+/// those sends can block).
+pub(super) struct Channels {
+    pub commands: Receiver<Command>,
+    pub estops: Receiver<Reply<()>>,
+    pub events: broadcast::Sender<Event>,
+    pub frames: watch::Sender<Option<Arc<Frame>>>,
+    pub telemetry: watch::Sender<Telemetry>,
+}
+
 /// Everything the control thread starts with.
 pub struct ControlSetup {
     pub hardware: Hardware,
@@ -104,7 +114,14 @@ pub fn spawn(setup: ControlSetup) -> std::io::Result<ControlThread> {
     let (events, _) = broadcast::channel(256);
     let (frames_tx, frames_rx) = watch::channel(None);
     let (telemetry_tx, telemetry_rx) = watch::channel(Telemetry::default());
-    let controller = Controller::new(setup, epoch, (cmd_rx, estop_rx), events.clone(), frames_tx, telemetry_tx);
+    let channels = Channels {
+        commands: cmd_rx,
+        estops: estop_rx,
+        events: events.clone(),
+        frames: frames_tx,
+        telemetry: telemetry_tx,
+    };
+    let controller = Controller::new(setup, epoch, channels);
     controller.publish();
     let join = std::thread::Builder::new().name("control".into()).spawn(move || controller.run())?;
     let handle =

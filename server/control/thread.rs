@@ -9,8 +9,8 @@
 //! that keep the finger safe are in `safety.rs`; this file applies them.
 
 use super::grasp::{ActuatorGoal, GraspMachine, GraspState, Observation, Timing};
-use super::handle::{ControlSetup, Hardware};
-use super::messages::{Command, ControlError, Reply, Telemetry};
+use super::handle::{Channels, ControlSetup, Hardware};
+use super::messages::{Command, ControlError, Telemetry};
 use super::safety::{self, ReadFailure, SensorWatch, ServoReads};
 use super::stats::{LatencyRecorder, LatencyStats, TickRecorder, TickStats};
 use super::trial_recording::{FrameTelemetry, TrialRecorder};
@@ -21,10 +21,9 @@ use crate::sensor::Frame;
 use crate::servo::{ActuatorError, ActuatorStatus, HardwareFault};
 use crate::trial::{EndReason, Event, EventKind, Record};
 use crate::units::unix_ms_now;
-use std::sync::mpsc::{Receiver, TryRecvError};
+use std::sync::mpsc::TryRecvError;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
-use tokio::sync::{broadcast, watch};
 
 /// The grasp in progress, as the database knows it.
 #[derive(Clone, Copy)]
@@ -40,11 +39,7 @@ pub(super) struct Controller {
     machine: GraspMachine,
     config: Config,
     epoch: Instant,
-    commands: Receiver<Command>,
-    estops: Receiver<Reply<()>>,
-    events: broadcast::Sender<Event>,
-    frames: watch::Sender<Option<Arc<Frame>>>,
-    telemetry: watch::Sender<Telemetry>,
+    ch: Channels,
     records: tokio::sync::mpsc::UnboundedSender<Record>,
     tick: u64,
     stats: TickRecorder,
@@ -64,14 +59,7 @@ pub(super) struct Controller {
 }
 
 impl Controller {
-    pub(super) fn new(
-        setup: ControlSetup,
-        epoch: Instant,
-        (commands, estops): (Receiver<Command>, Receiver<Reply<()>>),
-        events: broadcast::Sender<Event>,
-        frames: watch::Sender<Option<Arc<Frame>>>,
-        telemetry: watch::Sender<Telemetry>,
-    ) -> Controller {
+    pub(super) fn new(setup: ControlSetup, epoch: Instant, ch: Channels) -> Controller {
         let timing = Timing::from(&setup.config);
         let ms = |v: u32| Duration::from_millis(v as u64);
         let (tick, sensor_timeout) = (ms(setup.config.tick_ms), ms(setup.config.sensor_timeout_ms));
@@ -81,11 +69,7 @@ impl Controller {
             machine: GraspMachine::new(setup.settings, timing, epoch),
             config: setup.config,
             epoch,
-            commands,
-            estops,
-            events,
-            frames,
-            telemetry,
+            ch,
             records: setup.records,
             tick: 0,
             stats: TickRecorder::default(),
@@ -164,7 +148,7 @@ impl Controller {
         loop {
             // An e-stop goes first, also between the commands queued before it.
             self.take_estops(now);
-            match self.commands.try_recv() {
+            match self.ch.commands.try_recv() {
                 Ok(Command::Shutdown) | Err(TryRecvError::Disconnected) => return false,
                 Ok(cmd) => self.handle(cmd, now),
                 Err(TryRecvError::Empty) => break,
@@ -241,7 +225,7 @@ impl Controller {
                 let frame = Arc::new(frame);
                 self.record_frame(&frame);
                 self.last_frame = Some(frame.clone());
-                self.frames.send_replace(Some(frame));
+                self.ch.frames.send_replace(Some(frame));
             }
             Ok(None) => {
                 if let Some(why) = self.sensor.silence(now, self.last_frame_at) {
@@ -306,7 +290,7 @@ impl Controller {
     /// each answered with whether the servo took it.
     fn take_estops(&mut self, now: Instant) {
         let mut answer = None;
-        while let Ok(reply) = self.estops.try_recv() {
+        while let Ok(reply) = self.ch.estops.try_recv() {
             let result = answer.get_or_insert_with(|| {
                 self.machine.estop(now);
                 let written = self.apply_goal(now).map_err(ControlError::TorqueOffFailed);
@@ -387,7 +371,7 @@ impl Controller {
                 current: None,
             });
         }
-        let _ = self.events.send(Event { t_ms: self.t_ms(now), grasp_id, kind, message, current_ma: None });
+        let _ = self.ch.events.send(Event { t_ms: self.t_ms(now), grasp_id, kind, message, current_ma: None });
     }
 
     /// Publishes the machine's events and records a grasp that ended.
@@ -410,7 +394,8 @@ impl Controller {
                     current: e.current,
                 });
             }
-            let _ = self.events.send(Event { t_ms, grasp_id, kind: e.kind, message: e.message, current_ma: e.current });
+            let _ =
+                self.ch.events.send(Event { t_ms, grasp_id, kind: e.kind, message: e.message, current_ma: e.current });
         }
         if let Some(reason) = self.machine.take_ended() {
             self.record_end(reason);
@@ -454,7 +439,7 @@ impl Controller {
 
     /// Publishes the latest telemetry (never blocks).
     pub(super) fn publish(&self) {
-        self.telemetry.send_replace(self.telemetry());
+        self.ch.telemetry.send_replace(self.telemetry());
     }
 
     fn telemetry(&self) -> Telemetry {
