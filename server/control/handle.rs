@@ -44,10 +44,7 @@ impl ControlHandle {
             Err(TrySendError::Full(_)) => return Err(ControlError::Busy),
             Err(TrySendError::Disconnected(_)) => return Err(ControlError::Stopped),
         }
-        match tokio::time::timeout(Duration::from_secs(2), rx).await {
-            Ok(Ok(answer)) => answer,
-            Ok(Err(_)) | Err(_) => Err(ControlError::Stopped),
-        }
+        answer(rx).await
     }
 
     /// E-stop: torque off at the thread's next look, which comes before any other command.
@@ -55,15 +52,21 @@ impl ControlHandle {
     pub async fn estop(&self) -> Result<(), ControlError> {
         let (tx, rx) = oneshot::channel();
         self.estops.send(tx).map_err(|_| ControlError::Stopped)?;
-        match tokio::time::timeout(Duration::from_secs(2), rx).await {
-            Ok(Ok(answer)) => answer,
-            Ok(Err(_)) | Err(_) => Err(ControlError::Stopped),
-        }
+        answer(rx).await
     }
 
     /// Asks the thread to stop after its current tick.
     pub fn shutdown(&self) {
         let _ = self.commands.send(Command::Shutdown);
+    }
+}
+
+/// The thread's answer to a request (it answers within a tick or two); none within 2 s, or a
+/// dropped reply, means it has stopped.
+async fn answer<T>(rx: oneshot::Receiver<Result<T, ControlError>>) -> Result<T, ControlError> {
+    match tokio::time::timeout(Duration::from_secs(2), rx).await {
+        Ok(Ok(answer)) => answer,
+        Ok(Err(_)) | Err(_) => Err(ControlError::Stopped),
     }
 }
 

@@ -164,8 +164,8 @@ mod tests {
             assert_eq!(g["off_ratio"].as_f64().map(|r| r as f32), Some(rule.off_ratio), "{name}");
         }
         let d = &v["difftouch"];
-        assert_eq!(d["centre"].as_f64().map(|c| c as f32), Some(super::super::baseline::DIFF_TOUCH_CENTRE));
-        assert_eq!(d["width"].as_f64().map(|w| w as f32), Some(super::super::baseline::DIFF_TOUCH_WIDTH));
+        assert_eq!(d["centre"].as_f64().map(|c| c as f32), Some(crate::perception::baseline::DIFF_TOUCH_CENTRE));
+        assert_eq!(d["width"].as_f64().map(|w| w as f32), Some(crate::perception::baseline::DIFF_TOUCH_WIDTH));
         let settle = crate::control::Config::default().settle_ms;
         assert_eq!(v["settle_ms"].as_u64(), Some(settle as u64), "the controller's default settle time");
     }
