@@ -17,7 +17,6 @@ const WINDOW: Duration = Duration::from_secs(10);
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
 async fn main() {
     let server = common::start().await;
-    let addr = server.running.addr;
     // Hold an object, so perception works on contact frames as in use.
     server.press("/api/v1/grasp/start").await;
 
@@ -26,8 +25,7 @@ async fn main() {
         let frames: Vec<Arc<AtomicUsize>> = (0..viewers).map(|_| Arc::new(AtomicUsize::new(0))).collect();
         let mut tasks = Vec::new();
         for counter in &frames {
-            let (mut ws, _) =
-                tokio_tungstenite::connect_async(format!("ws://{addr}/api/v1/stream?fps=25")).await.unwrap();
+            let (mut ws, _) = tokio_tungstenite::connect_async(server.stream_request("?fps=25")).await.unwrap();
             let counter = counter.clone();
             tasks.push(tokio::spawn(async move {
                 while let Some(Ok(msg)) = ws.next().await {

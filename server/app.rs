@@ -1,7 +1,8 @@
 //! Wiring: opens the database, builds the devices the config names, starts the control thread,
 //! the recorder, the JPEG encoder and the HTTP server — and stops them in the safe order.
 
-use crate::api::{self, stream, AppState};
+use crate::api::{self, access::Access, stream, AppState};
+use crate::auth::{self, lease::Lease, limits::SignInLimits};
 use crate::config::{Config, SensorKind, ServoKind};
 use crate::control::trial_recording::TrialRecorder;
 use crate::control::{self, ControlSetup, Hardware};
@@ -14,7 +15,7 @@ use crate::sim::{mx64::VirtualMx64, pty::PtyServo, tactile::sim_source, Sim};
 use crate::store::{recorder, Store};
 use anyhow::Context;
 use std::net::SocketAddr;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tokio::sync::{oneshot, watch};
 use tokio::task::JoinHandle;
@@ -22,6 +23,10 @@ use tokio::task::JoinHandle;
 /// A running service.
 pub struct Running {
     pub addr: SocketAddr,
+    /// The dashboard's address: `http://` or, under TLS, `https://`, with a name it answers to.
+    pub url: String,
+    /// While no account exists: the one-time link that creates the first admin and signs them in.
+    pub first_run_link: Option<String>,
     shutdown: oneshot::Sender<()>,
     task: JoinHandle<anyhow::Result<()>>,
 }
@@ -127,9 +132,41 @@ fn build_perception(config: &Config) -> anyhow::Result<Perception> {
     Ok(built.perception)
 }
 
+/// The HTTPS configuration of a certificate chain and key (PEM files), HTTP/1.1 only (the
+/// dashboard's WebSocket upgrade is an HTTP/1.1 feature).
+fn tls_config(cert: &std::path::Path, key: &std::path::Path) -> anyhow::Result<axum_server::tls_rustls::RustlsConfig> {
+    use rustls::pki_types::{pem::PemObject, CertificateDer, PrivateKeyDer};
+    let fix = "write a new pair with `sixthfinger cert self-signed --host NAME`, or point server.tls_cert and \
+               server.tls_key at the clinic's PEM files";
+    let certs = CertificateDer::pem_file_iter(cert)
+        .and_then(|certs| certs.collect::<Result<Vec<_>, _>>())
+        .with_context(|| format!("cannot read the TLS certificate {} ({fix})", cert.display()))?;
+    if certs.is_empty() {
+        anyhow::bail!("the TLS certificate file {} holds no certificate ({fix})", cert.display());
+    }
+    let key = PrivateKeyDer::from_pem_file(key)
+        .with_context(|| format!("cannot read the TLS private key {} ({fix})", key.display()))?;
+    // ring rather than aws-lc-rs: it builds without cmake. It lacks the post-quantum key
+    // exchange, for which rustls marks it deprecated (see docs/architecture.md).
+    #[allow(deprecated)]
+    let provider = Arc::new(rustls::crypto::ring::default_provider());
+    let mut c = rustls::ServerConfig::builder_with_provider(provider)
+        .with_safe_default_protocol_versions()
+        .context("the TLS library has no protocol version")?
+        .with_no_client_auth()
+        .with_single_cert(certs, key)
+        .with_context(|| format!("the TLS certificate and key do not belong together ({fix})"))?;
+    c.alpn_protocols = vec![b"http/1.1".to_vec()];
+    Ok(axum_server::tls_rustls::RustlsConfig::from_config(Arc::new(c)))
+}
+
 /// Validates `config` and starts everything; returns once the server listens.
 pub async fn start(config: Config) -> anyhow::Result<Running> {
     config.validate()?;
+    let tls = match (&config.server.tls_cert, &config.server.tls_key) {
+        (Some(cert), Some(key)) => Some(tls_config(cert, key)?),
+        _ => None,
+    };
     let perception = build_perception(&config)?;
     let db_path = config.database_path();
     let store = Store::open(&db_path)
@@ -174,6 +211,17 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
     }
     let recorder = tokio::spawn(recorder::run(store.clone(), records_rx, handle.events.clone(), handle.epoch));
     let (stop_viewers, viewers_stop) = watch::channel(false);
+    let accounts = store.accounts();
+    // Nobody can sign in yet: a one-time link creates the first admin.
+    let first_run = (accounts.user_count().await? == 0).then(|| auth::new_secret(""));
+    let access = Access {
+        accounts,
+        lease: Lease::default(),
+        limits: SignInLimits::new(&config.auth),
+        idle: config.auth.idle(),
+        secure_cookies: config.server.tls_cert.is_some(),
+        first_run: Arc::new(Mutex::new(first_run.as_deref().map(auth::digest))),
+    };
     let state = AppState {
         frames: stream::spawn_encoder(handle.frames.clone(), config.stream.jpeg_quality),
         control: handle,
@@ -186,10 +234,11 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         shutdown: viewers_stop,
         recordings: config.recording.enabled.then(|| config.recordings_path()),
         hosts: api::guard::Hosts::new(config.server.bind.ip(), &config.server.hosts),
+        access,
     };
     let router = api::app(state, config.server.static_dir.clone());
     let bind = config.server.bind;
-    let listener = match tokio::net::TcpListener::bind(bind).await {
+    let listener = match std::net::TcpListener::bind(bind) {
         Ok(l) => l,
         Err(e) => {
             tokio::task::spawn_blocking(move || control.stop()).await?;
@@ -199,26 +248,31 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         }
     };
     let addr = listener.local_addr()?;
-    tracing::info!("dashboard on http://{addr}/ (database {})", db_path.display());
+    let host = match bind.ip() {
+        ip if ip.is_unspecified() => config.server.hosts[0].clone(),
+        std::net::IpAddr::V6(ip) => format!("[{ip}]"),
+        ip => ip.to_string(),
+    };
+    let url = format!("{}://{host}:{}", if tls.is_some() { "https" } else { "http" }, addr.port());
+    let first_run_link = first_run.map(|secret| format!("{url}/first-run?token={secret}"));
+    tracing::info!("dashboard on {url}/ (database {})", db_path.display());
+    let handle = axum_server::Handle::new();
+    let serving = {
+        let app = router.into_make_service_with_connect_info::<SocketAddr>();
+        let handle = handle.clone();
+        match tls {
+            Some(tls) => tokio::spawn(axum_server::from_tcp_rustls(listener, tls)?.handle(handle).serve(app)),
+            None => tokio::spawn(axum_server::from_tcp(listener)?.handle(handle).serve(app)),
+        }
+    };
     let (shutdown, shutdown_rx) = oneshot::channel::<()>();
     let task = tokio::spawn(async move {
-        let (server_stop_tx, server_stop_rx) = oneshot::channel::<()>();
-        let server = tokio::spawn(async move {
-            axum::serve(listener, router)
-                .with_graceful_shutdown(async {
-                    let _ = server_stop_rx.await;
-                })
-                .await
-        });
         let _ = shutdown_rx.await;
         tracing::info!("shutting down");
         stop_viewers.send_replace(true);
-        let _ = server_stop_tx.send(());
         // Open WebSockets were told to close; do not wait on a client that ignores it.
-        match tokio::time::timeout(Duration::from_secs(5), server).await {
-            Ok(r) => r.context("the HTTP server task panicked")?.context("the HTTP server failed")?,
-            Err(_) => tracing::warn!("some connections did not close within 5 s; stopping anyway"),
-        }
+        handle.graceful_shutdown(Some(Duration::from_secs(5)));
+        serving.await.context("the HTTP server task panicked")?.context("the HTTP server failed")?;
         tokio::task::spawn_blocking(move || control.stop()).await?;
         // The control thread has left the finger safe: its virtual servo may go now.
         drop(simulator);
@@ -227,5 +281,5 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         tracing::info!("stopped cleanly");
         Ok(())
     });
-    Ok(Running { addr, shutdown, task })
+    Ok(Running { addr, url, first_run_link, shutdown, task })
 }

@@ -3,6 +3,7 @@
 //! is a type of the module that uses it, which validates it; this file only composes them.
 
 use crate::api::stream;
+use crate::auth;
 use crate::control::{self, safety, settings::GraspSettings, trial_recording};
 use crate::perception::{self, DetectorSet};
 use crate::sensor::{gelsight, replay};
@@ -20,6 +21,7 @@ use std::path::{Path, PathBuf};
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
     pub server: ServerConfig,
+    pub auth: auth::Config,
     pub hardware: HardwareConfig,
     pub servo: servo::Config,
     pub control: control::Config,
@@ -46,8 +48,15 @@ pub struct ServerConfig {
     pub database: PathBuf,
     /// Folder of the dashboard's static files (JS, CSS).
     pub static_dir: PathBuf,
-    /// There is no login yet: binding to a non-loopback address needs this explicit opt-in.
-    pub allow_unauthenticated_lan: bool,
+    /// The TLS certificate chain (PEM) and its private key (PEM): with both, the service speaks
+    /// HTTPS only. A bind that is not loopback needs them (`sixthfinger cert self-signed`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tls_cert: Option<PathBuf>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tls_key: Option<PathBuf>,
+    /// Gone: sign-ins are always required, and a LAN bind needs TLS. Kept only to say so.
+    #[serde(skip_serializing)]
+    pub allow_unauthenticated_lan: Option<bool>,
     /// Names and addresses browsers use to reach the service, besides localhost, the loopback
     /// addresses and the bind address; a request naming another host is refused.
     pub hosts: Vec<String>,
@@ -60,7 +69,9 @@ impl Default for ServerConfig {
             data_dir: PathBuf::from("data"),
             database: PathBuf::from("sixthfinger.db"),
             static_dir: PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/web/static")),
-            allow_unauthenticated_lan: false,
+            tls_cert: None,
+            tls_key: None,
+            allow_unauthenticated_lan: None,
             hosts: Vec::new(),
         }
     }
@@ -164,12 +175,39 @@ impl Config {
     /// Checks every value that has a valid range; the first bad key is reported.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let s = &self.server;
-        if !s.bind.ip().is_loopback() && !s.allow_unauthenticated_lan {
+        if s.allow_unauthenticated_lan.is_some() {
+            return Err(invalid(
+                "server.allow_unauthenticated_lan",
+                s.allow_unauthenticated_lan.unwrap_or_default(),
+                "is gone: everybody signs in now, and a LAN bind needs TLS (server.tls_cert and server.tls_key, \
+                 e.g. from `sixthfinger cert self-signed`); remove the line",
+            ));
+        }
+        match (&s.tls_cert, &s.tls_key) {
+            (Some(_), None) => {
+                return Err(invalid("server.tls_key", "(missing)", "tls_cert needs its private key, tls_key"))
+            }
+            (None, Some(_)) => {
+                return Err(invalid("server.tls_cert", "(missing)", "tls_key needs its certificate, tls_cert"))
+            }
+            _ => {}
+        }
+        for (key, path) in [("server.tls_cert", &s.tls_cert), ("server.tls_key", &s.tls_key)] {
+            if let Some(p) = path.as_ref().filter(|p| !p.is_file()) {
+                return Err(invalid(
+                    key,
+                    p.display(),
+                    "no such file: write a certificate with `sixthfinger cert self-signed --host NAME`",
+                ));
+            }
+        }
+        if !s.bind.ip().is_loopback() && s.tls_cert.is_none() {
             return Err(invalid(
                 "server.bind",
                 s.bind,
-                "binding to a non-loopback address would open grasp control to the network without a login; \
-                 bind 127.0.0.1, or set server.allow_unauthenticated_lan = true on a closed clinic network",
+                "a bind other than loopback needs TLS, so that passwords and patient data do not cross the \
+                 network in clear: set server.tls_cert and server.tls_key (`sixthfinger cert self-signed --host \
+                 NAME` writes them), or bind 127.0.0.1",
             ));
         }
         if let Some(bad) = s.hosts.iter().find(|h| h.is_empty() || h.contains(['/', ' ', '\t']) || h.contains("://")) {
@@ -202,6 +240,7 @@ impl Config {
             ));
         }
         let section = |name: &str, r: Result<(), Invalid>| r.map_err(|e| ConfigError::from(e.within(name)));
+        section("auth", self.auth.validate())?;
         section("servo", self.servo.validate(self.hardware.servo == ServoKind::Mx64))?;
         section("control", self.control.validate())?;
         section("safety", self.safety.validate())?;
@@ -263,14 +302,29 @@ mod tests {
     }
 
     #[test]
-    fn lan_bind_needs_opt_in() {
+    fn a_lan_bind_needs_tls_and_its_names() {
         let c = Config::from_toml("[server]\nbind = \"0.0.0.0:8080\"\n").unwrap();
-        assert!(c.validate().unwrap_err().to_string().contains("server.bind"));
-        let c = Config::from_toml("[server]\nbind = \"0.0.0.0:8080\"\nallow_unauthenticated_lan = true\n").unwrap();
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("server.bind") && e.contains("TLS"), "{e}");
+        let dir = tempfile::tempdir().unwrap();
+        for f in ["cert.pem", "key.pem"] {
+            std::fs::write(dir.path().join(f), "x").unwrap();
+        }
+        let tls = format!(
+            "tls_cert = {:?}\ntls_key = {:?}\n",
+            dir.path().join("cert.pem").display().to_string(),
+            dir.path().join("key.pem").display().to_string()
+        );
+        let c = Config::from_toml(&format!("[server]\nbind = \"0.0.0.0:8080\"\n{tls}")).unwrap();
         let e = c.validate().unwrap_err().to_string();
         assert!(e.contains("server.hosts") && e.contains("every address"), "{e}");
-        let lan = "[server]\nbind = \"0.0.0.0:8080\"\nallow_unauthenticated_lan = true\nhosts = [\"192.168.1.20\"]\n";
-        Config::from_toml(lan).unwrap().validate().unwrap();
+        let lan = format!("[server]\nbind = \"0.0.0.0:8080\"\nhosts = [\"192.168.1.20\"]\n{tls}");
+        Config::from_toml(&lan).unwrap().validate().unwrap();
+        let half = "[server]\ntls_cert = \"/etc/ssl/cert.pem\"\n";
+        assert!(Config::from_toml(half).unwrap().validate().unwrap_err().to_string().contains("server.tls_key"));
+        let gone = "[server]\nallow_unauthenticated_lan = true\n";
+        let e = Config::from_toml(gone).unwrap().validate().unwrap_err().to_string();
+        assert!(e.contains("is gone") && e.contains("tls_cert"), "{e}");
         let url = "[server]\nhosts = [\"http://finger.lan\"]\n";
         assert!(Config::from_toml(url).unwrap().validate().unwrap_err().to_string().contains("without scheme"));
     }

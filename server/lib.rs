@@ -9,6 +9,7 @@
 mod alloc_count;
 pub mod api;
 pub mod app;
+pub mod auth;
 pub mod config;
 pub mod control;
 pub mod eval;

@@ -1,5 +1,7 @@
 //! The `sixthfinger` command line.
 
+mod admin;
+
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 use sixthfinger::config::Config;
@@ -59,6 +61,15 @@ enum Command {
     /// Run one of the simulators on its own, for your own tools and scripts.
     #[command(subcommand)]
     Sim(SimCommand),
+    /// Manage the accounts that sign in to the dashboard (works while the service runs).
+    #[command(subcommand)]
+    User(admin::UserCommand),
+    /// Manage API tokens for scripts and headless clients (works while the service runs).
+    #[command(subcommand)]
+    Token(admin::TokenCommand),
+    /// Make a TLS certificate for serving HTTPS on the clinic LAN.
+    #[command(subcommand)]
+    Cert(admin::CertCommand),
 }
 
 #[derive(Subcommand)]
@@ -159,6 +170,9 @@ fn main() -> std::process::ExitCode {
         Some(Command::Devices { port, baud, no_scan }) => devices(port, baud, no_scan),
         Some(Command::Import { dataset, out }) => import(&dataset, &out),
         Some(Command::Eval(e)) => eval(e),
+        Some(Command::User(c)) => admin::user(c),
+        Some(Command::Token(c)) => admin::token(c),
+        Some(Command::Cert(c)) => admin::cert(c),
         None => run(cli.serve),
     };
     match result {
@@ -192,7 +206,13 @@ fn run(args: ServeArgs) -> anyhow::Result<()> {
         tokio::runtime::Builder::new_multi_thread().enable_all().build().context("cannot start the async runtime")?;
     runtime.block_on(async {
         let running = sixthfinger::app::start(config).await?;
-        println!("sixthfinger is running: open http://{}/ (Ctrl-C stops it)", running.addr);
+        match &running.first_run_link {
+            Some(link) => println!(
+                "sixthfinger is running. There is no account yet: open this one-time link to sign in as the first \
+                 admin (Ctrl-C stops it):\n\n    {link}\n"
+            ),
+            None => println!("sixthfinger is running: open {}/ and sign in (Ctrl-C stops it)", running.url),
+        }
         wait_for_signal().await;
         running.stop().await
     })

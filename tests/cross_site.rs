@@ -7,7 +7,6 @@ mod common;
 
 use common::state_is;
 use serde_json::Value;
-use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 
 async fn raw(s: &common::TestServer, path: &str, headers: &[(&str, &str)], body: &str) -> (u16, Value) {
     let mut req = s.http.post(s.url(path)).body(body.to_string());
@@ -60,14 +59,13 @@ async fn another_site_can_neither_start_nor_release_nor_watch() {
     s.press("/api/v1/grasp/release").await;
 
     // Another site's WebSocket is refused before it sees a byte; ours is not.
-    let url = format!("ws://{host}/api/v1/stream");
-    let mut request = url.clone().into_client_request().unwrap();
+    let mut request = s.stream_request("");
     request.headers_mut().insert("origin", "http://evil.example".parse().unwrap());
     match tokio_tungstenite::connect_async(request).await {
         Err(tokio_tungstenite::tungstenite::Error::Http(r)) => assert_eq!(r.status().as_u16(), 403),
         other => panic!("a foreign-origin WebSocket must be refused, got {:?}", other.map(|_| ())),
     }
-    let mut request = url.into_client_request().unwrap();
+    let mut request = s.stream_request("");
     request.headers_mut().insert("origin", own.parse().unwrap());
     let (mut ws, _) = tokio_tungstenite::connect_async(request).await.expect("the dashboard's WebSocket");
     use futures_util::StreamExt;

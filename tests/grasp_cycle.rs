@@ -110,7 +110,7 @@ async fn pouring_into_a_held_cup_raises_the_grip_until_it_holds() {
         stats,
         json!([{"object_id": cup["id"], "name": "paper cup", "attempts": 1, "successes": 1, "failures": 0, "success_rate": 1.0}])
     );
-    let page = reqwest::get(s.url("/stats")).await.unwrap().text().await.unwrap();
+    let page = s.http.get(s.url("/stats")).send().await.unwrap().text().await.unwrap();
     assert!(page.contains("paper cup") && page.contains("100 %"), "stats page lists the rate");
     s.stop().await;
 }

@@ -2,6 +2,8 @@
 //! Handlers observe the control thread through its telemetry and command it through its queue;
 //! none of them touches hardware.
 
+pub mod access;
+mod accounts;
 mod error;
 pub mod guard;
 mod pages;
@@ -18,7 +20,7 @@ use crate::units::Milliamps;
 use axum::body::Bytes;
 use axum::extract::State;
 use axum::http::{header, HeaderValue, StatusCode};
-use axum::routing::{get, post, put};
+use axum::routing::{delete, get, post, put};
 use axum::{Json, Router};
 use serde::Deserialize;
 use std::path::PathBuf;
@@ -47,11 +49,21 @@ pub struct AppState {
     pub recordings: Option<PathBuf>,
     /// The names this service answers to (see [`guard`]).
     pub hosts: guard::Hosts,
+    /// Accounts, sessions, the control lease (see [`access`]).
+    pub access: access::Access,
 }
 
 /// The whole application as a router, for a server or for in-process tests.
 pub fn app(state: AppState, static_dir: PathBuf) -> Router {
     let api = Router::new()
+        .route("/session", get(accounts::session).post(accounts::sign_in).delete(accounts::sign_out))
+        .route("/lease", get(accounts::get_lease).post(accounts::take_lease).delete(accounts::give_back_lease))
+        .route("/users", get(accounts::users).post(accounts::add_user))
+        .route("/users/{name}", delete(accounts::remove_user))
+        .route("/users/{name}/password", put(accounts::set_password))
+        .route("/tokens", get(accounts::tokens).post(accounts::add_token))
+        .route("/tokens/{name}", delete(accounts::revoke_token))
+        .route("/audit", get(accounts::audit))
         .route("/state", get(get_state))
         .route("/grasp/start", post(start_grasp))
         .route("/grasp/release", post(release))
@@ -69,11 +81,19 @@ pub fn app(state: AppState, static_dir: PathBuf) -> Router {
         .route("/sim/pour", post(sim_pour))
         .route("/sim/object", put(sim_object))
         .route("/sim/faults", put(sim_faults))
+        .route_layer(axum::middleware::from_fn_with_state(state.clone(), access::enforce))
         .fallback(|| async { AppError::not_found("no such API endpoint: see README.md for the API") })
         .method_not_allowed_fallback(method_not_allowed);
-    Router::new()
+    let signed_in_pages = Router::new()
         .route("/", get(pages::dashboard))
         .route("/stats", get(pages::stats))
+        .route("/admin", get(pages::admin))
+        .route("/audit", get(pages::audit))
+        .route_layer(axum::middleware::from_fn_with_state(state.clone(), pages::signed_in));
+    Router::new()
+        .merge(signed_in_pages)
+        .route("/signin", get(pages::sign_in))
+        .route("/first-run", get(pages::first_run))
         .nest("/api/v1", api)
         .nest_service(
             "/static",
@@ -123,7 +143,7 @@ struct StartBody {
 }
 
 /// Parses an optional JSON body: empty means the type's default.
-fn optional_body<T: serde::de::DeserializeOwned + Default>(body: &Bytes) -> ApiResult<T> {
+pub(crate) fn optional_body<T: serde::de::DeserializeOwned + Default>(body: &Bytes) -> ApiResult<T> {
     if body.iter().all(u8::is_ascii_whitespace) {
         return Ok(T::default());
     }
@@ -131,7 +151,8 @@ fn optional_body<T: serde::de::DeserializeOwned + Default>(body: &Bytes) -> ApiR
         .map_err(|e| AppError::bad_body(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()))
 }
 
-async fn start_grasp(State(s): State<AppState>, body: Bytes) -> ApiResult<Json<serde_json::Value>> {
+async fn start_grasp(State(s): State<AppState>, body: Bytes) -> ApiResult<axum::response::Response> {
+    use axum::response::IntoResponse;
     let b: StartBody = optional_body(&body)?;
     if let Some(id) = b.object_id {
         if !s.store.objects().await?.iter().any(|o| o.id == id) {
@@ -151,7 +172,9 @@ async fn start_grasp(State(s): State<AppState>, body: Bytes) -> ApiResult<Json<s
     }
     let (object_id, patient_id) = (b.object_id, b.patient_id);
     let id = s.control.request(|reply| Command::StartGrasp { object_id, patient_id, reply }).await?;
-    Ok(Json(serde_json::json!({"grasp_id": id})))
+    let mut r = Json(serde_json::json!({"grasp_id": id})).into_response();
+    r.extensions_mut().insert(access::AuditNote::detail(format!("grasp #{id}")));
+    Ok(r)
 }
 
 async fn release(State(s): State<AppState>) -> ApiResult<Json<serde_json::Value>> {

@@ -1,17 +1,41 @@
-//! Server-rendered pages (askama templates in `web/templates`).
+//! Server-rendered pages (askama templates in `web/templates`). Every page but the sign-in page
+//! and the first-run link needs a signed-in caller (else it redirects to the sign-in page); the
+//! accounts and audit pages need an admin.
 
+use super::access::{self, Caller};
 use super::{AppError, AppState};
+use crate::auth::{accounts, digest, Principal, Role};
 use askama::Template;
 use askama_web::WebTemplate;
-use axum::extract::State;
+use axum::extract::{Query, Request, State};
+use axum::http::{header, StatusCode};
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Redirect, Response};
+use axum::Extension;
+use serde::Deserialize;
 
 const VERSION: &str = env!("CARGO_PKG_VERSION");
+
+/// The signed-in caller as the page header shows them.
+pub struct Who {
+    pub name: String,
+    pub role: &'static str,
+    pub admin: bool,
+    pub has_password: bool,
+}
+
+impl From<&Principal> for Who {
+    fn from(p: &Principal) -> Who {
+        Who { name: p.name.clone(), role: p.role.as_str(), admin: p.role == Role::Admin, has_password: p.has_password }
+    }
+}
 
 #[derive(Template, WebTemplate)]
 #[template(path = "dashboard.html")]
 pub struct Dashboard {
     version: &'static str,
     sim: bool,
+    who: Option<Who>,
 }
 
 pub struct StatRow {
@@ -27,14 +51,101 @@ pub struct StatRow {
 pub struct StatsPage {
     version: &'static str,
     sim: bool,
+    who: Option<Who>,
     rows: Vec<StatRow>,
 }
 
-pub async fn dashboard(State(s): State<AppState>) -> Dashboard {
-    Dashboard { version: VERSION, sim: s.sim.is_some() }
+#[derive(Template, WebTemplate)]
+#[template(path = "signin.html")]
+pub struct SignInPage {
+    version: &'static str,
+    sim: bool,
+    who: Option<Who>,
+    next: String,
 }
 
-pub async fn stats(State(s): State<AppState>) -> Result<StatsPage, AppError> {
+#[derive(Template, WebTemplate)]
+#[template(path = "message.html")]
+pub struct MessagePage {
+    version: &'static str,
+    sim: bool,
+    who: Option<Who>,
+    title: String,
+    message: String,
+}
+
+#[derive(Template, WebTemplate)]
+#[template(path = "admin.html")]
+pub struct AdminPage {
+    version: &'static str,
+    sim: bool,
+    who: Option<Who>,
+    users: Vec<accounts::User>,
+    tokens: Vec<accounts::Token>,
+}
+
+#[derive(Template, WebTemplate)]
+#[template(path = "audit.html")]
+pub struct AuditPage {
+    version: &'static str,
+    sim: bool,
+    who: Option<Who>,
+    rows: Vec<AuditRow>,
+    older: Option<i64>,
+}
+
+pub struct AuditRow {
+    pub at: String,
+    pub actor: String,
+    pub role: String,
+    pub address: String,
+    pub action: String,
+    pub detail: String,
+    pub status: String,
+}
+
+/// Unix milliseconds as UTC `YYYY-MM-DD HH:MM:SS`.
+fn utc(ms: i64) -> String {
+    let secs = ms.div_euclid(1000);
+    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
+    // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!("{year:04}-{month:02}-{day:02} {:02}:{:02}:{:02}", rem / 3600, rem % 3600 / 60, rem % 60)
+}
+
+fn message(s: &AppState, status: StatusCode, who: Option<Who>, title: &str, text: String) -> Response {
+    let page = MessagePage { version: VERSION, sim: s.sim.is_some(), who, title: title.into(), message: text };
+    (status, page).into_response()
+}
+
+/// The middleware of the pages that need a signed-in caller: without one, the sign-in page.
+pub async fn signed_in(State(s): State<AppState>, mut request: Request, next: Next) -> Response {
+    match s.access.caller(request.headers()).await {
+        Ok(Some(p)) => {
+            request.extensions_mut().insert(Caller(p));
+            next.run(request).await
+        }
+        Ok(None) => {
+            let path = request.uri().path();
+            Redirect::to(&format!("/signin?next={}", if path.starts_with('/') { path } else { "/" })).into_response()
+        }
+        Err(e) => e.into_response(),
+    }
+}
+
+pub async fn dashboard(State(s): State<AppState>, Extension(Caller(p)): Extension<Caller>) -> Dashboard {
+    Dashboard { version: VERSION, sim: s.sim.is_some(), who: Some(Who::from(&p)) }
+}
+
+pub async fn stats(State(s): State<AppState>, Extension(Caller(p)): Extension<Caller>) -> Result<StatsPage, AppError> {
     let rows = s
         .store
         .object_stats()
@@ -48,5 +159,148 @@ pub async fn stats(State(s): State<AppState>) -> Result<StatsPage, AppError> {
             failures: o.failures,
         })
         .collect();
-    Ok(StatsPage { version: VERSION, sim: s.sim.is_some(), rows })
+    Ok(StatsPage { version: VERSION, sim: s.sim.is_some(), who: Some(Who::from(&p)), rows })
+}
+
+#[derive(Deserialize)]
+pub struct NextQuery {
+    next: Option<String>,
+}
+
+/// Only a path on this site: `/stats`, never `//evil.example` or `https://…`.
+fn local_path(next: Option<String>) -> String {
+    next.filter(|n| n.starts_with('/') && !n.starts_with("//") && !n.contains('\\')).unwrap_or_else(|| "/".into())
+}
+
+pub async fn sign_in(State(s): State<AppState>, Query(q): Query<NextQuery>) -> SignInPage {
+    SignInPage { version: VERSION, sim: s.sim.is_some(), who: None, next: local_path(q.next) }
+}
+
+#[derive(Deserialize)]
+pub struct FirstRunQuery {
+    token: Option<String>,
+}
+
+/// The one-time link the service prints while no account exists: it creates the first admin
+/// (`admin`, no password yet) and signs them in.
+pub async fn first_run(State(s): State<AppState>, Query(q): Query<FirstRunQuery>, request: Request) -> Response {
+    let address = access::address(&request);
+    let expected = s.access.first_run.lock().expect("first-run lock").clone();
+    let matches = match (&expected, &q.token) {
+        (Some(want), Some(got)) => *want == digest(got),
+        _ => false,
+    };
+    let used = || {
+        message(
+            &s,
+            StatusCode::GONE,
+            None,
+            "This link has been used",
+            "The first-run link works once, while there is no account. Sign in at /signin, or create an account \
+             on the server with `sixthfinger user add NAME --role admin`."
+                .into(),
+        )
+    };
+    if !matches {
+        return used();
+    }
+    match s.access.accounts.first_admin("admin", &address).await {
+        Ok(Some((secret, p))) => {
+            *s.access.first_run.lock().expect("first-run lock") = None;
+            let entry = accounts::NewAudit {
+                actor: p.label(),
+                role: Some(p.role),
+                address,
+                action: "GET /first-run".into(),
+                detail: "created the first admin with the one-time link".into(),
+                status: Some(303),
+            };
+            if let Err(e) = s.access.accounts.audit(entry).await {
+                tracing::error!("cannot write the audit log: {e}");
+            }
+            let mut r = Redirect::to("/").into_response();
+            r.headers_mut()
+                .insert(header::SET_COOKIE, s.access.cookie(Some(&secret)).parse().expect("cookie is ASCII"));
+            r
+        }
+        Ok(None) => {
+            *s.access.first_run.lock().expect("first-run lock") = None;
+            used()
+        }
+        Err(e) => AppError::from(e).into_response(),
+    }
+}
+
+fn admin_only(s: &AppState, p: &Principal) -> Option<Response> {
+    (p.role != Role::Admin).then(|| {
+        message(
+            s,
+            StatusCode::FORBIDDEN,
+            Some(Who::from(p)),
+            "Admins only",
+            format!("{} is signed in as {}; this page is for admins.", p.name, p.role),
+        )
+    })
+}
+
+pub async fn admin(State(s): State<AppState>, Extension(Caller(p)): Extension<Caller>) -> Result<Response, AppError> {
+    if let Some(refusal) = admin_only(&s, &p) {
+        return Ok(refusal);
+    }
+    let users = s.access.accounts.users().await?;
+    let tokens = s.access.accounts.tokens().await?;
+    Ok(AdminPage { version: VERSION, sim: s.sim.is_some(), who: Some(Who::from(&p)), users, tokens }.into_response())
+}
+
+#[derive(Deserialize)]
+pub struct BeforeQuery {
+    before: Option<i64>,
+}
+
+const AUDIT_PAGE: i64 = 200;
+
+pub async fn audit(
+    State(s): State<AppState>,
+    Extension(Caller(p)): Extension<Caller>,
+    Query(q): Query<BeforeQuery>,
+) -> Result<Response, AppError> {
+    if let Some(refusal) = admin_only(&s, &p) {
+        return Ok(refusal);
+    }
+    let entries = s.access.accounts.audit_log(AUDIT_PAGE, q.before).await?;
+    let older = (entries.len() as i64 == AUDIT_PAGE).then(|| entries.last().map(|e| e.id)).flatten();
+    let rows = entries
+        .into_iter()
+        .map(|e| AuditRow {
+            at: utc(e.at_ms),
+            actor: e.actor,
+            role: e.role.unwrap_or_default(),
+            address: e.address,
+            action: e.action,
+            detail: e.detail,
+            status: e.status.map(|c| c.to_string()).unwrap_or_else(|| "—".into()),
+        })
+        .collect();
+    Ok(AuditPage { version: VERSION, sim: s.sim.is_some(), who: Some(Who::from(&p)), rows, older }.into_response())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn times_are_shown_as_utc_dates() {
+        assert_eq!(utc(0), "1970-01-01 00:00:00");
+        assert_eq!(utc(1_797_379_200_000 + 3_723_000), "2026-12-16 01:02:03");
+        assert_eq!(utc(951_782_400_000), "2000-02-29 00:00:00");
+    }
+
+    #[test]
+    fn after_signing_in_the_page_goes_only_to_a_path_of_this_site() {
+        assert_eq!(local_path(Some("/stats".into())), "/stats");
+        for evil in ["//evil.example/", "https://evil.example/", "/\\evil.example", "stats"] {
+            assert_eq!(local_path(Some(evil.into())), "/", "{evil}");
+        }
+        assert_eq!(local_path(None), "/");
+    }
 }

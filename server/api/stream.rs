@@ -6,13 +6,16 @@
 //! frames and lagged events instead of queueing them, and one that stops reading altogether is
 //! dropped after `stream.viewer_timeout_ms`. Nothing here can reach back into the control thread.
 
+use super::access::Caller;
 use super::{ApiQuery, ApiResult, AppState};
+use crate::auth::Credential;
 use crate::sensor::Frame;
 use axum::body::Bytes;
 use axum::extract::ws::rejection::WebSocketUpgradeRejection;
-use axum::extract::ws::{Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
+use axum::extract::ws::{close_code, CloseFrame, Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
 use axum::extract::State;
 use axum::response::Response;
+use axum::Extension;
 use futures_util::{SinkExt, StreamExt};
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -121,10 +124,14 @@ pub async fn stream(
     ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
     ApiQuery(q): ApiQuery<StreamQuery>,
     State(s): State<AppState>,
+    Extension(Caller(p)): Extension<Caller>,
 ) -> ApiResult<Response> {
     let fps = q.fps.unwrap_or(MAX_FPS).min(MAX_FPS);
-    Ok(ws?.on_upgrade(move |socket| viewer(socket, s, fps)))
+    Ok(ws?.on_upgrade(move |socket| viewer(socket, s, fps, p.credential)))
 }
+
+/// How often an open stream checks that its viewer is still signed in.
+const RECHECK: Duration = Duration::from_secs(2);
 
 /// Counts a viewer for the encoder while it lives.
 struct ViewerGuard(Arc<AtomicUsize>);
@@ -135,7 +142,7 @@ impl Drop for ViewerGuard {
     }
 }
 
-async fn viewer(socket: WebSocket, s: AppState, fps: u32) {
+async fn viewer(socket: WebSocket, s: AppState, fps: u32, credential: Credential) {
     s.frames.viewers.fetch_add(1, Ordering::Relaxed);
     let _guard = ViewerGuard(s.frames.viewers.clone());
     let (mut sink, mut incoming) = socket.split();
@@ -162,10 +169,25 @@ async fn viewer(socket: WebSocket, s: AppState, fps: u32) {
     frames.mark_unchanged();
     let mut next_frame_due = Instant::now();
     let mut shutdown = s.shutdown.clone();
+    let mut recheck = tokio::time::interval(RECHECK);
+    recheck.set_missed_tick_behavior(MissedTickBehavior::Delay);
 
     loop {
         let msg = tokio::select! {
             _ = &mut reader => break,
+            _ = recheck.tick() => match s.access.accounts.still_valid(credential, s.access.idle).await {
+                Ok(true) => continue,
+                // Signed out, expired, removed or revoked: the stream ends with the session.
+                Ok(false) => {
+                    let close = CloseFrame { code: close_code::POLICY, reason: Utf8Bytes::from_static("signed out") };
+                    let _ = sink.send(Message::Close(Some(close))).await;
+                    break;
+                }
+                Err(e) => {
+                    tracing::warn!("cannot check a viewer's session: {e}");
+                    continue;
+                }
+            },
             _ = shutdown.changed() => {
                 let _ = sink.send(Message::Close(None)).await;
                 break;

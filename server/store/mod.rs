@@ -165,6 +165,17 @@ impl Store {
     /// Opens (creating if needed) the database at `path` and brings its schema up to date.
     /// Grasps left unfinished by a crash are marked `aborted`.
     pub async fn open(path: &Path) -> Result<Store> {
+        let store = Store::attach(path).await?;
+        let aborted = store.abort_unfinished().await?;
+        if aborted > 0 {
+            tracing::warn!("{aborted} grasp(s) were still running when the service last stopped; marked aborted");
+        }
+        Ok(store)
+    }
+
+    /// Opens the database beside a service that may be running on it (the `user` and `token`
+    /// commands): the schema is brought up to date, and nothing else is touched.
+    pub async fn attach(path: &Path) -> Result<Store> {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(|e| {
                 StoreError::Db(sqlx::Error::Configuration(
@@ -183,12 +194,7 @@ impl Store {
         sqlx::migrate!("./migrations").run(&pool).await?;
         let codes = text::Config::default();
         let pattern = codes.patient_codes().expect("the default pattern compiles");
-        let store = Store { pool, patient_codes: std::sync::Arc::new((pattern, codes.patient_code_pattern)) };
-        let aborted = store.abort_unfinished().await?;
-        if aborted > 0 {
-            tracing::warn!("{aborted} grasp(s) were still running when the service last stopped; marked aborted");
-        }
-        Ok(store)
+        Ok(Store { pool, patient_codes: std::sync::Arc::new((pattern, codes.patient_code_pattern)) })
     }
 
     /// The same store, accepting the records `config` allows (already validated).
@@ -197,6 +203,11 @@ impl Store {
             self.patient_codes = std::sync::Arc::new((pattern, config.patient_code_pattern.clone()));
         }
         self
+    }
+
+    /// The accounts, sessions, tokens and audit log kept in this database.
+    pub fn accounts(&self) -> crate::auth::Accounts {
+        crate::auth::Accounts::new(self.pool.clone())
     }
 
     pub async fn close(&self) {
@@ -461,7 +472,7 @@ fn event_kind(kind: EventKind) -> &'static str {
 }
 
 /// Turns a UNIQUE violation of `field` into a conflict with a message for the user.
-fn unique<T>(
+pub(crate) fn unique<T>(
     r: std::result::Result<T, sqlx::Error>,
     field: &'static str,
     message: impl FnOnce() -> String,

@@ -5,6 +5,7 @@
 use futures_util::StreamExt;
 use serde_json::Value;
 use sixthfinger::app::Running;
+pub use sixthfinger::auth::Role;
 use sixthfinger::config::Config;
 use std::time::Duration;
 use tokio_tungstenite::tungstenite::Message;
@@ -12,7 +13,10 @@ use tokio_tungstenite::tungstenite::Message;
 pub struct TestServer {
     pub running: Running,
     pub base: String,
+    /// A client that sends `token` with every request.
     pub http: reqwest::Client,
+    /// A therapist's API token: the harness's own credential.
+    pub token: String,
     pub dir: tempfile::TempDir,
 }
 
@@ -32,9 +36,27 @@ pub async fn start_in(dir: tempfile::TempDir, tweak: impl FnOnce(&mut Config)) -
     config.server.bind = "127.0.0.1:0".parse().unwrap();
     config.server.data_dir = dir.path().to_path_buf();
     tweak(&mut config);
+    let db = config.database_path();
     let running = sixthfinger::app::start(config).await.expect("server starts");
     let base = format!("http://{}", running.addr);
-    TestServer { running, base, http: reqwest::Client::new(), dir }
+    let token = add_token(&db, Role::Therapist).await;
+    TestServer { running, base, http: client_with(&token), token, dir }
+}
+
+/// A new API token of `role` in the database at `db`, as `sixthfinger token add` makes one.
+pub async fn add_token(db: &std::path::Path, role: Role) -> String {
+    let store = sixthfinger::store::Store::attach(db).await.expect("the database opens");
+    let name = format!("harness-{}", &sixthfinger::auth::new_secret("")[..12]);
+    let token = store.accounts().add_token(&name, role).await.expect("a token is added");
+    store.close().await;
+    token
+}
+
+/// An HTTP client that sends `token` with every request.
+pub fn client_with(token: &str) -> reqwest::Client {
+    let mut headers = reqwest::header::HeaderMap::new();
+    headers.insert(reqwest::header::AUTHORIZATION, format!("Bearer {token}").parse().unwrap());
+    reqwest::Client::builder().default_headers(headers).build().unwrap()
 }
 
 impl TestServer {
@@ -91,9 +113,26 @@ impl TestServer {
         }
     }
 
+    /// The database file of this server.
+    pub fn db(&self) -> std::path::PathBuf {
+        self.dir.path().join("sixthfinger.db")
+    }
+
+    /// A client with a new token of `role`.
+    pub async fn client(&self, role: Role) -> reqwest::Client {
+        client_with(&add_token(&self.db(), role).await)
+    }
+
+    /// The stream's WebSocket request with the harness's token.
+    pub fn stream_request(&self, query: &str) -> tokio_tungstenite::tungstenite::handshake::client::Request {
+        use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+        let mut r = format!("ws://{}/api/v1/stream{query}", self.running.addr).into_client_request().unwrap();
+        r.headers_mut().insert("authorization", format!("Bearer {}", self.token).parse().unwrap());
+        r
+    }
+
     pub async fn viewer(&self, query: &str) -> Viewer {
-        let url = format!("ws://{}/api/v1/stream{query}", self.running.addr);
-        let (ws, _) = tokio_tungstenite::connect_async(url).await.expect("websocket connects");
+        let (ws, _) = tokio_tungstenite::connect_async(self.stream_request(query)).await.expect("websocket connects");
         Viewer { ws, frames: 0, events: Vec::new() }
     }
 

@@ -1,0 +1,273 @@
+//! Signing in and out, the control lease, accounts, tokens and the audit log.
+
+use super::access::{address, AuditNote, Caller};
+use super::{ApiJson, ApiPath, ApiQuery, ApiResult, AppError, AppState};
+use crate::auth::lease::{Holder, Taken};
+use crate::auth::{accounts, Credential, Principal, Role};
+use axum::extract::{Request, State};
+use axum::http::{header, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::{Extension, Json};
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+use std::time::Instant;
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SignIn {
+    username: String,
+    password: String,
+}
+
+#[derive(Serialize)]
+struct LeaseView {
+    holder: Option<Holder>,
+    /// Whether the caller holds it.
+    mine: bool,
+}
+
+async fn lease_view(s: &AppState, p: &Principal) -> ApiResult<LeaseView> {
+    let holder = s.access.holder().await?;
+    let mine = holder.as_ref().is_some_and(|h| h.credential == p.credential);
+    Ok(LeaseView { holder, mine })
+}
+
+fn who(p: &Principal) -> serde_json::Value {
+    let via = match p.credential {
+        Credential::Session(_) => "session",
+        Credential::Token(_) => "token",
+    };
+    json!({"username": p.name, "role": p.role, "via": via, "has_password": p.has_password})
+}
+
+/// `POST /session`: checks the password (within the sign-in limits) and sets the cookie.
+pub async fn sign_in(State(s): State<AppState>, request: Request) -> Response {
+    let address = address(&request);
+    let body = match axum::body::to_bytes(request.into_body(), 64 * 1024).await {
+        Ok(b) => b,
+        Err(_) => {
+            return AppError::new(StatusCode::PAYLOAD_TOO_LARGE, "too_large", "the body is too large").into_response()
+        }
+    };
+    let b: SignIn = match serde_path_to_error::deserialize(&mut serde_json::Deserializer::from_slice(&body)) {
+        Ok(b) => b,
+        Err(e) => return AppError::bad_body(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()).into_response(),
+    };
+    let username = b.username.trim().to_string();
+    let note = |detail: String| AuditNote { actor: Some((username.clone(), Role::Observer)), detail };
+    if let Err(wait) = s.access.limits.check(&username, &address, Instant::now()) {
+        let secs = wait.as_secs().max(1);
+        let e = AppError::new(
+            StatusCode::TOO_MANY_REQUESTS,
+            "too_many_sign_ins",
+            format!(
+                "too many failed sign-ins for `{username}` or from {address}: try again in {secs} s, or ask an admin to \
+                 set a new password (`sixthfinger user passwd {username}`)"
+            ),
+        );
+        let mut r = e.into_response();
+        r.headers_mut().insert(header::RETRY_AFTER, secs.into());
+        r.extensions_mut().insert(note("sign-in refused: too many failures".into()));
+        return r;
+    }
+    match s.access.accounts.sign_in(&username, &b.password, &address).await {
+        Ok(Some((secret, p))) => {
+            s.access.limits.succeeded(&username);
+            let mut r = (StatusCode::OK, Json(who(&p))).into_response();
+            r.headers_mut()
+                .insert(header::SET_COOKIE, s.access.cookie(Some(&secret)).parse().expect("cookie is ASCII"));
+            r.extensions_mut().insert(AuditNote { actor: Some((p.label(), p.role)), detail: "signed in".into() });
+            r
+        }
+        Ok(None) => {
+            s.access.limits.failed(&username, &address, Instant::now());
+            let mut r = AppError::new(
+                StatusCode::UNAUTHORIZED,
+                "bad_credentials",
+                "wrong user name or password (an admin can set a new one: `sixthfinger user passwd NAME`)",
+            )
+            .into_response();
+            r.extensions_mut().insert(note("sign-in failed".into()));
+            r
+        }
+        Err(e) => AppError::from(e).into_response(),
+    }
+}
+
+/// `GET /session`: who is signed in, and the lease.
+pub async fn session(
+    State(s): State<AppState>,
+    Extension(Caller(p)): Extension<Caller>,
+) -> ApiResult<Json<serde_json::Value>> {
+    let mut v = who(&p);
+    v["lease"] = serde_json::to_value(lease_view(&s, &p).await?).expect("lease serialises");
+    Ok(Json(v))
+}
+
+/// `DELETE /session`: signs out; the lease, if held, is given back.
+pub async fn sign_out(State(s): State<AppState>, Extension(Caller(p)): Extension<Caller>) -> ApiResult<Response> {
+    let Credential::Session(id) = p.credential else {
+        return Err(AppError::new(
+            StatusCode::BAD_REQUEST,
+            "not_a_session",
+            "an API token does not sign out: revoke it with `sixthfinger token revoke NAME`",
+        ));
+    };
+    s.access.accounts.end_session(id).await?;
+    s.access.lease.give_back(p.credential);
+    let mut r = Json(json!({"ok": true})).into_response();
+    r.headers_mut().insert(header::SET_COOKIE, s.access.cookie(None).parse().expect("cookie is ASCII"));
+    r.extensions_mut().insert(AuditNote::detail("signed out"));
+    Ok(r)
+}
+
+pub async fn get_lease(State(s): State<AppState>, Extension(Caller(p)): Extension<Caller>) -> ApiResult<Response> {
+    Ok(Json(lease_view(&s, &p).await?).into_response())
+}
+
+#[derive(Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TakeBody {
+    #[serde(default)]
+    take_over: bool,
+}
+
+/// `POST /lease`: takes a free lease, or another therapist's with `{"take_over": true}`.
+pub async fn take_lease(
+    State(s): State<AppState>,
+    Extension(Caller(p)): Extension<Caller>,
+    body: axum::body::Bytes,
+) -> ApiResult<Response> {
+    let b: TakeBody = super::optional_body(&body)?;
+    let detail = match s.access.take_lease(&p, b.take_over).await? {
+        Taken::TookOver(from) => format!("took the control lease over from {}", from.name),
+        Taken::Free => "took the free control lease".into(),
+        Taken::AlreadyTheirs => String::new(),
+    };
+    let mut r = Json(lease_view(&s, &p).await?).into_response();
+    r.extensions_mut().insert(AuditNote::detail(detail));
+    Ok(r)
+}
+
+/// `DELETE /lease`: gives the lease back.
+pub async fn give_back_lease(
+    State(s): State<AppState>,
+    Extension(Caller(p)): Extension<Caller>,
+) -> ApiResult<Response> {
+    if !s.access.lease.give_back(p.credential) {
+        return Err(AppError::new(
+            StatusCode::FORBIDDEN,
+            "no_lease",
+            "you do not hold the control lease, so there is nothing to give back (GET /api/v1/lease says who does)",
+        ));
+    }
+    let mut r = Json(lease_view(&s, &p).await?).into_response();
+    r.extensions_mut().insert(AuditNote::detail("gave the control lease back"));
+    Ok(r)
+}
+
+pub async fn users(State(s): State<AppState>) -> ApiResult<Json<Vec<accounts::User>>> {
+    Ok(Json(s.access.accounts.users().await?))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NewUser {
+    username: String,
+    role: Role,
+    password: String,
+}
+
+fn noted(status: StatusCode, body: serde_json::Value, detail: String) -> Response {
+    let mut r = (status, Json(body)).into_response();
+    r.extensions_mut().insert(AuditNote::detail(detail));
+    r
+}
+
+pub async fn add_user(State(s): State<AppState>, ApiJson(u): ApiJson<NewUser>) -> ApiResult<Response> {
+    s.access.accounts.add_user(&u.username, u.role, Some(&u.password)).await?;
+    Ok(noted(
+        StatusCode::CREATED,
+        json!({"username": u.username, "role": u.role}),
+        format!("added account {} ({})", u.username, u.role),
+    ))
+}
+
+pub async fn remove_user(State(s): State<AppState>, ApiPath(name): ApiPath<String>) -> ApiResult<Response> {
+    s.access.accounts.remove_user(&name).await?;
+    Ok(noted(StatusCode::OK, json!({"ok": true}), format!("removed account {name}")))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NewPassword {
+    password: String,
+}
+
+/// `PUT /users/{name}/password`: one's own, or (an admin) anybody's. The account's other
+/// sessions end.
+pub async fn set_password(
+    State(s): State<AppState>,
+    Extension(Caller(p)): Extension<Caller>,
+    ApiPath(name): ApiPath<String>,
+    ApiJson(b): ApiJson<NewPassword>,
+) -> ApiResult<Response> {
+    let own = matches!(p.credential, Credential::Session(_)) && p.name == name;
+    if !own && p.role != Role::Admin {
+        return Err(AppError::new(
+            StatusCode::FORBIDDEN,
+            "forbidden",
+            format!("{} may set only their own password; an admin sets another's", p.label()),
+        ));
+    }
+    let keep = match p.credential {
+        Credential::Session(id) if own => Some(id),
+        _ => None,
+    };
+    s.access.accounts.set_password(&name, &b.password, keep).await?;
+    Ok(noted(StatusCode::OK, json!({"ok": true}), format!("set the password of {name}")))
+}
+
+pub async fn tokens(State(s): State<AppState>) -> ApiResult<Json<Vec<accounts::Token>>> {
+    Ok(Json(s.access.accounts.tokens().await?))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NewToken {
+    name: String,
+    role: Role,
+}
+
+/// `POST /tokens`: the token is in the answer, once.
+pub async fn add_token(State(s): State<AppState>, ApiJson(t): ApiJson<NewToken>) -> ApiResult<Response> {
+    let secret = s.access.accounts.add_token(&t.name, t.role).await?;
+    Ok(noted(
+        StatusCode::CREATED,
+        json!({"name": t.name, "role": t.role, "token": secret}),
+        format!("added token {} ({})", t.name, t.role),
+    ))
+}
+
+pub async fn revoke_token(State(s): State<AppState>, ApiPath(name): ApiPath<String>) -> ApiResult<Response> {
+    s.access.accounts.revoke_token(&name).await?;
+    Ok(noted(StatusCode::OK, json!({"ok": true}), format!("revoked token {name}")))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AuditQuery {
+    limit: Option<i64>,
+    before: Option<i64>,
+}
+
+pub async fn audit(
+    State(s): State<AppState>,
+    ApiQuery(q): ApiQuery<AuditQuery>,
+) -> ApiResult<Json<Vec<accounts::AuditEntry>>> {
+    let limit = q.limit.unwrap_or(100);
+    if !(1..=1000).contains(&limit) {
+        return Err(AppError::invalid("limit", format!("limit must be between 1 and 1000, got {limit}")));
+    }
+    Ok(Json(s.access.accounts.audit_log(limit, q.before).await?))
+}

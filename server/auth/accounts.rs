@@ -1,0 +1,382 @@
+//! The accounts, sessions, API tokens and audit log, in the service's database. Every check
+//! reads the database, so that a logout, an expiry, a removed account or a revoked token takes
+//! effect at once, also when the change was made by another process (the `user` and `token`
+//! commands while the service runs).
+
+use super::{digest, hash_password, new_secret, verify_password, Credential, Principal, Role, PASSWORD_LENGTH};
+use crate::store::{unique, Result, StoreError};
+use crate::units::unix_ms_now;
+use serde::Serialize;
+use sqlx::SqlitePool;
+use std::time::Duration;
+
+/// A session's last-seen time is written at most this often.
+const TOUCH_EVERY_MS: i64 = 30_000;
+
+#[derive(Clone)]
+pub struct Accounts {
+    pool: SqlitePool,
+}
+
+#[derive(Debug, Clone, Serialize, sqlx::FromRow)]
+pub struct User {
+    pub username: String,
+    pub role: String,
+    pub has_password: bool,
+    pub created_at_ms: i64,
+    /// Open sign-in sessions.
+    pub sessions: i64,
+}
+
+#[derive(Debug, Clone, Serialize, sqlx::FromRow)]
+pub struct Token {
+    pub name: String,
+    pub role: String,
+    pub created_at_ms: i64,
+    pub last_used_ms: Option<i64>,
+}
+
+/// One line of the audit log.
+#[derive(Debug, Clone, Serialize, sqlx::FromRow)]
+pub struct AuditEntry {
+    pub id: i64,
+    pub at_ms: i64,
+    /// A user name, `token:NAME`, `cli:USER` or `-` (nobody signed in).
+    pub actor: String,
+    pub role: Option<String>,
+    pub address: String,
+    pub action: String,
+    pub detail: String,
+    /// The HTTP status of the answer; null for a command-line change.
+    pub status: Option<i64>,
+}
+
+/// An audit line before it is written.
+#[derive(Debug, Clone)]
+pub struct NewAudit {
+    pub actor: String,
+    pub role: Option<Role>,
+    pub address: String,
+    pub action: String,
+    pub detail: String,
+    pub status: Option<u16>,
+}
+
+fn invalid(field: &'static str, message: impl Into<String>) -> StoreError {
+    StoreError::Invalid { field, message: message.into() }
+}
+
+/// A user or token name: 1 to 64 letters, digits, `.`, `_` or `-`, starting with a letter or digit.
+pub fn check_name(field: &'static str, name: &str) -> Result<String> {
+    let ok = !name.is_empty()
+        && name.len() <= 64
+        && name.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'))
+        && name.starts_with(|c: char| c.is_ascii_alphanumeric());
+    if !ok {
+        return Err(invalid(
+            field,
+            "must be 1 to 64 letters, digits, '.', '_' or '-', starting with a letter or digit",
+        ));
+    }
+    Ok(name.to_string())
+}
+
+pub fn check_password(password: &str) -> Result<()> {
+    let n = password.chars().count();
+    let (lo, hi) = PASSWORD_LENGTH;
+    if n < lo || n > hi {
+        return Err(invalid("password", format!("must be {lo} to {hi} characters long (got {n})")));
+    }
+    if password.chars().any(char::is_control) {
+        return Err(invalid("password", "must not contain control characters"));
+    }
+    Ok(())
+}
+
+fn role_of(text: &str) -> Role {
+    text.parse().unwrap_or(Role::Observer)
+}
+
+async fn hashed(password: &str) -> String {
+    let p = password.to_string();
+    tokio::task::spawn_blocking(move || hash_password(&p)).await.expect("hashing does not panic")
+}
+
+impl Accounts {
+    pub fn new(pool: SqlitePool) -> Accounts {
+        Accounts { pool }
+    }
+
+    pub async fn users(&self) -> Result<Vec<User>> {
+        Ok(sqlx::query_as(
+            "SELECT u.username, u.role, u.password_hash IS NOT NULL AS has_password, u.created_at_ms, \
+             (SELECT COUNT(*) FROM sessions s WHERE s.user_id = u.id) AS sessions FROM users u ORDER BY u.username",
+        )
+        .fetch_all(&self.pool)
+        .await?)
+    }
+
+    pub async fn user_count(&self) -> Result<i64> {
+        Ok(sqlx::query_as::<_, (i64,)>("SELECT COUNT(*) FROM users").fetch_one(&self.pool).await?.0)
+    }
+
+    /// Adds an account; without a password it cannot sign in until one is set (the first-run
+    /// admin, who is signed in by the one-time link).
+    pub async fn add_user(&self, username: &str, role: Role, password: Option<&str>) -> Result<()> {
+        let username = check_name("username", username)?;
+        let hash = match password {
+            Some(p) => {
+                check_password(p)?;
+                Some(hashed(p).await)
+            }
+            None => None,
+        };
+        let r = sqlx::query("INSERT INTO users (username, role, password_hash, created_at_ms) VALUES (?, ?, ?, ?)")
+            .bind(&username)
+            .bind(role.as_str())
+            .bind(hash)
+            .bind(unix_ms_now())
+            .execute(&self.pool)
+            .await;
+        unique(r, "username", || format!("an account named `{username}` already exists")).map(|_| ())
+    }
+
+    /// Removes an account and ends its sessions. The last admin stays: somebody must be able to
+    /// manage the accounts.
+    pub async fn remove_user(&self, username: &str) -> Result<()> {
+        let mut tx = self.pool.begin().await?;
+        let row: Option<(String,)> =
+            sqlx::query_as("SELECT role FROM users WHERE username = ?").bind(username).fetch_optional(&mut *tx).await?;
+        let Some((role,)) = row else {
+            return Err(StoreError::NotFound(format!("no account named `{username}`")));
+        };
+        if role == "admin" {
+            let (admins,): (i64,) =
+                sqlx::query_as("SELECT COUNT(*) FROM users WHERE role = 'admin'").fetch_one(&mut *tx).await?;
+            if admins == 1 {
+                return Err(StoreError::Conflict {
+                    field: "username",
+                    message: format!("`{username}` is the last admin: add another admin first"),
+                });
+            }
+        }
+        sqlx::query("DELETE FROM users WHERE username = ?").bind(username).execute(&mut *tx).await?;
+        tx.commit().await?;
+        Ok(())
+    }
+
+    /// Sets a password and ends the account's sessions except `keep` (the one that changed it).
+    pub async fn set_password(&self, username: &str, password: &str, keep: Option<i64>) -> Result<()> {
+        check_password(password)?;
+        let hash = hashed(password).await;
+        let mut tx = self.pool.begin().await?;
+        let r = sqlx::query("UPDATE users SET password_hash = ? WHERE username = ?")
+            .bind(hash)
+            .bind(username)
+            .execute(&mut *tx)
+            .await?;
+        if r.rows_affected() == 0 {
+            return Err(StoreError::NotFound(format!("no account named `{username}`")));
+        }
+        sqlx::query("DELETE FROM sessions WHERE user_id = (SELECT id FROM users WHERE username = ?) AND id IS NOT ?")
+            .bind(username)
+            .bind(keep)
+            .execute(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        Ok(())
+    }
+
+    /// Checks a user name and password; on success opens a session and returns its secret (the
+    /// cookie's value) with who it is.
+    pub async fn sign_in(&self, username: &str, password: &str, address: &str) -> Result<Option<(String, Principal)>> {
+        let row: Option<(i64, String, Option<String>)> =
+            sqlx::query_as("SELECT id, role, password_hash FROM users WHERE username = ?")
+                .bind(username)
+                .fetch_optional(&self.pool)
+                .await?;
+        let hash = row.as_ref().and_then(|r| r.2.clone());
+        let p = password.to_string();
+        let ok = tokio::task::spawn_blocking(move || verify_password(hash.as_deref(), &p))
+            .await
+            .expect("verifying does not panic");
+        match row {
+            Some((id, _, _)) if ok => self.open_session(id, address).await.map(Some),
+            _ => Ok(None),
+        }
+    }
+
+    /// Opens a session for the account `user_id`.
+    async fn open_session(&self, user_id: i64, address: &str) -> Result<(String, Principal)> {
+        let secret = new_secret("");
+        let now = unix_ms_now();
+        let (id,): (i64,) = sqlx::query_as(
+            "INSERT INTO sessions (secret_hash, user_id, address, created_at_ms, last_seen_ms) VALUES (?, ?, ?, ?, ?) RETURNING id",
+        )
+        .bind(digest(&secret))
+        .bind(user_id)
+        .bind(address)
+        .bind(now)
+        .bind(now)
+        .fetch_one(&self.pool)
+        .await?;
+        let principal = self.session_principal(id).await?.expect("the session was just opened");
+        Ok((secret, principal))
+    }
+
+    /// Creates the first admin, `username`, without a password, and signs them in — if there
+    /// is still no account at all (a second use of the first-run link finds one).
+    pub async fn first_admin(&self, username: &str, address: &str) -> Result<Option<(String, Principal)>> {
+        let r = sqlx::query(
+            "INSERT INTO users (username, role, password_hash, created_at_ms) \
+             SELECT ?, 'admin', NULL, ? WHERE NOT EXISTS (SELECT 1 FROM users)",
+        )
+        .bind(username)
+        .bind(unix_ms_now())
+        .execute(&self.pool)
+        .await?;
+        if r.rows_affected() == 0 {
+            return Ok(None);
+        }
+        self.open_session(r.last_insert_rowid(), address).await.map(Some)
+    }
+
+    async fn session_principal(&self, id: i64) -> Result<Option<Principal>> {
+        let row: Option<(String, String, bool)> = sqlx::query_as(
+            "SELECT u.username, u.role, u.password_hash IS NOT NULL FROM sessions s JOIN users u ON u.id = s.user_id \
+             WHERE s.id = ?",
+        )
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await?;
+        Ok(row.map(|(name, role, has_password)| Principal {
+            credential: Credential::Session(id),
+            name,
+            role: role_of(&role),
+            has_password,
+        }))
+    }
+
+    /// Who a session cookie belongs to, if the session is open and was used within `idle`;
+    /// an expired session is deleted. Counts as activity.
+    pub async fn session(&self, secret: &str, idle: Duration) -> Result<Option<Principal>> {
+        let row: Option<(i64, i64)> = sqlx::query_as("SELECT id, last_seen_ms FROM sessions WHERE secret_hash = ?")
+            .bind(digest(secret))
+            .fetch_optional(&self.pool)
+            .await?;
+        let Some((id, last_seen)) = row else { return Ok(None) };
+        let now = unix_ms_now();
+        if now - last_seen > idle.as_millis() as i64 {
+            self.end_session(id).await?;
+            return Ok(None);
+        }
+        if now - last_seen > TOUCH_EVERY_MS {
+            sqlx::query("UPDATE sessions SET last_seen_ms = ? WHERE id = ?")
+                .bind(now)
+                .bind(id)
+                .execute(&self.pool)
+                .await?;
+        }
+        self.session_principal(id).await
+    }
+
+    pub async fn end_session(&self, id: i64) -> Result<()> {
+        sqlx::query("DELETE FROM sessions WHERE id = ?").bind(id).execute(&self.pool).await?;
+        Ok(())
+    }
+
+    /// Whether a credential still stands: the session is open and not idle past `idle`, or the
+    /// token is not revoked. Does not count as activity.
+    pub async fn still_valid(&self, credential: Credential, idle: Duration) -> Result<bool> {
+        let found: Option<(i64,)> = match credential {
+            Credential::Session(id) => {
+                sqlx::query_as("SELECT 1 FROM sessions WHERE id = ? AND last_seen_ms >= ?")
+                    .bind(id)
+                    .bind(unix_ms_now() - idle.as_millis() as i64)
+                    .fetch_optional(&self.pool)
+                    .await?
+            }
+            Credential::Token(id) => {
+                sqlx::query_as("SELECT 1 FROM api_tokens WHERE id = ?").bind(id).fetch_optional(&self.pool).await?
+            }
+        };
+        Ok(found.is_some())
+    }
+
+    /// Adds an API token and returns its secret, which is shown once and stored only hashed.
+    pub async fn add_token(&self, name: &str, role: Role) -> Result<String> {
+        let name = check_name("name", name)?;
+        let secret = new_secret("sf_");
+        let r = sqlx::query("INSERT INTO api_tokens (name, role, secret_hash, created_at_ms) VALUES (?, ?, ?, ?)")
+            .bind(&name)
+            .bind(role.as_str())
+            .bind(digest(&secret))
+            .bind(unix_ms_now())
+            .execute(&self.pool)
+            .await;
+        unique(r, "name", || {
+            format!("a token named `{name}` already exists: revoke it first, or choose another name")
+        })?;
+        Ok(secret)
+    }
+
+    pub async fn tokens(&self) -> Result<Vec<Token>> {
+        Ok(sqlx::query_as("SELECT name, role, created_at_ms, last_used_ms FROM api_tokens ORDER BY name")
+            .fetch_all(&self.pool)
+            .await?)
+    }
+
+    pub async fn revoke_token(&self, name: &str) -> Result<()> {
+        let r = sqlx::query("DELETE FROM api_tokens WHERE name = ?").bind(name).execute(&self.pool).await?;
+        if r.rows_affected() == 0 {
+            return Err(StoreError::NotFound(format!("no token named `{name}`")));
+        }
+        Ok(())
+    }
+
+    /// Who a bearer token belongs to, if it is not revoked.
+    pub async fn token(&self, secret: &str) -> Result<Option<Principal>> {
+        let row: Option<(i64, String, String, Option<i64>)> =
+            sqlx::query_as("SELECT id, name, role, last_used_ms FROM api_tokens WHERE secret_hash = ?")
+                .bind(digest(secret))
+                .fetch_optional(&self.pool)
+                .await?;
+        let Some((id, name, role, last_used)) = row else { return Ok(None) };
+        let now = unix_ms_now();
+        if last_used.is_none_or(|t| now - t > TOUCH_EVERY_MS) {
+            sqlx::query("UPDATE api_tokens SET last_used_ms = ? WHERE id = ?")
+                .bind(now)
+                .bind(id)
+                .execute(&self.pool)
+                .await?;
+        }
+        Ok(Some(Principal { credential: Credential::Token(id), name, role: role_of(&role), has_password: true }))
+    }
+
+    pub async fn audit(&self, e: NewAudit) -> Result<()> {
+        sqlx::query(
+            "INSERT INTO audit (at_ms, actor, role, address, action, detail, status) VALUES (?, ?, ?, ?, ?, ?, ?)",
+        )
+        .bind(unix_ms_now())
+        .bind(e.actor)
+        .bind(e.role.map(Role::as_str))
+        .bind(e.address)
+        .bind(e.action)
+        .bind(e.detail)
+        .bind(e.status)
+        .execute(&self.pool)
+        .await?;
+        Ok(())
+    }
+
+    /// The newest `limit` lines, before line `before` if given (to page back).
+    pub async fn audit_log(&self, limit: i64, before: Option<i64>) -> Result<Vec<AuditEntry>> {
+        Ok(sqlx::query_as(
+            "SELECT id, at_ms, actor, role, address, action, detail, status FROM audit WHERE id < ? ORDER BY id DESC LIMIT ?",
+        )
+        .bind(before.unwrap_or(i64::MAX))
+        .bind(limit)
+        .fetch_all(&self.pool)
+        .await?)
+    }
+}
