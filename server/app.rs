@@ -215,6 +215,7 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
     // Nobody can sign in yet: a one-time link creates the first admin.
     let first_run = (accounts.user_count().await? == 0).then(|| auth::new_secret(""));
     let access = Access {
+        audit: auth::audit::AuditLog::spawn(accounts.clone()),
         accounts,
         lease: Lease::default(),
         limits: SignInLimits::new(&config.auth),

@@ -8,13 +8,13 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpSocket, TcpStream};
 
 /// Opens a WebSocket by hand with a tiny receive buffer, then never reads from it.
-async fn stalled_client(addr: std::net::SocketAddr) -> TcpStream {
+async fn stalled_client(addr: std::net::SocketAddr, token: &str) -> TcpStream {
     let socket = TcpSocket::new_v4().unwrap();
     socket.set_recv_buffer_size(4096).unwrap();
     let mut stream = socket.connect(addr).await.unwrap();
     let request = format!(
         "GET /api/v1/stream?fps=25 HTTP/1.1\r\nHost: {addr}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n\
-         Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n"
+         Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\nAuthorization: Bearer {token}\r\n\r\n"
     );
     stream.write_all(request.as_bytes()).await.unwrap();
     let mut head = Vec::new();
@@ -62,7 +62,7 @@ async fn a_stalled_viewer_does_not_delay_a_tick() {
     healthy.drain(0.5).await;
 
     let base = measure(&s, &mut healthy, 3.0).await;
-    let mut stalled = stalled_client(s.running.addr).await;
+    let mut stalled = stalled_client(s.running.addr, &s.token).await;
     let stall = measure(&s, &mut healthy, 6.0).await;
     let ts = s.state().await["tick_stats"].clone();
     let (p99, max) = (ts["period_ms_p99"].as_f64().unwrap(), ts["period_ms_max"].as_f64().unwrap());

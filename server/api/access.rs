@@ -6,7 +6,7 @@
 use super::{AppError, AppState};
 use crate::auth::lease::{Holder, Lease, Taken};
 use crate::auth::limits::SignInLimits;
-use crate::auth::{accounts::NewAudit, Accounts, Principal, Role};
+use crate::auth::{accounts::NewAudit, audit::AuditLog, Accounts, Principal, Role};
 use axum::extract::{ConnectInfo, MatchedPath, Request, State};
 use axum::http::{header, HeaderMap, Method, StatusCode};
 use axum::middleware::Next;
@@ -68,6 +68,7 @@ pub struct Access {
     pub secure_cookies: bool,
     /// The digest of the one-time first-run secret, while no account exists.
     pub first_run: Arc<Mutex<Option<String>>>,
+    pub audit: AuditLog,
 }
 
 /// The signed-in caller, as handlers find it in the request's extensions.
@@ -199,11 +200,20 @@ pub async fn enforce(State(s): State<AppState>, matched: MatchedPath, mut reques
     let changes = !matches!(method, Method::GET | Method::HEAD);
     let address = address(&request);
     let action = format!("{method} {}", request.uri().path().trim_start_matches("/api/v1"));
-    let caller = match s.access.caller(request.headers()).await {
-        Ok(c) => c,
+    let (caller, unknown) = match s.access.caller(request.headers()).await {
+        Ok(c) => (c, None),
+        Err(e) if rule == Rule::Stop => (None, Some(e)),
         Err(e) => return e.into_response(),
     };
-    let (response, mut note) = match permit(&s.access, rule, caller.as_ref()).await {
+    let permitted = match unknown {
+        // The database cannot say who this is; stopping is always safe, so the e-stop goes through.
+        Some(e) => {
+            tracing::error!("e-stop from an unverified caller at {address}: {}", e.message);
+            Ok(None)
+        }
+        None => permit(&s.access, rule, caller.as_ref()).await,
+    };
+    let (response, mut note) = match permitted {
         Err(e) => (e.into_response(), AuditNote::default()),
         Ok(taken) => {
             if let Some(p) = &caller {
@@ -227,9 +237,7 @@ pub async fn enforce(State(s): State<AppState>, matched: MatchedPath, mut reques
         };
         let entry =
             NewAudit { actor, role, address, action, detail: note.detail, status: Some(response.status().as_u16()) };
-        if let Err(e) = s.access.accounts.audit(entry).await {
-            tracing::error!("cannot write the audit log: {e}");
-        }
+        s.access.audit.record(entry);
     }
     response
 }

@@ -269,5 +269,6 @@ pub async fn audit(
     if !(1..=1000).contains(&limit) {
         return Err(AppError::invalid("limit", format!("limit must be between 1 and 1000, got {limit}")));
     }
+    s.access.audit.flush().await;
     Ok(Json(s.access.accounts.audit_log(limit, q.before).await?))
 }

@@ -215,9 +215,7 @@ pub async fn first_run(State(s): State<AppState>, Query(q): Query<FirstRunQuery>
                 detail: "created the first admin with the one-time link".into(),
                 status: Some(303),
             };
-            if let Err(e) = s.access.accounts.audit(entry).await {
-                tracing::error!("cannot write the audit log: {e}");
-            }
+            s.access.audit.record(entry);
             let mut r = Redirect::to("/").into_response();
             r.headers_mut()
                 .insert(header::SET_COOKIE, s.access.cookie(Some(&secret)).parse().expect("cookie is ASCII"));
@@ -267,6 +265,7 @@ pub async fn audit(
     if let Some(refusal) = admin_only(&s, &p) {
         return Ok(refusal);
     }
+    s.access.audit.flush().await;
     let entries = s.access.accounts.audit_log(AUDIT_PAGE, q.before).await?;
     let older = (entries.len() as i64 == AUDIT_PAGE).then(|| entries.last().map(|e| e.id)).flatten();
     let rows = entries

@@ -144,25 +144,26 @@ impl Accounts {
     /// Removes an account and ends its sessions. The last admin stays: somebody must be able to
     /// manage the accounts.
     pub async fn remove_user(&self, username: &str) -> Result<()> {
-        let mut tx = self.pool.begin().await?;
-        let row: Option<(String,)> =
-            sqlx::query_as("SELECT role FROM users WHERE username = ?").bind(username).fetch_optional(&mut *tx).await?;
-        let Some((role,)) = row else {
-            return Err(StoreError::NotFound(format!("no account named `{username}`")));
-        };
-        if role == "admin" {
-            let (admins,): (i64,) =
-                sqlx::query_as("SELECT COUNT(*) FROM users WHERE role = 'admin'").fetch_one(&mut *tx).await?;
-            if admins == 1 {
-                return Err(StoreError::Conflict {
-                    field: "username",
-                    message: format!("`{username}` is the last admin: add another admin first"),
-                });
-            }
+        // One statement, so that two admins removing each other cannot both succeed.
+        let r = sqlx::query(
+            "DELETE FROM users WHERE username = ? \
+             AND (role != 'admin' OR (SELECT COUNT(*) FROM users WHERE role = 'admin') > 1)",
+        )
+        .bind(username)
+        .execute(&self.pool)
+        .await?;
+        if r.rows_affected() == 1 {
+            return Ok(());
         }
-        sqlx::query("DELETE FROM users WHERE username = ?").bind(username).execute(&mut *tx).await?;
-        tx.commit().await?;
-        Ok(())
+        let exists: Option<(i64,)> =
+            sqlx::query_as("SELECT 1 FROM users WHERE username = ?").bind(username).fetch_optional(&self.pool).await?;
+        Err(match exists {
+            Some(_) => StoreError::Conflict {
+                field: "username",
+                message: format!("`{username}` is the last admin: add another admin first"),
+            },
+            None => StoreError::NotFound(format!("no account named `{username}`")),
+        })
     }
 
     /// Sets a password and ends the account's sessions except `keep` (the one that changed it).
@@ -271,13 +272,20 @@ impl Accounts {
             return Ok(None);
         }
         if now - last_seen > TOUCH_EVERY_MS {
-            sqlx::query("UPDATE sessions SET last_seen_ms = ? WHERE id = ?")
-                .bind(now)
-                .bind(id)
-                .execute(&self.pool)
-                .await?;
+            self.touch("UPDATE sessions SET last_seen_ms = ? WHERE id = ?", now, id);
         }
         self.session_principal(id).await
+    }
+
+    /// Writes a last-used time in the background: a request never waits on it, nor fails
+    /// because the database is busy (the next request writes it again).
+    fn touch(&self, sql: &'static str, now: i64, id: i64) {
+        let pool = self.pool.clone();
+        tokio::spawn(async move {
+            if let Err(e) = sqlx::query(sql).bind(now).bind(id).execute(&pool).await {
+                tracing::debug!("cannot note a credential's last use: {e}");
+            }
+        });
     }
 
     pub async fn end_session(&self, id: i64) -> Result<()> {
@@ -344,11 +352,7 @@ impl Accounts {
         let Some((id, name, role, last_used)) = row else { return Ok(None) };
         let now = unix_ms_now();
         if last_used.is_none_or(|t| now - t > TOUCH_EVERY_MS) {
-            sqlx::query("UPDATE api_tokens SET last_used_ms = ? WHERE id = ?")
-                .bind(now)
-                .bind(id)
-                .execute(&self.pool)
-                .await?;
+            self.touch("UPDATE api_tokens SET last_used_ms = ? WHERE id = ?", now, id);
         }
         Ok(Some(Principal { credential: Credential::Token(id), name, role: role_of(&role), has_password: true }))
     }

@@ -5,6 +5,7 @@
 //! (a secret of that length needs no slow hash); passwords are hashed with Argon2id.
 
 pub mod accounts;
+pub mod audit;
 pub mod lease;
 pub mod limits;
 
