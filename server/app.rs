@@ -13,6 +13,7 @@ use crate::servo::finger::Mx64Finger;
 use crate::servo::FingerActuator;
 use crate::sim::{mx64::VirtualMx64, pty::PtyServo, tactile::sim_source, Sim};
 use crate::store::{recorder, Store};
+use crate::supervisor;
 use anyhow::Context;
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
@@ -23,6 +24,8 @@ use tokio::task::JoinHandle;
 /// A running service.
 pub struct Running {
     pub addr: SocketAddr,
+    /// Resolves if the control thread stops by itself (it panicked).
+    control_stopped: Option<oneshot::Receiver<()>>,
     /// The dashboard's address: `http://` or, under TLS, `https://`, with a name it answers to.
     pub url: String,
     /// While no account exists: the one-time link that creates the first admin and signs them in.
@@ -35,8 +38,20 @@ impl Running {
     /// Stops the service: viewers are closed, the control thread finishes its tick and leaves the
     /// finger safe, every pending record is written, and the database is closed.
     pub async fn stop(self) -> anyhow::Result<()> {
+        supervisor::notify("STOPPING=1");
         let _ = self.shutdown.send(());
         self.task.await.context("the server task panicked")?
+    }
+
+    /// Waits until the control thread stops by itself: it died (its `Drop` has turned the
+    /// torque off), and the service must end with an error so that its supervisor restarts it.
+    pub async fn control_stopped(&mut self) {
+        match self.control_stopped.take() {
+            Some(rx) => {
+                let _ = rx.await;
+            }
+            None => std::future::pending().await,
+        }
     }
 }
 
@@ -59,17 +74,29 @@ fn port_latency(port: &str) -> Duration {
     }
 }
 
-fn open_servo(config: &Config, path: &str, baud: u32, allowance: Duration) -> anyhow::Result<Box<dyn FingerActuator>> {
+fn open_servo(
+    config: &Config,
+    path: &str,
+    baud: u32,
+    allowance: Duration,
+    watchdog: Duration,
+) -> anyhow::Result<Box<dyn FingerActuator>> {
     let port = SerialPort::open(path, baud)?;
     let bus = Bus::new(port, port_latency(path)).with_allowance(allowance);
     let s = &config.servo;
     let finger = Mx64Finger::init(bus, s.id, s.range(), config.safety.hard_max_current_ma, s.profile())
+        .and_then(|f| f.with_bus_watchdog(watchdog))
         .with_context(|| format!("cannot set up the MX-64 (ID {}) on {path}", s.id))?;
     Ok(Box::new(finger))
 }
 
 /// Time the virtual MX-64 may take to answer.
 const VIRTUAL_SERVO_ALLOWANCE: Duration = Duration::from_millis(50);
+
+/// The in-process virtual MX-64's Bus Watchdog. It dies with the service, so the watchdog guards
+/// nothing there; it is armed all the same, so the simulated mode runs the real sequence, but
+/// long enough that a busy host's scheduling never fires it.
+const VIRTUAL_SERVO_WATCHDOG: Duration = Duration::from_secs(1);
 
 /// The simulator, where anything is simulated: the handle the API's test hooks use, and the
 /// virtual MX-64, which must outlive the driver that talks to it.
@@ -98,15 +125,56 @@ fn build_hardware(config: &Config) -> anyhow::Result<(Hardware, Option<Simulator
             let path = servo.path().to_string_lossy().into_owned();
             // The virtual servo is a thread of this process: give it the time a busy host may
             // take to schedule it, rather than fault on a late answer.
-            (open_servo(config, &path, 1_000_000, VIRTUAL_SERVO_ALLOWANCE)?, Some(servo))
+            (open_servo(config, &path, 1_000_000, VIRTUAL_SERVO_ALLOWANCE, VIRTUAL_SERVO_WATCHDOG)?, Some(servo))
         }
         (ServoKind::Sim, None) => unreachable!("a simulated servo makes a simulator"),
         (ServoKind::Mx64, _) => {
-            (open_servo(config, &config.servo.port, config.servo.baud, Bus::<SerialPort>::SERVO_ALLOWANCE)?, None)
+            let (port, baud, watchdog) = (&config.servo.port, config.servo.baud, config.servo.bus_watchdog());
+            (open_servo(config, port, baud, Bus::<SerialPort>::SERVO_ALLOWANCE, watchdog)?, None)
         }
     };
     let simulator = sim.map(|sim| Simulator { sim, _servo: virtual_servo });
+    let actuator = match std::env::var(PanicAfter::VAR).ok().and_then(|ms| ms.parse().ok()) {
+        Some(ms) => Box::new(PanicAfter { inner: actuator, at: Instant::now() + Duration::from_millis(ms) }),
+        None => actuator,
+    };
     Ok((Hardware { source, actuator }, simulator))
+}
+
+/// A test-only fault: with `SIXTHFINGER_TEST_PANIC_CONTROL_MS=N` set, the control thread panics
+/// (inside its servo read) N ms after start-up, so that a test can check that the service then
+/// ends with an error, the torque off.
+struct PanicAfter {
+    inner: Box<dyn FingerActuator>,
+    at: Instant,
+}
+
+impl PanicAfter {
+    const VAR: &str = "SIXTHFINGER_TEST_PANIC_CONTROL_MS";
+}
+
+impl FingerActuator for PanicAfter {
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+    fn enable(&mut self) -> Result<(), crate::servo::ActuatorError> {
+        self.inner.enable()
+    }
+    fn disable(&mut self) -> Result<(), crate::servo::ActuatorError> {
+        self.inner.disable()
+    }
+    fn set_goal_position(&mut self, goal: crate::units::Closure) -> Result<(), crate::servo::ActuatorError> {
+        self.inner.set_goal_position(goal)
+    }
+    fn set_goal_current(&mut self, goal: crate::units::Milliamps) -> Result<(), crate::servo::ActuatorError> {
+        self.inner.set_goal_current(goal)
+    }
+    fn read_status(&mut self, now: Instant) -> Result<crate::servo::ActuatorStatus, crate::servo::ActuatorError> {
+        if now >= self.at {
+            panic!("the test fault {} fired", PanicAfter::VAR);
+        }
+        self.inner.read_status(now)
+    }
 }
 
 /// The detectors of `perception.detector`, built once at start-up (before any hardware is
@@ -167,6 +235,9 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         (Some(cert), Some(key)) => Some(tls_config(cert, key)?),
         _ => None,
     };
+    // The servo first: its set-up turns the torque off before anything else can fail or wait,
+    // so a finger left closed by a killed or hung run opens by its own elasticity.
+    let (hardware, simulator) = build_hardware(&config)?;
     let perception = build_perception(&config)?;
     let db_path = config.database_path();
     let store = Store::open(&db_path)
@@ -187,7 +258,6 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         None => config.grasp.clone(),
     };
     let (records_tx, records_rx) = tokio::sync::mpsc::unbounded_channel();
-    let (hardware, simulator) = build_hardware(&config)?;
     let control = control::spawn(ControlSetup {
         hardware,
         perception,
@@ -204,6 +274,14 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
     })
     .context("cannot start the control thread")?;
     let handle = control.handle.clone();
+    let (stopped_tx, stopped_rx) = oneshot::channel();
+    let mut telemetry = handle.telemetry.clone();
+    tokio::spawn(async move {
+        // The thread publishes every tick; the channel closes when the thread ends.
+        while telemetry.changed().await.is_ok() {}
+        let _ = stopped_tx.send(());
+    });
+    let ticks = handle.telemetry.clone();
     // Ready means the sensor delivers: a script's first start must not race the first frame.
     let mut frames = handle.frames.clone();
     if tokio::time::timeout(Duration::from_secs(3), frames.wait_for(|f| f.is_some())).await.is_err() {
@@ -266,6 +344,10 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
             None => tokio::spawn(axum_server::from_tcp(listener)?.handle(handle).serve(app)),
         }
     };
+    supervisor::notify("READY=1");
+    if let Some(period) = supervisor::watchdog_period() {
+        tokio::spawn(supervisor::feed_watchdog(period, ticks));
+    }
     let (shutdown, shutdown_rx) = oneshot::channel::<()>();
     let task = tokio::spawn(async move {
         let _ = shutdown_rx.await;
@@ -282,5 +364,5 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         tracing::info!("stopped cleanly");
         Ok(())
     });
-    Ok(Running { addr, url, first_run_link, shutdown, task })
+    Ok(Running { addr, control_stopped: Some(stopped_rx), url, first_run_link, shutdown, task })
 }

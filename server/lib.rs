@@ -19,6 +19,7 @@ pub mod sensor;
 pub mod servo;
 pub mod sim;
 pub mod store;
+pub mod supervisor;
 pub mod trial;
 pub mod units;
 pub mod validate;

@@ -205,7 +205,7 @@ fn run(args: ServeArgs) -> anyhow::Result<()> {
     let runtime =
         tokio::runtime::Builder::new_multi_thread().enable_all().build().context("cannot start the async runtime")?;
     runtime.block_on(async {
-        let running = sixthfinger::app::start(config).await?;
+        let mut running = sixthfinger::app::start(config).await?;
         match &running.first_run_link {
             Some(link) => println!(
                 "sixthfinger is running. There is no account yet: open this one-time link to sign in as the first \
@@ -213,8 +213,17 @@ fn run(args: ServeArgs) -> anyhow::Result<()> {
             ),
             None => println!("sixthfinger is running: open {}/ and sign in (Ctrl-C stops it)", running.url),
         }
-        wait_for_signal().await;
-        running.stop().await
+        tokio::select! {
+            _ = wait_for_signal() => running.stop().await,
+            _ = running.control_stopped() => {
+                tracing::error!("the control thread died (see above); its last act turned the torque off; stopping");
+                // A supervisor restarts the service on this error; do not keep it waiting.
+                if tokio::time::timeout(std::time::Duration::from_millis(800), running.stop()).await.is_err() {
+                    tracing::warn!("the rest of the service did not stop within 0.8 s; exiting anyway");
+                }
+                anyhow::bail!("the control thread died: the service cannot move the finger safely, so it exits")
+            }
+        }
     })
 }
 

@@ -234,3 +234,62 @@ fn a_broken_certificate_stops_start_up_saying_what_to_do() {
         sixthfinger(&["serve", "--config", config.to_str().unwrap(), "--data-dir", dir.path().to_str().unwrap()]);
     assert!(!ok && text.contains("TLS certificate") && text.contains("cert self-signed"), "{text}");
 }
+
+/// The service as systemd runs it (`Type=notify`, `WatchdogSec`): it says it is ready, feeds the
+/// watchdog while the control loop ticks, and when the control thread dies (a test-only fault
+/// panics it) it stops feeding, says it is stopping and exits non-zero within a second.
+#[cfg(unix)]
+#[test]
+fn the_supervisor_hears_ready_and_watchdog_and_a_dead_control_thread_ends_the_process() {
+    use std::io::BufRead;
+    use std::os::unix::net::UnixDatagram;
+    use std::time::{Duration, Instant};
+    let dir = tempfile::tempdir().unwrap();
+    let socket_path = dir.path().join("notify");
+    let socket = UnixDatagram::bind(&socket_path).unwrap();
+    socket.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_sixthfinger"))
+        .args(["serve", "--bind", "127.0.0.1:0", "--data-dir", dir.path().to_str().unwrap()])
+        .env("RUST_LOG", "warn")
+        .env("NOTIFY_SOCKET", &socket_path)
+        .env("WATCHDOG_USEC", "200000")
+        .env("SIXTHFINGER_TEST_PANIC_CONTROL_MS", "1500")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let log = std::thread::spawn(move || {
+        let mut panicked_at = None;
+        let mut text = String::new();
+        for line in std::io::BufReader::new(stderr).lines().map_while(Result::ok) {
+            if panicked_at.is_none() && line.contains("SIXTHFINGER_TEST_PANIC_CONTROL_MS fired") {
+                panicked_at = Some(Instant::now());
+            }
+            text.push_str(&line);
+            text.push('\n');
+        }
+        (panicked_at, text)
+    });
+    let mut messages = Vec::new();
+    let mut buf = [0u8; 256];
+    while let Ok(n) = socket.recv(&mut buf) {
+        let m = String::from_utf8_lossy(&buf[..n]).into_owned();
+        let last = m == "STOPPING=1";
+        messages.push(m);
+        if last {
+            break;
+        }
+    }
+    let status = child.wait().unwrap();
+    let exited_at = Instant::now();
+    let (panicked_at, text) = log.join().unwrap();
+    assert_eq!(messages.first().map(String::as_str), Some("READY=1"), "{messages:?}\n{text}");
+    let fed = messages.iter().filter(|m| *m == "WATCHDOG=1").count();
+    assert!(fed >= 5, "fed every 100 ms while the loop ticked: {messages:?}");
+    assert_eq!(messages.last().map(String::as_str), Some("STOPPING=1"), "{messages:?}");
+    assert!(!status.success(), "a dead control thread is an error exit: {status:?}\n{text}");
+    assert!(text.contains("the control thread died"), "{text}");
+    let took = exited_at - panicked_at.expect("the fault fired");
+    assert!(took < Duration::from_secs(1), "exited {took:?} after the panic");
+}

@@ -61,6 +61,9 @@ pub struct Config {
     pub profile_velocity: u32,
     /// Profile Acceleration of moves, 214.577 rev/min² per unit (0 = unlimited).
     pub profile_acceleration: u32,
+    /// The servo's Bus Watchdog: with torque on, this long without a packet from the service
+    /// (dead, hung) stops the servo and makes it refuse new goals. 20 ms steps, 40 to 2540.
+    pub bus_watchdog_ms: u32,
 }
 
 impl Default for Config {
@@ -74,6 +77,7 @@ impl Default for Config {
             closed_position: range.closed,
             profile_velocity: 0,
             profile_acceleration: 0,
+            bus_watchdog_ms: 100,
         }
     }
 }
@@ -84,6 +88,10 @@ const MIN_TRAVEL: i64 = 256;
 impl Config {
     pub fn range(&self) -> TendonRange {
         TendonRange { open: self.open_position, closed: self.closed_position }
+    }
+
+    pub fn bus_watchdog(&self) -> Duration {
+        Duration::from_millis(self.bus_watchdog_ms as u64)
     }
 
     pub fn profile(&self) -> Profile {
@@ -116,6 +124,15 @@ impl Config {
         in_range("profile_velocity", self.profile_velocity as i64, v.min, v.max)?;
         let a = &mx64::PROFILE_ACCELERATION;
         in_range("profile_acceleration", self.profile_acceleration as i64, a.min, a.max)?;
+        let unit = mx64::BUS_WATCHDOG_UNIT_MS as u32;
+        in_range("bus_watchdog_ms", self.bus_watchdog_ms, 2 * unit, mx64::BUS_WATCHDOG.max as u32 * unit)?;
+        if self.bus_watchdog_ms % unit != 0 {
+            return Err(Invalid::new(
+                "bus_watchdog_ms",
+                self.bus_watchdog_ms,
+                format!("must be a multiple of {unit} ms"),
+            ));
+        }
         if needs_port && self.port.trim().is_empty() {
             return Err(Invalid::new(
                 "port",
@@ -144,6 +161,9 @@ pub struct Mx64Finger<P: Port> {
     goal_position: Closure,
     torque: bool,
     alert: Option<HardwareAlert>,
+    /// The Bus Watchdog time in its 20 ms units (0: off), and whether it has fired.
+    watchdog: u8,
+    watchdog_fired: bool,
     name: String,
 }
 
@@ -175,7 +195,10 @@ impl<P: Port> Mx64Finger<P> {
             other => return Err(ActuatorError::Unsupported(Unsupported::OtherModel { id, port, model: other })),
         }
         let limit_raw = mx64::current_to_raw(current_limit).clamp(0, mx64::CURRENT_LIMIT_MAX);
+        // Torque off first: the soft finger opens by its own elasticity, whatever a previous
+        // run (killed, hung) left behind. Then the watchdog is cleared, should it have fired.
         bus.write(id, mx64::TORQUE_ENABLE.addr, &[0])?;
+        bus.write(id, mx64::BUS_WATCHDOG.addr, &[0])?;
         bus.write(id, mx64::RETURN_DELAY_TIME.addr, &[0])?;
         bus.write(id, mx64::OPERATING_MODE.addr, &[mx64::mode::CURRENT_BASED_POSITION])?;
         bus.write(id, mx64::CURRENT_LIMIT.addr, &mx64::CURRENT_LIMIT.encode(limit_raw))?;
@@ -196,6 +219,8 @@ impl<P: Port> Mx64Finger<P> {
             goal_position: Closure::OPEN,
             torque: false,
             alert: None,
+            watchdog: 0,
+            watchdog_fired: false,
             name,
         };
         // Start from where the finger is, so enabling torque does not move it.
@@ -204,16 +229,39 @@ impl<P: Port> Mx64Finger<P> {
         Ok(finger)
     }
 
+    /// Arms the servo's Bus Watchdog: while torque is on, a silence from this computer longer
+    /// than `timeout` (rounded down to 20 ms steps, 20 ms to 2.54 s) stops the servo and makes
+    /// it refuse new goals, so a dead or hung service cannot keep raising the grip.
+    pub fn with_bus_watchdog(mut self, timeout: Duration) -> Result<Self, ActuatorError> {
+        self.watchdog = (timeout.as_millis() / mx64::BUS_WATCHDOG_UNIT_MS).clamp(1, 127) as u8;
+        self.bus.write(self.id, mx64::BUS_WATCHDOG.addr, &[self.watchdog])?;
+        Ok(self)
+    }
+
+    /// A goal write; a refusal because the watchdog fired is named as such.
+    fn write_goal(&mut self, addr: u16, bytes: &[u8]) -> Result<(), ActuatorError> {
+        match self.bus.write(self.id, addr, bytes) {
+            Err(e @ BusError::Status { error: StatusError::Access, .. }) if self.watchdog > 0 => {
+                let fired = self.bus.read(self.id, mx64::BUS_WATCHDOG.addr, 1).is_ok_and(|r| r.params[0] == 0xFF);
+                if !fired {
+                    return Err(e.into());
+                }
+                self.watchdog_fired = true;
+                let timeout_ms = self.watchdog as u32 * mx64::BUS_WATCHDOG_UNIT_MS as u32;
+                Err(ActuatorError::Hardware(HardwareFault::Watchdog { timeout_ms }))
+            }
+            other => other.map(|_| ()).map_err(Into::into),
+        }
+    }
+
     fn write_goal_current(&mut self) -> Result<(), ActuatorError> {
         let raw = mx64::current_to_raw(self.goal_current.min(self.current_limit));
-        self.bus.write(self.id, mx64::GOAL_CURRENT.addr, &mx64::GOAL_CURRENT.encode(raw))?;
-        Ok(())
+        self.write_goal(mx64::GOAL_CURRENT.addr, &mx64::GOAL_CURRENT.encode(raw))
     }
 
     fn write_goal_position(&mut self) -> Result<(), ActuatorError> {
         let ticks = self.range.ticks_of(self.goal_position);
-        self.bus.write(self.id, mx64::GOAL_POSITION.addr, &mx64::GOAL_POSITION.encode(ticks))?;
-        Ok(())
+        self.write_goal(mx64::GOAL_POSITION.addr, &mx64::GOAL_POSITION.encode(ticks))
     }
 }
 
@@ -228,6 +276,13 @@ impl<P: Port> FingerActuator for Mx64Finger<P> {
             // written again before torque comes back.
             self.bus.reboot(self.id)?;
             std::thread::sleep(Duration::from_millis(20));
+            self.write_goal_current()?;
+            self.write_goal_position()?;
+        }
+        if std::mem::take(&mut self.watchdog_fired) {
+            // Cleared with 0, then armed again.
+            self.bus.write(self.id, mx64::BUS_WATCHDOG.addr, &[0])?;
+            self.bus.write(self.id, mx64::BUS_WATCHDOG.addr, &[self.watchdog])?;
             self.write_goal_current()?;
             self.write_goal_position()?;
         }

@@ -59,6 +59,10 @@ pub enum HardwareFault {
     Alert(HardwareAlert),
     #[error("{0}")]
     Refused(bus::BusError),
+    /// No instruction reached the servo within its Bus Watchdog time, so it stopped and takes
+    /// no new goals until the watchdog is cleared (which Release does).
+    #[error("the servo's bus watchdog fired: it heard nothing from this computer for over {timeout_ms} ms, stopped, and takes no new goals")]
+    Watchdog { timeout_ms: u32 },
 }
 
 /// A servo on the bus that this driver cannot drive, and how to make it one it can.

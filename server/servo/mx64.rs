@@ -162,6 +162,9 @@ pub const POSITION_I_GAIN: Register = Register::new("Position I Gain", 82, 2, RW
 pub const POSITION_P_GAIN: Register = Register::new("Position P Gain", 84, 2, RW, 0, 16383, 850);
 pub const FEEDFORWARD_2ND_GAIN: Register = Register::new("Feedforward 2nd Gain", 88, 2, RW, 0, 16383, 0);
 pub const FEEDFORWARD_1ST_GAIN: Register = Register::new("Feedforward 1st Gain", 90, 2, RW, 0, 16383, 0);
+/// The Bus Watchdog's unit; it reads 0xFF (−1) once it has fired.
+pub const BUS_WATCHDOG_UNIT_MS: u128 = 20;
+pub const BUS_WATCHDOG_FIRED: u8 = 0xFF;
 pub const BUS_WATCHDOG: Register = Register::new("Bus Watchdog", 98, 1, RW, 0, 127, 0);
 pub const GOAL_PWM: Register = Register::new("Goal PWM", 100, 2, RW, -885, 885, 885);
 pub const GOAL_CURRENT: Register =

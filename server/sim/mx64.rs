@@ -10,12 +10,17 @@
 //!   is capped by Goal Current, Present Current follows the load; temperature rises with current.
 //! - Hardware errors (overheating, injected overload) latch in Hardware Error Status, set the
 //!   alert bit of every status packet and drop torque until REBOOT.
+//! - The Bus Watchdog (98), as the e-Manual describes it: with torque on, an interval between
+//!   instruction packets longer than its value × 20 ms fires it. The servo then stops where it
+//!   is, the register reads 0xFF (−1), and the goal registers refuse writes (access error) until
+//!   98 is written 0. [`VirtualMx64::watch`] is called between packets too, so it fires on time
+//!   (within the pty's 20 ms read timeout) also when nothing more arrives.
 
 use super::Sim;
 use crate::servo::mx64::{self, hw_error, Register, TendonRange, REGISTERS, TABLE_SIZE};
 use crate::servo::protocol::{inst, Packet, StatusError, BROADCAST_ID};
 use crate::units::Closure;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 /// What an instruction produced.
 enum Outcome {
@@ -31,6 +36,8 @@ pub struct VirtualMx64 {
     range: TendonRange,
     registered: Option<Vec<u8>>,
     epoch: Instant,
+    /// When the last instruction packet for this servo arrived (the Bus Watchdog's reference).
+    last_packet: Instant,
     noise: super::gel::Noise,
 }
 
@@ -42,6 +49,7 @@ impl VirtualMx64 {
             range,
             registered: None,
             epoch: Instant::now(),
+            last_packet: Instant::now(),
             noise: super::gel::Noise::new(id as u64 ^ 0x5E5E),
         };
         v.factory_reset(0xFF);
@@ -137,6 +145,26 @@ impl VirtualMx64 {
         }
     }
 
+    /// Fires the Bus Watchdog if torque is on and no instruction arrived within its time.
+    pub fn watch(&mut self, now: Instant) {
+        let units = self.get(&mx64::BUS_WATCHDOG);
+        if units == 0 || units == mx64::BUS_WATCHDOG_FIRED as i64 || !self.torque_on() {
+            return;
+        }
+        let due = self.last_packet + Duration::from_millis(units as u64 * mx64::BUS_WATCHDOG_UNIT_MS as u64);
+        if now <= due {
+            return;
+        }
+        self.set(&mx64::BUS_WATCHDOG, mx64::BUS_WATCHDOG_FIRED as i64);
+        // The servo stops where it is at that moment: the finger closes no further.
+        let mut s = self.sim.at(due);
+        s.world.finger.goal_closure = s.world.finger.closure;
+    }
+
+    fn watchdog_fired(&self) -> bool {
+        self.get(&mx64::BUS_WATCHDOG) == mx64::BUS_WATCHDOG_FIRED as i64
+    }
+
     /// Answers one instruction packet; `None` when the servo stays silent.
     pub fn handle(&mut self, p: &Packet, now: Instant) -> Option<Packet> {
         let id = self.id();
@@ -144,6 +172,8 @@ impl VirtualMx64 {
         if p.id != id && !broadcast {
             return None;
         }
+        self.watch(now);
+        self.last_packet = now;
         self.refresh(now);
         let outcome = match p.instruction {
             inst::PING => {
@@ -236,6 +266,11 @@ impl VirtualMx64 {
                 continue;
             }
             if r.access == mx64::Access::Read {
+                return Err(StatusError::Access);
+            }
+            let goal =
+                [mx64::GOAL_PWM.addr, mx64::GOAL_CURRENT.addr, mx64::GOAL_VELOCITY.addr, mx64::GOAL_POSITION.addr];
+            if self.watchdog_fired() && goal.contains(&r.addr) {
                 return Err(StatusError::Access);
             }
             if r.is_eeprom() && torque {
@@ -396,6 +431,36 @@ mod tests {
             "other IDs are silent"
         );
         assert!(v.handle(&Packet::instruction(BROADCAST_ID, inst::PING, vec![]), Instant::now()).is_some());
+    }
+
+    #[test]
+    fn the_bus_watchdog_fires_after_its_time_without_a_packet_and_locks_the_goals() {
+        let mut v = servo();
+        let t0 = Instant::now();
+        let at = |ms: u64| t0 + Duration::from_millis(ms);
+        let write_at = |v: &mut VirtualMx64, r: &Register, value: i64, t: Instant| {
+            let mut params = r.addr.to_le_bytes().to_vec();
+            params.extend(r.encode(value));
+            error_of(v.handle(&Packet::instruction(1, inst::WRITE, params), t))
+        };
+        assert_eq!(write_at(&mut v, &mx64::BUS_WATCHDOG, 5, at(0)), None, "100 ms");
+        v.watch(at(500));
+        assert_eq!(v.get(&mx64::BUS_WATCHDOG), 5, "it watches only while torque is on");
+        assert_eq!(write_at(&mut v, &mx64::TORQUE_ENABLE, 1, at(500)), None);
+        for ms in [590, 680, 770] {
+            v.watch(at(ms));
+            assert_eq!(write_at(&mut v, &mx64::GOAL_CURRENT, 100, at(ms)), None, "fed every 90 ms");
+        }
+        v.watch(at(870));
+        assert_eq!(v.get(&mx64::BUS_WATCHDOG), 5, "exactly 100 ms: not yet");
+        v.watch(at(871));
+        assert_eq!(v.get(&mx64::BUS_WATCHDOG), 0xFF, "fired: reads -1");
+        assert_eq!(write_at(&mut v, &mx64::GOAL_POSITION, 0, at(880)), Some(StatusError::Access));
+        assert_eq!(write_at(&mut v, &mx64::GOAL_CURRENT, 50, at(881)), Some(StatusError::Access));
+        assert_eq!(v.get(&mx64::GOAL_CURRENT), 100, "a refused goal changes nothing");
+        assert_eq!(write_at(&mut v, &mx64::TORQUE_ENABLE, 0, at(882)), None, "torque can still go off");
+        assert_eq!(write_at(&mut v, &mx64::BUS_WATCHDOG, 0, at(883)), None, "0 clears it");
+        assert_eq!(write_at(&mut v, &mx64::GOAL_CURRENT, 50, at(884)), None);
     }
 
     #[test]

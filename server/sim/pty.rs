@@ -41,6 +41,7 @@ impl PtyServo {
             let mut decoder = Decoder::new();
             let mut buf = [0u8; 512];
             while !stopping.load(Ordering::Relaxed) {
+                device.watch(Instant::now());
                 match master.read(&mut buf) {
                     Ok(n) if device.get(&mx64::PROTOCOL_TYPE) == 1 => {
                         // Set to Protocol 1.0: answer 1.0 PINGs only, as such a servo does to
