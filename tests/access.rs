@@ -31,19 +31,8 @@ enum Who {
     Cookie(String),
 }
 
-/// Signs in; the session cookie (`name=value`) and the answer.
 async fn sign_in(s: &TestServer, username: &str, password: &str) -> (u16, Option<String>, String, Value) {
-    let r = reqwest::Client::new()
-        .post(s.url("/api/v1/session"))
-        .header("content-type", "application/json")
-        .json(&json!({"username": username, "password": password}))
-        .send()
-        .await
-        .unwrap();
-    let code = r.status().as_u16();
-    let set_cookie = r.headers().get("set-cookie").map(|v| v.to_str().unwrap().to_string()).unwrap_or_default();
-    let cookie = set_cookie.split(';').next().filter(|c| c.contains('=')).map(String::from);
-    (code, cookie, set_cookie, r.json().await.unwrap_or(Value::Null))
+    s.sign_in(username, password).await
 }
 
 async fn add_user(s: &TestServer, admin: &str, username: &str, role: &str) {
@@ -263,7 +252,7 @@ async fn failed_sign_ins_are_limited_per_account_with_a_clear_wait() {
     assert!((1..=120).contains(&wait), "Retry-After {wait}");
     let body: Value = r.json().await.unwrap();
     assert_eq!(code_of(&body), "too_many_sign_ins");
-    assert!(body["error"]["message"].as_str().unwrap().contains("try again in"), "{body}");
+    assert!(body["error"]["message"].as_str().unwrap().contains("Try again in"), "{body}");
     // The limit is the account's and the address's: every failure and refusal is in the audit log.
     let (_, log) = call(&s, &Who::Token(admin), Method::GET, "/api/v1/audit", None).await;
     let failed = log.as_array().unwrap().iter().filter(|e| e["detail"] == "sign-in failed").count();

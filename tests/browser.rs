@@ -1,7 +1,9 @@
 //! The dashboard in real headless browsers, Chromium (Debian's `chromedriver`) and Firefox
-//! (`geckodriver` from crates.io), driven over W3C WebDriver: it loads, frames stream in, Start
-//! moves the finger through its states, Release ends the grasp and the therapist logs the trial
-//! from the form.
+//! (`geckodriver` from crates.io), driven over W3C WebDriver: a therapist signs in on the
+//! sign-in page, frames stream in, Start moves the finger through its states, Release ends the
+//! grasp and the trial is logged from the form; the first-run link makes the first admin, who
+//! chooses a password and manages accounts and tokens; an observer watches without controls; a
+//! second therapist takes control over and the first page says so.
 //!
 //! Outside CI a browser whose driver is not installed is skipped with a message; in CI (`CI`
 //! set) a missing driver fails the test.
@@ -9,6 +11,7 @@
 mod common;
 
 use base64::Engine;
+use common::{Role, TestServer};
 use serde_json::{json, Value};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -17,6 +20,7 @@ const ELEMENT: &str = "element-6066-11e4-a52e-4f735466cecf";
 
 /// A minimal W3C WebDriver client: just the calls this test needs.
 struct Browser {
+    kind: Kind,
     http: reqwest::Client,
     session: String,
     driver: Child,
@@ -108,19 +112,24 @@ impl Browser {
             .unwrap();
         let session =
             r["value"]["sessionId"].as_str().unwrap_or_else(|| panic!("no {kind:?} session: {r}")).to_string();
-        Some(Browser { http, session: format!("{base}/session/{session}"), driver, _profile: profile })
+        Some(Browser { kind, http, session: format!("{base}/session/{session}"), driver, _profile: profile })
     }
 
-    async fn call(&self, method: reqwest::Method, path: &str, body: Value) -> Value {
+    /// A WebDriver command: its value, or the driver's error.
+    async fn try_call(&self, method: reqwest::Method, path: &str, body: Value) -> Result<Value, Value> {
         let mut req = self.http.request(method, format!("{}{path}", self.session));
         if !body.is_null() {
             req = req.json(&body);
         }
         let r: Value = req.send().await.unwrap().json().await.unwrap();
-        if r["value"].get("error").is_some() {
-            panic!("webdriver {path}: {r}");
+        match r["value"].get("error") {
+            Some(_) => Err(r),
+            None => Ok(r["value"].clone()),
         }
-        r["value"].clone()
+    }
+
+    async fn call(&self, method: reqwest::Method, path: &str, body: Value) -> Value {
+        self.try_call(method, path, body).await.unwrap_or_else(|r| panic!("webdriver {path}: {r}"))
     }
 
     async fn goto(&self, url: &str) {
@@ -131,35 +140,80 @@ impl Browser {
         self.call(reqwest::Method::POST, "/execute/sync", json!({"script": script, "args": []})).await
     }
 
-    async fn click(&self, css: &str) {
+    /// The element `css` picks (its WebDriver reference) and its id.
+    async fn element(&self, css: &str) -> (Value, String) {
         let e = self.call(reqwest::Method::POST, "/element", json!({"using": "css selector", "value": css})).await;
         let id = e[ELEMENT].as_str().unwrap().to_string();
+        (e, id)
+    }
+
+    async fn click(&self, css: &str) {
+        let (e, id) = self.element(css).await;
         // As a person would: bring it to the middle of the window (clear of the sticky footer).
         let script = "arguments[0].scrollIntoView({block: 'center'})";
         self.call(reqwest::Method::POST, "/execute/sync", json!({"script": script, "args": [e]})).await;
         self.call(reqwest::Method::POST, &format!("/element/{id}/click"), json!({})).await;
     }
 
+    /// Types `text` into the field `css`, as keystrokes, in place of what it held.
+    async fn type_into(&self, css: &str, text: &str) {
+        let (_, id) = self.element(css).await;
+        self.call(reqwest::Method::POST, &format!("/element/{id}/clear"), json!({})).await;
+        self.call(reqwest::Method::POST, &format!("/element/{id}/value"), json!({"text": text})).await;
+    }
+
+    /// Whether the element `css` is rendered (not hidden, not inside something hidden).
+    async fn shown(&self, css: &str) -> bool {
+        let script = format!("return document.querySelector('{css}')?.checkVisibility() ?? false");
+        self.js(&script).await == Value::Bool(true)
+    }
+
     /// Evaluates `script` until it returns true.
     async fn until(&self, secs: f64, what: &str, script: &str) {
         let deadline = Instant::now() + Duration::from_secs_f64(secs);
         loop {
-            if self.js(script).await == Value::Bool(true) {
+            // A script may meet a page being replaced (after a click that navigates): try again.
+            let body = json!({"script": script, "args": []});
+            if self.try_call(reqwest::Method::POST, "/execute/sync", body).await == Ok(Value::Bool(true)) {
                 return;
             }
             if Instant::now() > deadline {
-                let state = self.js("return document.querySelector('#state')?.textContent").await;
-                let fault = self.js("return document.querySelector('#fault')?.textContent").await;
-                panic!("timed out waiting for {what} (state shown: {state}, fault: {fault})");
+                let page = self
+                    .js("return [location.href, ...['#state', '#fault', '#notices', '.form-error:not([hidden])'] \
+                         .map((c) => document.querySelector(c)?.textContent.trim())]")
+                    .await;
+                panic!("timed out waiting for {what} (page, state, fault, notices, form error: {page})");
             }
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
     }
 
-    async fn screenshot(&self, path: &std::path::Path) {
+    /// Saves the window as `NAME-BROWSER.png` in the tests' temporary folder.
+    async fn screenshot(&self, name: &str) {
+        let path = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("{name}-{:?}.png", self.kind));
         let b64 = self.call(reqwest::Method::GET, "/screenshot", Value::Null).await;
         let png = base64::engine::general_purpose::STANDARD.decode(b64.as_str().unwrap()).unwrap();
-        std::fs::write(path, png).unwrap();
+        std::fs::write(&path, png).unwrap();
+        eprintln!("screenshot: {}", path.display());
+    }
+
+    /// Waits until a page has loaded at `path` (its modules have run once it is complete).
+    async fn at(&self, path: &str) {
+        let script = format!("return location.pathname === '{path}' && document.readyState === 'complete'");
+        self.until(10.0, &format!("the page {path}"), &script).await;
+    }
+
+    /// Signs in on the sign-in page as a person would, from the dashboard's address, and waits
+    /// for the dashboard.
+    async fn sign_in(&self, s: &TestServer, user: &str, password: &str) {
+        self.goto(&s.url("/")).await;
+        self.at("/signin").await;
+        self.type_into("#username", user).await;
+        self.type_into("#password", password).await;
+        self.click("#signin").await;
+        self.at("/").await;
+        self.until(5.0, "signed in", &format!("return document.querySelector('#who')?.dataset.user === '{user}'"))
+            .await;
     }
 }
 
@@ -181,6 +235,38 @@ fn state_is(s: &str) -> String {
     format!("return document.querySelector('#state').textContent.trim() === '{s}'")
 }
 
+/// The password the tests give the account `name`.
+fn password_of(name: &str) -> String {
+    format!("{name}-secret-1")
+}
+
+/// Adds the account `name` with `role` and its password, as an admin does (`admin` is a client
+/// with an admin's token).
+async fn add_account(s: &TestServer, admin: &reqwest::Client, name: &str, role: &str) {
+    let body = json!({"username": name, "role": role, "password": password_of(name)});
+    let r = admin.post(s.url("/api/v1/users")).json(&body).send().await.unwrap();
+    assert_eq!(r.status(), 201, "account {name} added: {}", r.text().await.unwrap());
+}
+
+/// A client signed in as `name` with a session cookie, as another browser would be; requests
+/// that change something must still say `Content-Type: application/json` (`.json(…)`).
+async fn signed_in_client(s: &TestServer, name: &str) -> reqwest::Client {
+    s.signed_in_client(name, &password_of(name)).await
+}
+
+/// The harness's token took the control lease with its first control action: it gives it back,
+/// so that the browser's first action takes it.
+async fn give_back_lease(s: &TestServer) {
+    let (code, body) = s.send(reqwest::Method::DELETE, "/api/v1/lease", None).await;
+    assert_eq!(code, 200, "{body}");
+}
+
+/// Waits for a live dashboard: idle shown and frames arriving.
+async fn dashboard_is_live(b: &Browser) {
+    b.until(10.0, "idle shown", &state_is("idle")).await;
+    b.until(10.0, "first frames", "return window.sixthfinger.framesReceived > 5").await;
+}
+
 /// One browser at a time: two at once on a small CI machine would measure each other.
 static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
 
@@ -199,10 +285,27 @@ async fn dashboard_streams_and_runs_a_grasp(kind: Kind) {
     let s = common::start().await;
     let (code, _) = s.post("/api/v1/objects", json!({"name": "water bottle", "mass_g": 200})).await;
     assert_eq!(code, 201);
+    give_back_lease(&s).await;
+    add_account(&s, &s.client(Role::Admin).await, "tess", "therapist").await;
     let Some(b) = Browser::launch(kind).await else { return };
+
+    // A wrong password: the page says so and clears the field for another try.
     b.goto(&s.url("/")).await;
-    b.until(10.0, "idle shown", &state_is("idle")).await;
-    b.until(10.0, "first frames", "return window.sixthfinger.framesReceived > 5").await;
+    b.at("/signin").await;
+    b.type_into("#username", "tess").await;
+    b.type_into("#password", "not-her-password").await;
+    b.click("#signin").await;
+    b.until(
+        5.0,
+        "the sign-in error shown",
+        "const e = document.querySelector('#signin-error'); \
+         return !e.hidden && e.textContent.includes('Wrong user name or password') \
+         && document.querySelector('#password').value === '' && document.activeElement.id === 'password'",
+    )
+    .await;
+    b.screenshot("signin").await;
+    b.sign_in(&s, "tess", &password_of("tess")).await;
+    dashboard_is_live(&b).await;
     // Which detectors rate the frames, under their bars: the baselines with the simulator.
     b.until(
         3.0,
@@ -228,6 +331,8 @@ async fn dashboard_streams_and_runs_a_grasp(kind: Kind) {
     b.js("const o = document.querySelector('#object'); o.value = [...o.options].find(x => x.textContent.includes('water bottle')).value; o.dispatchEvent(new Event('change'));").await;
     b.click("#start").await;
     b.until(5.0, "holding shown", &state_is("holding")).await;
+    // Her first control action took the free lease.
+    b.until(5.0, "the lease hers", "return window.sixthfinger.lease?.mine === true").await;
     // The grip-current chart (uPlot) draws the present current: its colour is on the chart's canvas.
     b.until(
         3.0,
@@ -249,9 +354,7 @@ async fn dashboard_streams_and_runs_a_grasp(kind: Kind) {
         r"return /^decision \d+\.\d \/ \d+\.\d ms · servo \d+\.\d \/ \d+\.\d ms$/.test(document.querySelector('#latency').textContent)",
     )
     .await;
-    let shot = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("dashboard-holding-{kind:?}.png"));
-    b.screenshot(&shot).await;
-    eprintln!("screenshot: {}", shot.display());
+    b.screenshot("dashboard-holding").await;
     let t = s.state().await;
     assert_eq!(t["state"], "holding");
     assert!(t["object_id"].is_i64(), "the grasp was started for the selected object: {t}");
@@ -278,4 +381,211 @@ async fn dashboard_streams_and_runs_a_grasp(kind: Kind) {
     b.until(5.0, "trial listed", "return document.querySelector('#trials').textContent.includes('water bottle')").await;
     let (_, stats) = s.get("/api/v1/stats/objects").await;
     assert_eq!(stats[0]["successes"], 1, "{stats}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_first_run_link_makes_the_first_admin_in_chromium() {
+    the_first_run_link_makes_the_first_admin(Kind::Chromium).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_first_run_link_makes_the_first_admin_in_firefox() {
+    the_first_run_link_makes_the_first_admin(Kind::Firefox).await;
+}
+
+/// A fresh service: the link it prints signs in `admin`, who has no password yet, chooses one,
+/// adds an account and a token on the accounts page, revokes the token, and signs out and in.
+async fn the_first_run_link_makes_the_first_admin(kind: Kind) {
+    let _one = ONE_AT_A_TIME.lock().await;
+    let s = common::start().await;
+    let link = s.running.first_run_link.clone().expect("no account yet: the service has a first-run link");
+    // The harness's token is used once, so that the tokens table has a last-used time to show.
+    assert_eq!(s.get("/api/v1/state").await.0, 200);
+    let Some(b) = Browser::launch(kind).await else { return };
+    b.goto(&link).await;
+    b.at("/").await;
+    dashboard_is_live(&b).await;
+    assert_eq!(b.js("return document.querySelector('#who').dataset.user").await, "admin");
+    assert_eq!(b.js("return document.querySelector('#who').dataset.role").await, "admin");
+    assert!(b.shown("#first-password").await, "the banner asks for a password");
+    assert!(b.shown("#start").await, "an admin controls the finger");
+    b.screenshot("first-run").await;
+
+    b.type_into("#first-password-value", "short").await;
+    b.click("#first-password button[type=submit]").await;
+    b.until(
+        5.0,
+        "the too-short password refused",
+        "const e = document.querySelector('#first-password-error'); return !e.hidden && /8 to 256 characters/.test(e.textContent)",
+    )
+    .await;
+    b.type_into("#first-password-value", &password_of("admin")).await;
+    b.click("#first-password button[type=submit]").await;
+    // The page reloads without the banner.
+    b.until(
+        5.0,
+        "the banner gone",
+        "return document.readyState === 'complete' && !document.querySelector('#first-password')",
+    )
+    .await;
+    dashboard_is_live(&b).await;
+
+    // The accounts page: an account, its password set again, a token shown once and revoked.
+    b.click("nav a[href='/admin']").await;
+    b.at("/admin").await;
+    b.until(
+        3.0,
+        "the harness token's last use shown as a local time",
+        "const td = document.querySelector('#tokens td[data-ms]:not([data-ms=\"\"])'); \
+         return !!td && /\\d\\d:\\d\\d/.test(td.textContent)",
+    )
+    .await;
+    b.type_into("#new-username", "olga").await;
+    b.js("document.querySelector('#new-role').value = 'observer'").await;
+    b.type_into("#new-password", "olga-first-1").await;
+    b.click("#user-form button[type=submit]").await;
+    b.until(
+        5.0,
+        "olga listed",
+        "return document.querySelector('#users tr[data-user=\"olga\"]')?.textContent.includes('observer') ?? false",
+    )
+    .await;
+    b.click("#users button[data-action='passwd'][data-user='olga']").await;
+    b.until(2.0, "the password dialog open", "return document.querySelector('#passwd-dialog').open").await;
+    b.type_into("#passwd-value", &password_of("olga")).await;
+    b.click("#passwd-form button[type=submit]").await;
+    b.until(5.0, "the password dialog closed", "return !document.querySelector('#passwd-dialog').open").await;
+    signed_in_client(&s, "olga").await;
+
+    b.type_into("#new-token-name", "ward-script").await;
+    b.click("#token-form button[type=submit]").await;
+    b.until(
+        5.0,
+        "the new token shown and listed",
+        "return !document.querySelector('#new-token').hidden && !!document.querySelector('#tokens tr[data-token=\"ward-script\"]')",
+    )
+    .await;
+    let token = b.js("return document.querySelector('#new-token-value').textContent").await;
+    let token = token.as_str().unwrap().to_string();
+    assert!(token.starts_with("sf_"), "{token}");
+    let with_token = |t: &str| common::client_with(t).get(s.url("/api/v1/state")).send();
+    assert_eq!(with_token(&token).await.unwrap().status(), 200, "the new token works");
+    b.screenshot("admin").await;
+
+    b.click("#tokens button[data-action='revoke-token'][data-token='ward-script']").await;
+    b.until(2.0, "asked to confirm", "return document.querySelector('#confirm-dialog').open").await;
+    b.click("#confirm-ok").await;
+    b.until(5.0, "the token gone", "return !document.querySelector('#tokens tr[data-token=\"ward-script\"]')").await;
+    assert_eq!(with_token(&token).await.unwrap().status(), 401, "a revoked token is refused");
+
+    b.click("#sign-out").await;
+    b.at("/signin").await;
+    b.sign_in(&s, "admin", &password_of("admin")).await;
+    assert!(!b.shown("#first-password").await, "admin has a password now");
+    dashboard_is_live(&b).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_observer_watches_without_controls_in_chromium() {
+    an_observer_watches_without_controls(Kind::Chromium).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_observer_watches_without_controls_in_firefox() {
+    an_observer_watches_without_controls(Kind::Firefox).await;
+}
+
+/// An observer gets the image, the plots, the events and the trials, and the E-STOP, but no
+/// control; when their account is removed the page goes back to the sign-in page.
+async fn an_observer_watches_without_controls(kind: Kind) {
+    let _one = ONE_AT_A_TIME.lock().await;
+    let s = common::start().await;
+    let admin = s.client(Role::Admin).await;
+    add_account(&s, &admin, "olga", "observer").await;
+    let Some(b) = Browser::launch(kind).await else { return };
+    b.sign_in(&s, "olga", &password_of("olga")).await;
+    dashboard_is_live(&b).await;
+    for watched in ["#tactile", "#current-chart", "#events", "#trials", "#estop"] {
+        assert!(b.shown(watched).await, "an observer sees {watched}");
+    }
+    for control in ["#start", "#release", "#object", "#settings-form", "#trial-form", "#sim-panel"] {
+        assert!(!b.shown(control).await, "an observer has no {control}");
+    }
+    b.screenshot("dashboard-observer").await;
+    b.click("#estop").await;
+    b.until(3.0, "the e-stop sent", "return document.querySelector('#control-status').textContent === 'E-STOP sent'")
+        .await;
+
+    let r = admin.delete(s.url("/api/v1/users/olga")).header("content-type", "application/json").send().await.unwrap();
+    assert_eq!(r.status(), 200);
+    b.until(
+        10.0,
+        "the sign-in page, to come back to the dashboard",
+        "return location.pathname === '/signin' && new URLSearchParams(location.search).get('next') === '/'",
+    )
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_second_therapist_takes_over_control_in_chromium() {
+    a_second_therapist_takes_over_control(Kind::Chromium).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_second_therapist_takes_over_control_in_firefox() {
+    a_second_therapist_takes_over_control(Kind::Firefox).await;
+}
+
+/// Tess runs a grasp and so holds control; Theo, elsewhere, takes it over: her page names him,
+/// locks her controls but the E-STOP, and offers to take it back, which she does.
+async fn a_second_therapist_takes_over_control(kind: Kind) {
+    let _one = ONE_AT_A_TIME.lock().await;
+    let s = common::start().await;
+    let admin = s.client(Role::Admin).await;
+    add_account(&s, &admin, "tess", "therapist").await;
+    add_account(&s, &admin, "theo", "therapist").await;
+    let Some(b) = Browser::launch(kind).await else { return };
+    b.sign_in(&s, "tess", &password_of("tess")).await;
+    dashboard_is_live(&b).await;
+    assert!(!b.shown("#lease-banner").await, "a free lease needs no banner");
+    b.click("#start").await;
+    b.until(5.0, "holding shown", &state_is("holding")).await;
+    b.click("#release").await;
+    b.until(5.0, "idle after release", &state_is("idle")).await;
+    b.until(5.0, "the lease hers", "return window.sixthfinger.lease?.mine === true").await;
+
+    let theo = signed_in_client(&s, "theo").await;
+    let r = theo.post(s.url("/api/v1/lease")).json(&json!({"take_over": true})).send().await.unwrap();
+    assert_eq!(r.status(), 200);
+    b.until(
+        5.0,
+        "Controlled by theo",
+        "const b = document.querySelector('#lease-banner'); return !b.hidden && b.textContent.includes('Controlled by theo')",
+    )
+    .await;
+    b.until(
+        2.0,
+        "the take-over told",
+        "return document.querySelector('#notices').textContent.includes('theo took over control')",
+    )
+    .await;
+    assert_eq!(b.js("return window.sixthfinger.lease.holder.name").await, "theo");
+    assert_eq!(b.js("return document.querySelector('#state').textContent").await, "idle");
+    for locked in ["#start", "#release", "#settings-form button[type=submit]", "#trial-form button[type=submit]"] {
+        let script = format!("return document.querySelector('{locked}').matches(':disabled')");
+        assert_eq!(b.js(&script).await, true, "{locked} is locked while theo has control");
+    }
+    assert_eq!(b.js("return document.querySelector('#start').title").await, "Controlled by theo");
+    assert_eq!(b.js("return document.querySelector('#estop').disabled").await, false, "the E-STOP always works");
+    b.screenshot("dashboard-lease-held").await;
+
+    b.click("#take-over").await;
+    b.until(3.0, "the banner gone", "return document.querySelector('#lease-banner').hidden").await;
+    b.until(3.0, "Start offered again", "return !document.querySelector('#start').disabled").await;
+    assert_eq!(b.js("return window.sixthfinger.lease.mine").await, true);
+    let r = theo.post(s.url("/api/v1/grasp/start")).json(&json!({})).send().await.unwrap();
+    assert_eq!(r.status(), 403);
+    let e: Value = r.json().await.unwrap();
+    assert_eq!(e["error"]["code"], "lease_held", "{e}");
+    assert!(e["error"]["message"].as_str().unwrap().contains("tess"), "{e}");
 }

@@ -43,10 +43,12 @@ fn who(p: &Principal) -> serde_json::Value {
 /// `POST /session`: checks the password (within the sign-in limits) and sets the cookie.
 pub async fn sign_in(State(s): State<AppState>, request: Request) -> Response {
     let address = address(&request);
-    let body = match axum::body::to_bytes(request.into_body(), 64 * 1024).await {
+    let max = s.limits.max_body_bytes as usize;
+    let body = match axum::body::to_bytes(request.into_body(), max).await {
         Ok(b) => b,
         Err(_) => {
-            return AppError::new(StatusCode::PAYLOAD_TOO_LARGE, "too_large", "the body is too large").into_response()
+            let message = format!("A sign-in is a small JSON body; this one is over {max} bytes.");
+            return AppError::new(StatusCode::PAYLOAD_TOO_LARGE, "too_large", message).into_response();
         }
     };
     let b: SignIn = match serde_path_to_error::deserialize(&mut serde_json::Deserializer::from_slice(&body)) {
@@ -61,8 +63,8 @@ pub async fn sign_in(State(s): State<AppState>, request: Request) -> Response {
             StatusCode::TOO_MANY_REQUESTS,
             "too_many_sign_ins",
             format!(
-                "too many failed sign-ins for `{username}` or from {address}: try again in {secs} s, or ask an admin to \
-                 set a new password (`sixthfinger user passwd {username}`)"
+                "Too many failed sign-ins for {username} or from this computer ({address}). Try again in {secs} s, \
+                 or ask an admin to set a new password."
             ),
         );
         let mut r = e.into_response();
@@ -84,7 +86,7 @@ pub async fn sign_in(State(s): State<AppState>, request: Request) -> Response {
             let mut r = AppError::new(
                 StatusCode::UNAUTHORIZED,
                 "bad_credentials",
-                "wrong user name or password (an admin can set a new one: `sixthfinger user passwd NAME`)",
+                "Wrong user name or password. An admin can set a new password on the Accounts page.",
             )
             .into_response();
             r.extensions_mut().insert(note("sign-in failed".into()));
@@ -136,7 +138,7 @@ struct TakeBody {
 pub async fn take_lease(
     State(s): State<AppState>,
     Extension(Caller(p)): Extension<Caller>,
-    body: axum::body::Bytes,
+    super::ApiBody(body): super::ApiBody,
 ) -> ApiResult<Response> {
     let b: TakeBody = super::optional_body(&body)?;
     let detail = match s.access.take_lease(&p, b.take_over).await? {

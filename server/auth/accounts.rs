@@ -311,6 +311,23 @@ impl Accounts {
         Ok(found.is_some())
     }
 
+    /// Whether a credential still stands, as [`Accounts::still_valid`], counting as activity: an
+    /// open live stream keeps its viewer's session alive as their requests would.
+    pub async fn keep_alive(&self, credential: Credential, idle: Duration) -> Result<bool> {
+        let valid = self.still_valid(credential, idle).await?;
+        if let (true, Credential::Session(id)) = (valid, credential) {
+            let now = unix_ms_now();
+            let seen: Option<(i64,)> = sqlx::query_as("SELECT last_seen_ms FROM sessions WHERE id = ?")
+                .bind(id)
+                .fetch_optional(&self.pool)
+                .await?;
+            if seen.is_some_and(|(t,)| now - t > TOUCH_EVERY_MS) {
+                self.touch("UPDATE sessions SET last_seen_ms = ? WHERE id = ?", now, id);
+            }
+        }
+        Ok(valid)
+    }
+
     /// Adds an API token and returns its secret, which is shown once and stored only hashed.
     pub async fn add_token(&self, name: &str, role: Role) -> Result<String> {
         let name = check_name("name", name)?;

@@ -123,6 +123,31 @@ impl TestServer {
         client_with(&add_token(&self.db(), role).await)
     }
 
+    /// Signs in with a password, as the sign-in page does: the status, the session cookie
+    /// (`name=value`) where one was set, the whole `Set-Cookie` header and the answer.
+    pub async fn sign_in(&self, username: &str, password: &str) -> (u16, Option<String>, String, Value) {
+        let r = reqwest::Client::new()
+            .post(self.url("/api/v1/session"))
+            .header("content-type", "application/json")
+            .json(&serde_json::json!({"username": username, "password": password}))
+            .send()
+            .await
+            .unwrap();
+        let code = r.status().as_u16();
+        let set_cookie = r.headers().get("set-cookie").map(|v| v.to_str().unwrap().to_string()).unwrap_or_default();
+        let cookie = set_cookie.split(';').next().filter(|c| c.contains('=')).map(String::from);
+        (code, cookie, set_cookie, r.json().await.unwrap_or(Value::Null))
+    }
+
+    /// A client signed in as `username`, sending its session cookie with every request.
+    pub async fn signed_in_client(&self, username: &str, password: &str) -> reqwest::Client {
+        let (code, cookie, _, body) = self.sign_in(username, password).await;
+        assert_eq!(code, 200, "{username} signs in: {body}");
+        let mut headers = reqwest::header::HeaderMap::new();
+        headers.insert(reqwest::header::COOKIE, cookie.unwrap().parse().unwrap());
+        reqwest::Client::builder().default_headers(headers).build().unwrap()
+    }
+
     /// The stream's WebSocket request with the harness's token.
     pub fn stream_request(&self, query: &str) -> tokio_tungstenite::tungstenite::handshake::client::Request {
         use tokio_tungstenite::tungstenite::client::IntoClientRequest;

@@ -17,9 +17,11 @@ import { initChart, markSlip, pushSample } from "./js/chart.js";
 import { showConnection } from "./js/connection.js";
 import { $ } from "./js/dom.js";
 import { addEvent, syncClock } from "./js/events.js";
-import { initGrasp, lastGrasp, trackTelemetry, updateButtons } from "./js/grasp.js";
+import { initGrasp, lastGrasp, lockControl, trackTelemetry, updateButtons } from "./js/grasp.js";
+import { initLease } from "./js/lease.js";
 import { renderTelemetry } from "./js/readouts.js";
 import { initRecords, loadObjects, loadPatients } from "./js/records.js";
+import { signedIn } from "./js/session.js";
 import { initSettings, loadedSettings, loadSettings, syncSettings } from "./js/settings.js";
 import { initSimPanel } from "./js/sim.js";
 import { checkSilence, isLive, setStreamFps, startStream, streamStatus } from "./js/stream.js";
@@ -30,7 +32,7 @@ import { reportError } from "./js/validation.js";
 const WATCHDOG_MS = 250;
 
 // Automated browser tests read this.
-window.sixthfinger = { framesReceived: 0, telemetryReceived: 0, lastState: null };
+window.sixthfinger = { framesReceived: 0, telemetryReceived: 0, lastState: null, lease: null };
 
 function onTelemetry(t) {
   window.sixthfinger.telemetryReceived++;
@@ -73,6 +75,22 @@ function loadInitialData() {
   for (const t of tasks) t.catch((e) => reportError(e));
 }
 
+/** What the signed-in role may do: an observer watches (and has the E-STOP); the others control, one at a time. */
+function applyRole(role) {
+  if (role === "observer") {
+    for (const el of document.querySelectorAll("[data-needs-therapist]")) el.hidden = true;
+    $("observer-note").hidden = false;
+    return;
+  }
+  initLease({
+    onChange: (answer, heldBy) => {
+      window.sixthfinger.lease = answer;
+      lockControl(heldBy);
+    },
+  });
+}
+
+applyRole(signedIn().role);
 initGrasp({ onEnded: (g) => offerTrial(g.id, g) });
 initRecords();
 initTrials();

@@ -4,6 +4,14 @@
 export const API = "/api/v1";
 const REQUEST_TIMEOUT_MS = 8000;
 
+/** Called on a 401: the session ended (signed out elsewhere, expired, account removed). */
+let onSignedOut = null;
+
+/** Sets what to do when a request finds the session ended (see session.js). */
+export function whenSignedOut(handler) {
+  onSignedOut = handler;
+}
+
 export class ApiError extends Error {
   constructor(code, message, field, status) {
     super(message);
@@ -36,6 +44,7 @@ export async function api(method, path, body) {
   let data = null;
   try { data = text ? JSON.parse(text) : null; } catch { data = null; }
   if (!res.ok) {
+    if (res.status === 401) onSignedOut?.();
     const err = data && data.error;
     throw new ApiError(err?.code ?? `http_${res.status}`,
       err?.message ?? `The server answered ${res.status} ${res.statusText}. Try again, or restart the server if it persists.`,

@@ -13,6 +13,7 @@ const grasp = {
   state: null,          // the state the last telemetry showed
   at: -Infinity,        // performance.now() of that telemetry, from socket or poll
   startPending: false,
+  heldBy: null,         // who holds the control lease, when it is another
   last: { id: null, objectId: null, peak: 0, slips: 0 },
   onEnded: () => {},
 };
@@ -48,18 +49,27 @@ export function trackTelemetry(t) {
   updateButtons();
 }
 
+/** Locks Start and Release while `heldBy` (a name) holds the control lease; null unlocks them. */
+export function lockControl(heldBy) {
+  grasp.heldBy = heldBy;
+  updateButtons();
+}
+
 /**
- * Start only when idle. Release is disabled only when we *know* the finger is idle (it also resets a fault).
+ * Start only when idle, and not while another holds the control lease. Release is disabled only when we *know* the finger is idle (it also resets a fault).
  * If telemetry is over 2 s old, the state counts as unknown: we don't offer Start on a guess.
  */
 export function updateButtons() {
   const s = performance.now() - grasp.at < STATE_FRESH_MS ? grasp.state : null;
   const start = $("start");
   const release = $("release");
-  start.disabled = s !== "idle" || grasp.startPending;
-  const hint = start.disabled ? "Available when the finger is idle" : "";
+  const locked = grasp.heldBy != null;
+  start.disabled = locked || s !== "idle" || grasp.startPending;
+  const hint = locked ? `Controlled by ${grasp.heldBy}` : start.disabled ? "Available when the finger is idle" : "";
   if (start.title !== hint) start.title = hint;
-  release.disabled = s === "idle";
+  release.disabled = locked || s === "idle";
+  const releaseHint = locked ? hint : "";
+  if (release.title !== releaseHint) release.title = releaseHint;
   setText(release, s === "fault" ? "Reset & open" : "Release");
 }
 
