@@ -200,39 +200,11 @@ fn build_perception(config: &Config) -> anyhow::Result<Perception> {
     Ok(built.perception)
 }
 
-/// The HTTPS configuration of a certificate chain and key (PEM files), HTTP/1.1 only (the
-/// dashboard's WebSocket upgrade is an HTTP/1.1 feature).
-fn tls_config(cert: &std::path::Path, key: &std::path::Path) -> anyhow::Result<axum_server::tls_rustls::RustlsConfig> {
-    use rustls::pki_types::{pem::PemObject, CertificateDer, PrivateKeyDer};
-    let fix = "write a new pair with `sixthfinger cert self-signed --host NAME`, or point server.tls_cert and \
-               server.tls_key at the clinic's PEM files";
-    let certs = CertificateDer::pem_file_iter(cert)
-        .and_then(|certs| certs.collect::<Result<Vec<_>, _>>())
-        .with_context(|| format!("cannot read the TLS certificate {} ({fix})", cert.display()))?;
-    if certs.is_empty() {
-        anyhow::bail!("the TLS certificate file {} holds no certificate ({fix})", cert.display());
-    }
-    let key = PrivateKeyDer::from_pem_file(key)
-        .with_context(|| format!("cannot read the TLS private key {} ({fix})", key.display()))?;
-    // ring rather than aws-lc-rs: it builds without cmake. It lacks the post-quantum key
-    // exchange, for which rustls marks it deprecated (see docs/architecture.md).
-    #[allow(deprecated)]
-    let provider = Arc::new(rustls::crypto::ring::default_provider());
-    let mut c = rustls::ServerConfig::builder_with_provider(provider)
-        .with_safe_default_protocol_versions()
-        .context("the TLS library has no protocol version")?
-        .with_no_client_auth()
-        .with_single_cert(certs, key)
-        .with_context(|| format!("the TLS certificate and key do not belong together ({fix})"))?;
-    c.alpn_protocols = vec![b"http/1.1".to_vec()];
-    Ok(axum_server::tls_rustls::RustlsConfig::from_config(Arc::new(c)))
-}
-
 /// Validates `config` and starts everything; returns once the server listens.
 pub async fn start(config: Config) -> anyhow::Result<Running> {
     config.validate()?;
     let tls = match (&config.server.tls_cert, &config.server.tls_key) {
-        (Some(cert), Some(key)) => Some(tls_config(cert, key)?),
+        (Some(cert), Some(key)) => Some(crate::http::tls_config(cert, key)?),
         _ => None,
     };
     // The servo first: its set-up turns the torque off before anything else can fail or wait,
@@ -306,14 +278,14 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         control: handle,
         store: store.clone(),
         hard_max_current: hard_max,
-        telemetry_hz: config.stream.telemetry_hz,
-        viewer_timeout: Duration::from_millis(config.stream.viewer_timeout_ms as u64),
+        stream: config.stream.clone(),
         sim: simulator.as_ref().map(|s| s.sim.clone()),
         settings_edit: Arc::new(tokio::sync::Mutex::new(())),
         shutdown: viewers_stop,
         recordings: config.recording.enabled.then(|| config.recordings_path()),
         hosts: api::guard::Hosts::new(config.server.bind.ip(), &config.server.hosts),
         access,
+        limits: config.http.clone(),
     };
     let router = api::app(state, config.server.static_dir.clone());
     let bind = config.server.bind;
@@ -336,14 +308,7 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
     let first_run_link = first_run.map(|secret| format!("{url}/first-run?token={secret}"));
     tracing::info!("dashboard on {url}/ (database {})", db_path.display());
     let handle = axum_server::Handle::new();
-    let serving = {
-        let app = router.into_make_service_with_connect_info::<SocketAddr>();
-        let handle = handle.clone();
-        match tls {
-            Some(tls) => tokio::spawn(axum_server::from_tcp_rustls(listener, tls)?.handle(handle).serve(app)),
-            None => tokio::spawn(axum_server::from_tcp(listener)?.handle(handle).serve(app)),
-        }
-    };
+    let serving = tokio::spawn(crate::http::serve(listener, router, tls, config.http.clone(), handle.clone()));
     supervisor::notify("READY=1");
     if let Some(period) = supervisor::watchdog_period() {
         tokio::spawn(supervisor::feed_watchdog(period, ticks));

@@ -21,6 +21,7 @@ use std::path::{Path, PathBuf};
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
     pub server: ServerConfig,
+    pub http: crate::http::Config,
     pub auth: auth::Config,
     pub hardware: HardwareConfig,
     pub servo: servo::Config,
@@ -240,6 +241,7 @@ impl Config {
             ));
         }
         let section = |name: &str, r: Result<(), Invalid>| r.map_err(|e| ConfigError::from(e.within(name)));
+        section("http", self.http.validate())?;
         section("auth", self.auth.validate())?;
         section("servo", self.servo.validate(self.hardware.servo == ServoKind::Mx64))?;
         section("control", self.control.validate())?;

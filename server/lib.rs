@@ -14,6 +14,7 @@ pub mod config;
 pub mod control;
 pub mod eval;
 pub mod frame_arena;
+pub mod http;
 pub mod perception;
 pub mod sensor;
 pub mod servo;

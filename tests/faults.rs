@@ -181,7 +181,7 @@ async fn an_estop_is_never_queued_behind_a_flood_of_commands() {
         tokio::spawn(async move {
             let mut busy = 0;
             for _ in 0..10 {
-                let burst = (0..300).map(|_| s.press("/api/v1/grasp/start"));
+                let burst = (0..200).map(|_| s.press("/api/v1/grasp/start"));
                 busy += futures_util::future::join_all(burst).await.iter().filter(|(c, _)| *c == 503).count();
             }
             busy

@@ -106,6 +106,13 @@ impl From<JsonRejection> for AppError {
         let status = match r {
             JsonRejection::MissingJsonContentType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             JsonRejection::JsonSyntaxError(_) => StatusCode::BAD_REQUEST,
+            _ if r.status() == StatusCode::PAYLOAD_TOO_LARGE => {
+                return AppError::new(
+                    StatusCode::PAYLOAD_TOO_LARGE,
+                    "too_large",
+                    "the body is larger than this service takes ([http] max_body_bytes): send less",
+                )
+            }
             _ => StatusCode::UNPROCESSABLE_ENTITY,
         };
         AppError::bad_body(status, r.body_text())
@@ -162,6 +169,30 @@ pub fn field_of(message: &str) -> Option<String> {
 #[derive(axum::extract::FromRequest)]
 #[from_request(via(axum::Json), rejection(AppError))]
 pub struct ApiJson<T>(pub T);
+
+/// A raw body (an optional JSON body, parsed by the handler) whose rejections are [`AppError`]s.
+pub struct ApiBody(pub axum::body::Bytes);
+
+impl<S: Send + Sync> axum::extract::FromRequest<S> for ApiBody {
+    type Rejection = AppError;
+
+    async fn from_request(request: axum::extract::Request, state: &S) -> Result<ApiBody, AppError> {
+        Ok(ApiBody(axum::body::Bytes::from_request(request, state).await?))
+    }
+}
+
+impl From<axum::extract::rejection::BytesRejection> for AppError {
+    fn from(r: axum::extract::rejection::BytesRejection) -> AppError {
+        if r.status() == StatusCode::PAYLOAD_TOO_LARGE {
+            return AppError::new(
+                StatusCode::PAYLOAD_TOO_LARGE,
+                "too_large",
+                "the body is larger than this service takes ([http] max_body_bytes): send less",
+            );
+        }
+        AppError::bad_body(StatusCode::BAD_REQUEST, r.body_text())
+    }
+}
 
 /// Path parameters whose rejections are [`AppError`]s.
 #[derive(axum::extract::FromRequestParts)]

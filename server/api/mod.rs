@@ -10,7 +10,7 @@ mod pages;
 mod records;
 pub mod stream;
 
-pub use error::{ApiJson, ApiPath, ApiQuery, ApiResult, AppError};
+pub use error::{ApiBody, ApiJson, ApiPath, ApiQuery, ApiResult, AppError};
 
 use crate::control::settings::{GraspSettings, SettingsPatch};
 use crate::control::{Command, ControlHandle, Telemetry};
@@ -36,8 +36,8 @@ pub struct AppState {
     pub store: Store,
     pub frames: stream::JpegFrames,
     pub hard_max_current: Milliamps,
-    pub telemetry_hz: u32,
-    pub viewer_timeout: std::time::Duration,
+    /// What viewers of the stream get, and how many there may be.
+    pub stream: stream::Config,
     /// The simulator's test hooks, where anything is simulated; `None` on real hardware.
     pub sim: Option<Sim>,
     /// Held while settings change, so that two edits cannot interleave. The settings in force
@@ -51,10 +51,13 @@ pub struct AppState {
     pub hosts: guard::Hosts,
     /// Accounts, sessions, the control lease (see [`access`]).
     pub access: access::Access,
+    /// The request limits of `[http]`.
+    pub limits: crate::http::Config,
 }
 
 /// The whole application as a router, for a server or for in-process tests.
 pub fn app(state: AppState, static_dir: PathBuf) -> Router {
+    let timeout = std::time::Duration::from_millis(state.limits.request_timeout_ms as u64);
     let api = Router::new()
         .route("/session", get(accounts::session).post(accounts::sign_in).delete(accounts::sign_out))
         .route("/lease", get(accounts::get_lease).post(accounts::take_lease).delete(accounts::give_back_lease))
@@ -82,6 +85,7 @@ pub fn app(state: AppState, static_dir: PathBuf) -> Router {
         .route("/sim/object", put(sim_object))
         .route("/sim/faults", put(sim_faults))
         .route_layer(axum::middleware::from_fn_with_state(state.clone(), access::enforce))
+        .layer(axum::extract::DefaultBodyLimit::max(state.limits.max_body_bytes as usize))
         .fallback(|| async { AppError::not_found("no such API endpoint: see README.md for the API") })
         .method_not_allowed_fallback(method_not_allowed);
     let signed_in_pages = Router::new()
@@ -102,6 +106,7 @@ pub fn app(state: AppState, static_dir: PathBuf) -> Router {
                 .service(ServeDir::new(static_dir)),
         )
         .fallback(not_found)
+        .layer(axum::middleware::from_fn(move |request, next| crate::http::deadline(timeout, request, next)))
         .layer(axum::middleware::from_fn_with_state(state.hosts.clone(), guard::guard))
         .layer(TraceLayer::new_for_http())
         .with_state(state)
@@ -151,7 +156,7 @@ pub(crate) fn optional_body<T: serde::de::DeserializeOwned + Default>(body: &Byt
         .map_err(|e| AppError::bad_body(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()))
 }
 
-async fn start_grasp(State(s): State<AppState>, body: Bytes) -> ApiResult<axum::response::Response> {
+async fn start_grasp(State(s): State<AppState>, ApiBody(body): ApiBody) -> ApiResult<axum::response::Response> {
     use axum::response::IntoResponse;
     let b: StartBody = optional_body(&body)?;
     if let Some(id) = b.object_id {

@@ -34,11 +34,21 @@ pub struct Config {
     pub telemetry_hz: u32,
     /// A viewer that takes no data for this long is disconnected.
     pub viewer_timeout_ms: u32,
+    /// Viewers at once; the next is refused with a close reason that says so.
+    pub max_viewers: u32,
+    /// Largest message a viewer may send (they send only `{"fps": N}`), bytes.
+    pub max_message_bytes: u32,
 }
 
 impl Default for Config {
     fn default() -> Self {
-        Config { jpeg_quality: 80, telemetry_hz: 25, viewer_timeout_ms: 10_000 }
+        Config {
+            jpeg_quality: 80,
+            telemetry_hz: 25,
+            viewer_timeout_ms: 10_000,
+            max_viewers: 20,
+            max_message_bytes: 4096,
+        }
     }
 }
 
@@ -47,7 +57,13 @@ impl Config {
         use crate::validate::in_range;
         in_range("jpeg_quality", self.jpeg_quality, 1, 100)?;
         in_range("telemetry_hz", self.telemetry_hz, 1, 100)?;
-        in_range("viewer_timeout_ms", self.viewer_timeout_ms, 100, 600_000)
+        in_range("viewer_timeout_ms", self.viewer_timeout_ms, 100, 600_000)?;
+        in_range("max_viewers", self.max_viewers, 1, 1000)?;
+        in_range("max_message_bytes", self.max_message_bytes, 64, 1024 * 1024)
+    }
+
+    pub fn viewer_timeout(&self) -> Duration {
+        Duration::from_millis(self.viewer_timeout_ms as u64)
     }
 }
 
@@ -127,28 +143,58 @@ pub async fn stream(
     Extension(Caller(p)): Extension<Caller>,
 ) -> ApiResult<Response> {
     let fps = q.fps.unwrap_or(MAX_FPS).min(MAX_FPS);
-    Ok(ws?.on_upgrade(move |socket| viewer(socket, s, fps, p.credential)))
+    // The slot is taken before the upgrade, so that two viewers arriving at once cannot both
+    // take the last one.
+    let guard = ViewerGuard::new(&s.frames.viewers);
+    let full = guard.count > s.stream.max_viewers as usize;
+    let max = s.stream.max_message_bytes as usize;
+    let ws = ws?.max_message_size(max).max_frame_size(max);
+    Ok(ws.on_upgrade(move |mut socket| async move {
+        if full {
+            let reason = format!("{} viewers are watching already: close another dashboard", s.stream.max_viewers);
+            tracing::warn!("refused a viewer: {reason} ([stream] max_viewers)");
+            let close = CloseFrame { code: close_code::AGAIN, reason: Utf8Bytes::from(reason) };
+            let _ = socket.send(Message::Close(Some(close))).await;
+            return;
+        }
+        viewer(socket, s, fps, p.credential, guard).await
+    }))
 }
 
 /// How often an open stream checks that its viewer is still signed in.
 const RECHECK: Duration = Duration::from_secs(2);
 
-/// Counts a viewer for the encoder while it lives.
-struct ViewerGuard(Arc<AtomicUsize>);
+/// Counts a viewer for the encoder and the cap while it lives.
+struct ViewerGuard {
+    viewers: Arc<AtomicUsize>,
+    /// Viewers with this one.
+    count: usize,
+}
 
-impl Drop for ViewerGuard {
-    fn drop(&mut self) {
-        self.0.fetch_sub(1, Ordering::Relaxed);
+impl ViewerGuard {
+    fn new(viewers: &Arc<AtomicUsize>) -> ViewerGuard {
+        let count = viewers.fetch_add(1, Ordering::Relaxed) + 1;
+        ViewerGuard { viewers: viewers.clone(), count }
     }
 }
 
-async fn viewer(socket: WebSocket, s: AppState, fps: u32, credential: Credential) {
-    s.frames.viewers.fetch_add(1, Ordering::Relaxed);
-    let _guard = ViewerGuard(s.frames.viewers.clone());
+impl Drop for ViewerGuard {
+    fn drop(&mut self) {
+        self.viewers.fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
+async fn viewer(socket: WebSocket, s: AppState, fps: u32, credential: Credential, _guard: ViewerGuard) {
     let (mut sink, mut incoming) = socket.split();
     let (fps_tx, fps_rx) = watch::channel(fps);
+    let max = s.stream.max_message_bytes;
     let mut reader = tokio::spawn(async move {
-        while let Some(Ok(msg)) = incoming.next().await {
+        while let Some(msg) = incoming.next().await {
+            let Ok(msg) = msg else {
+                // Too big (over [stream] max_message_bytes) or not WebSocket at all.
+                let reason = format!("a viewer sends only {{\"fps\": N}}, at most {max} bytes");
+                return Some(CloseFrame { code: close_code::SIZE, reason: Utf8Bytes::from(reason) });
+            };
             match msg {
                 Message::Text(t) => match serde_json::from_str::<ViewerRequest>(&t) {
                     Ok(r) => {
@@ -160,9 +206,10 @@ async fn viewer(socket: WebSocket, s: AppState, fps: u32, credential: Credential
                 _ => {}
             }
         }
+        None
     });
 
-    let mut telemetry_tick = tokio::time::interval(Duration::from_secs_f64(1.0 / s.telemetry_hz as f64));
+    let mut telemetry_tick = tokio::time::interval(Duration::from_secs_f64(1.0 / s.stream.telemetry_hz as f64));
     telemetry_tick.set_missed_tick_behavior(MissedTickBehavior::Skip);
     let mut events = s.control.events.subscribe();
     let mut frames = s.frames.latest.clone();
@@ -174,8 +221,13 @@ async fn viewer(socket: WebSocket, s: AppState, fps: u32, credential: Credential
 
     loop {
         let msg = tokio::select! {
-            _ = &mut reader => break,
-            _ = recheck.tick() => match s.access.accounts.still_valid(credential, s.access.idle).await {
+            refused = &mut reader => {
+                if let Ok(Some(close)) = refused {
+                    let _ = sink.send(Message::Close(Some(close))).await;
+                }
+                break;
+            }
+            _ = recheck.tick() => match s.access.accounts.keep_alive(credential, s.access.idle).await {
                 Ok(true) => continue,
                 // Signed out, expired, removed or revoked: the stream ends with the session.
                 Ok(false) => {
@@ -222,11 +274,11 @@ async fn viewer(socket: WebSocket, s: AppState, fps: u32, credential: Credential
                 Message::Binary(bytes)
             }
         };
-        match tokio::time::timeout(s.viewer_timeout, sink.send(msg)).await {
+        match tokio::time::timeout(s.stream.viewer_timeout(), sink.send(msg)).await {
             Ok(Ok(())) => {}
             Ok(Err(_)) => break,
             Err(_) => {
-                tracing::warn!("dropping a viewer that took no data for {} ms", s.viewer_timeout.as_millis());
+                tracing::warn!("dropping a viewer that took no data for {} ms", s.stream.viewer_timeout().as_millis());
                 break;
             }
         }

@@ -1,0 +1,144 @@
+//! Serving the router: plain HTTP on loopback or HTTPS (rustls), with the limits that keep one
+//! slow or hostile client from holding the dashboard and its e-stop away: a connection cap, a
+//! deadline for a request's headers and for its whole handling, and a body size limit.
+
+use crate::api::AppError;
+use crate::validate::{in_range, Invalid};
+use anyhow::Context;
+use axum::extract::Request;
+use axum::http::StatusCode;
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Response};
+use axum_server::accept::Accept;
+use axum_server::Handle;
+use serde::{Deserialize, Serialize};
+use std::net::SocketAddr;
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Duration;
+
+/// `[http]`: the server's limits.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Connections open at once; a new one beyond it is closed at once.
+    pub max_connections: u32,
+    /// Time a client has to send a request's headers (a connection that trickles them is closed).
+    pub header_timeout_ms: u32,
+    /// Time a request has, body and answer, before it is answered 408.
+    pub request_timeout_ms: u32,
+    /// Largest request body (JSON), bytes.
+    pub max_body_bytes: u32,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config { max_connections: 256, header_timeout_ms: 5000, request_timeout_ms: 10_000, max_body_bytes: 64 * 1024 }
+    }
+}
+
+impl Config {
+    pub fn validate(&self) -> Result<(), Invalid> {
+        in_range("max_connections", self.max_connections, 8, 65_536)?;
+        in_range("header_timeout_ms", self.header_timeout_ms, 100, 60_000)?;
+        in_range("request_timeout_ms", self.request_timeout_ms, 100, 600_000)?;
+        in_range("max_body_bytes", self.max_body_bytes, 1024, 16 * 1024 * 1024)
+    }
+}
+
+/// The HTTPS configuration of a certificate chain and key (PEM files), HTTP/1.1 only (the
+/// dashboard's WebSocket upgrade is an HTTP/1.1 feature).
+pub fn tls_config(cert: &Path, key: &Path) -> anyhow::Result<axum_server::tls_rustls::RustlsConfig> {
+    use rustls::pki_types::{pem::PemObject, CertificateDer, PrivateKeyDer};
+    let fix = "write a new pair with `sixthfinger cert self-signed --host NAME`, or point server.tls_cert and \
+               server.tls_key at the clinic's PEM files";
+    let certs = CertificateDer::pem_file_iter(cert)
+        .and_then(|certs| certs.collect::<Result<Vec<_>, _>>())
+        .with_context(|| format!("cannot read the TLS certificate {} ({fix})", cert.display()))?;
+    if certs.is_empty() {
+        anyhow::bail!("the TLS certificate file {} holds no certificate ({fix})", cert.display());
+    }
+    let key = PrivateKeyDer::from_pem_file(key)
+        .with_context(|| format!("cannot read the TLS private key {} ({fix})", key.display()))?;
+    // ring rather than aws-lc-rs: it builds without cmake. It lacks the post-quantum key
+    // exchange, for which rustls marks it deprecated (see docs/architecture.md).
+    #[allow(deprecated)]
+    let provider = Arc::new(rustls::crypto::ring::default_provider());
+    let mut c = rustls::ServerConfig::builder_with_provider(provider)
+        .with_safe_default_protocol_versions()
+        .context("the TLS library has no protocol version")?
+        .with_no_client_auth()
+        .with_single_cert(certs, key)
+        .with_context(|| format!("the TLS certificate and key do not belong together ({fix})"))?;
+    c.alpn_protocols = vec![b"http/1.1".to_vec()];
+    Ok(axum_server::tls_rustls::RustlsConfig::from_config(Arc::new(c)))
+}
+
+/// An acceptor that closes a new connection while `max` are open.
+#[derive(Clone)]
+struct Capped<A> {
+    inner: A,
+    handle: Handle<SocketAddr>,
+    max: usize,
+}
+
+impl<A, I, S> Accept<I, S> for Capped<A>
+where
+    A: Accept<I, S>,
+{
+    type Stream = A::Stream;
+    type Service = A::Service;
+    type Future = futures_util::future::Either<std::future::Ready<std::io::Result<(A::Stream, A::Service)>>, A::Future>;
+
+    fn accept(&self, stream: I, service: S) -> Self::Future {
+        use futures_util::future::Either;
+        // The count includes this connection.
+        if self.handle.connection_count() > self.max {
+            tracing::warn!("{} connections are open: closing a new one ([http] max_connections)", self.max);
+            return Either::Left(std::future::ready(Err(std::io::Error::other("too many connections"))));
+        }
+        Either::Right(self.inner.accept(stream, service))
+    }
+}
+
+/// Answers 408 (as the JSON error) when a request takes longer than `limit`.
+pub async fn deadline(limit: Duration, request: Request, next: Next) -> Response {
+    match tokio::time::timeout(limit, next.run(request)).await {
+        Ok(response) => response,
+        Err(_) => AppError::new(
+            StatusCode::REQUEST_TIMEOUT,
+            "timeout",
+            format!("the request took longer than {} ms: try again ([http] request_timeout_ms)", limit.as_millis()),
+        )
+        .into_response(),
+    }
+}
+
+/// Serves `router` on `listener` until `handle` shuts it down.
+pub async fn serve(
+    listener: std::net::TcpListener,
+    router: axum::Router,
+    tls: Option<axum_server::tls_rustls::RustlsConfig>,
+    config: Config,
+    handle: Handle<SocketAddr>,
+) -> std::io::Result<()> {
+    let app = router.into_make_service_with_connect_info::<SocketAddr>();
+    let max = config.max_connections as usize;
+    let headers = Duration::from_millis(config.header_timeout_ms as u64);
+    match tls {
+        Some(tls) => {
+            let mut server = axum_server::from_tcp_rustls(listener, tls)?
+                .map(|inner| Capped { inner, handle: handle.clone(), max })
+                .handle(handle);
+            server.http_builder().http1().header_read_timeout(headers);
+            server.first_request_timeout(headers).serve(app).await
+        }
+        None => {
+            let mut server = axum_server::from_tcp(listener)?
+                .map(|inner| Capped { inner, handle: handle.clone(), max })
+                .handle(handle);
+            server.http_builder().http1().header_read_timeout(headers);
+            server.first_request_timeout(headers).serve(app).await
+        }
+    }
+}
