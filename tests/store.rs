@@ -30,8 +30,28 @@ async fn a_grasp_running_at_a_crash_is_marked_aborted_at_the_next_start() {
     let store = Store::open(&path).await.unwrap();
     let g = store.grasp(7).await.unwrap();
     assert_eq!(g.end_reason.as_deref(), Some("aborted"));
+    assert_eq!((g.peak_current_ma, g.slip_count), (None, None), "what was never measured stays unknown");
     assert_eq!(store.objects().await.unwrap().len(), 1, "committed rows survive");
     assert_eq!(store.next_grasp_id().await.unwrap(), 8);
+    // Nothing is known of how it went: it is no trial's default target, nor can it be named.
+    use sixthfinger::store::{NewTrial, Outcome, StoreError};
+    let trial = |grasp_id| NewTrial {
+        grasp_id,
+        object_id: None,
+        patient_id: None,
+        outcome: Outcome::Success,
+        notes: String::new(),
+    };
+    match store.add_trial(&trial(None)).await {
+        Err(StoreError::Conflict { field: "grasp_id", message }) => {
+            assert!(message.contains("no finished grasp"), "{message}")
+        }
+        other => panic!("an aborted grasp is not the default target: {other:?}"),
+    }
+    match store.add_trial(&trial(Some(7))).await {
+        Err(StoreError::Conflict { field: "grasp_id", message }) => assert!(message.contains("aborted"), "{message}"),
+        other => panic!("an aborted grasp cannot be judged: {other:?}"),
+    }
     store.close().await;
 }
 

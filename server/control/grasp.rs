@@ -275,7 +275,9 @@ impl GraspMachine {
         if self.state == GraspState::Fault && self.fault.as_deref() == Some(reason.as_str()) {
             return;
         }
-        self.end.get_or_insert(end);
+        // An e-stop or a fault says more about how the grasp ended than a release or a lost
+        // contact that came before it (a release that times out, an e-stop while opening).
+        self.end = Some(end);
         self.finish(EndReason::Fault);
         self.emit(EventKind::Fault, reason.clone());
         self.fault = Some(reason);
@@ -523,6 +525,26 @@ mod tests {
         r.run(400);
         assert_eq!(r.m.goal().current, Milliamps(900));
         assert_eq!(r.kinds().into_iter().filter(|k| *k == EventKind::State).count(), 0, "after {states} changes");
+    }
+
+    #[test]
+    fn an_e_stop_or_fault_while_opening_is_how_the_grasp_ended() {
+        for estop in [true, false] {
+            let mut r = Rig::new();
+            r.m.start(r.now).unwrap();
+            r.obs.in_contact = true;
+            r.obs.closure = Closure(0.6);
+            r.run(300);
+            r.m.release(r.now);
+            assert_eq!(r.m.state(), GraspState::Releasing);
+            if estop {
+                r.m.estop(r.now);
+            } else {
+                r.m.fault(r.now, "release timed out".into(), true);
+            }
+            let want = if estop { EndReason::EStop } else { EndReason::Fault };
+            assert_eq!(r.m.take_ended(), Some(want), "not `released`");
+        }
     }
 
     #[test]

@@ -187,7 +187,7 @@ impl Store {
             .filename(path)
             .create_if_missing(true)
             .journal_mode(SqliteJournalMode::Wal)
-            .synchronous(SqliteSynchronous::Normal)
+            .synchronous(SqliteSynchronous::Full)
             .foreign_keys(true)
             .busy_timeout(Duration::from_secs(5));
         let pool = SqlitePoolOptions::new().max_connections(4).connect_with(options).await?;
@@ -373,7 +373,8 @@ impl Store {
             None => {
                 let id: Option<(i64,)> = sqlx::query_as(
                     "SELECT g.id FROM grasps g LEFT JOIN trials t ON t.grasp_id = g.id \
-                     WHERE g.ended_at_ms IS NOT NULL AND t.id IS NULL ORDER BY g.id DESC LIMIT 1",
+                     WHERE g.ended_at_ms IS NOT NULL AND g.end_reason != 'aborted' AND t.id IS NULL \
+                     ORDER BY g.id DESC LIMIT 1",
                 )
                 .fetch_optional(&self.pool)
                 .await?;
@@ -390,6 +391,16 @@ impl Store {
             return Err(StoreError::Conflict {
                 field: "grasp_id",
                 message: format!("grasp #{} is still running: release it before logging its outcome", grasp.id),
+            });
+        }
+        if grasp.end_reason.as_deref() == Some("aborted") {
+            return Err(StoreError::Conflict {
+                field: "grasp_id",
+                message: format!(
+                    "grasp #{} was cut short when the service stopped (aborted): how it went is unknown, so it \
+                     cannot be judged",
+                    grasp.id
+                ),
             });
         }
         if let Some(trial) = grasp.trial_id {
