@@ -325,7 +325,7 @@ async fn two_therapists_share_one_lease_and_taking_over_is_explicit_and_logged()
         "ben POST /grasp/release 403 ",
         "olga POST /estop 200 ",
         "ben POST /lease 200 took the control lease over from ann",
-        "ben POST /grasp/release 200 ",
+        "ben POST /grasp/release 200 reset after: e-stop pressed: torque is off",
         "ben DELETE /lease 200 gave the control lease back",
     ] {
         assert!(lines.iter().any(|l| l == want), "audit has {want:?}: {lines:#?}");

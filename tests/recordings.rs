@@ -339,3 +339,30 @@ async fn on_real_hardware_there_is_no_simulator_to_drive() {
     real.stop().await;
     drop((servo, data));
 }
+
+/// A damaged index (an offset that overflows, time running backwards) is refused when the
+/// recording is opened, naming the line, instead of panicking the control thread later.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_damaged_frame_index_is_refused_naming_the_line() {
+    let (_data, dir) = record_a_grasp().await;
+    let csv = std::fs::read_to_string(dir.join("frames.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert!(lines.len() > 4, "a recorded grasp has frames");
+    let with_line = |n: usize, replace: &dyn Fn(&[&str]) -> String| {
+        let mut l: Vec<String> = lines.iter().map(|s| s.to_string()).collect();
+        let fields: Vec<&str> = lines[n].split(',').collect();
+        l[n] = replace(&fields);
+        l.join("\n") + "\n"
+    };
+    let cases = [
+        (with_line(3, &|f| format!("{},{},{},{},{}", f[0], f[1], u64::MAX - 2, f[3], f[4..].join(","))), "overflows"),
+        (with_line(3, &|f| format!("{},{},{}", f[0], 0, f[2..].join(","))), "comes before"),
+    ];
+    for (text, want) in cases {
+        std::fs::write(dir.join("frames.csv"), text).unwrap();
+        match Recording::open(&dir) {
+            Err(e) => assert!(e.to_string().contains("line 4") && e.to_string().contains(want), "{e}"),
+            Ok(_) => panic!("a damaged index ({want}) must be refused"),
+        }
+    }
+}

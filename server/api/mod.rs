@@ -182,9 +182,15 @@ async fn start_grasp(State(s): State<AppState>, ApiBody(body): ApiBody) -> ApiRe
     Ok(r)
 }
 
-async fn release(State(s): State<AppState>) -> ApiResult<Json<serde_json::Value>> {
+async fn release(State(s): State<AppState>) -> ApiResult<axum::response::Response> {
+    use axum::response::IntoResponse;
+    let fault = s.control.telemetry.borrow().fault.clone();
     s.control.request(|reply| Command::Release { reply }).await?;
-    Ok(Json(serde_json::json!({"ok": true})))
+    let mut r = Json(serde_json::json!({"ok": true})).into_response();
+    if let Some(fault) = fault {
+        r.extensions_mut().insert(access::AuditNote::detail(format!("reset after: {fault}")));
+    }
+    Ok(r)
 }
 
 async fn estop(State(s): State<AppState>) -> ApiResult<Json<serde_json::Value>> {

@@ -60,6 +60,9 @@ pub fn read_labels(csv_path: &Path) -> Result<Vec<GraspRow>, ImportError> {
     if cameras.is_empty() {
         return Err(bad("no video columns (e.g. camera_0) besides object, grasp and label".into()));
     }
+    if let Some((_, c)) = cameras.iter().find(|(_, c)| !plain_name(c)) {
+        return Err(bad(format!("the column name {c:?} is a folder name of the output: use a plain name such as camera_0")));
+    }
     lines
         .enumerate()
         .map(|(n, line)| {
@@ -67,9 +70,14 @@ pub fn read_labels(csv_path: &Path) -> Result<Vec<GraspRow>, ImportError> {
             if f.len() != header.len() {
                 return Err(bad(format!("line {}: {} fields, the header has {}", n + 2, f.len(), header.len())));
             }
-            let safe = |s: &str| !s.is_empty() && !s.contains("..") && !s.starts_with('/');
-            if !safe(f[object]) || !safe(f[grasp]) {
-                return Err(bad(format!("line {}: object and grasp must be plain names", n + 2)));
+            if !plain_name(f[object]) || !plain_name(f[grasp]) {
+                return Err(bad(format!("line {}: object and grasp must be plain names (no / or ..)", n + 2)));
+            }
+            if let Some(video) = cameras.iter().map(|(i, _)| f[*i]).find(|v| !v.is_empty() && !inside(v)) {
+                return Err(bad(format!(
+                    "line {}: the video {video:?} must be a path inside the dataset folder (relative, without ..)",
+                    n + 2
+                )));
             }
             Ok(GraspRow {
                 object: f[object].into(),
@@ -83,6 +91,18 @@ pub fn read_labels(csv_path: &Path) -> Result<Vec<GraspRow>, ImportError> {
             })
         })
         .collect()
+}
+
+/// A name that is one folder of the output: not empty, no separator, not `.` or `..`, no
+/// control characters.
+fn plain_name(s: &str) -> bool {
+    !s.is_empty() && s != "." && s != ".." && !s.contains(['/', '\\']) && !s.chars().any(char::is_control)
+}
+
+/// A relative path that stays inside the folder it is joined to.
+fn inside(path: &str) -> bool {
+    !path.contains('\\')
+        && Path::new(path).components().all(|c| matches!(c, std::path::Component::Normal(_) | std::path::Component::CurDir))
 }
 
 /// What `ffprobe` says of a video's first stream.
@@ -332,7 +352,19 @@ mod tests {
         assert!(read_labels(&p).unwrap_err().to_string().contains("no `label` column"));
         std::fs::write(&p, "object,grasp,label,camera_0\nmug,g01,slip\n").unwrap();
         assert!(read_labels(&p).unwrap_err().to_string().contains("line 2"));
-        std::fs::write(&p, "object,grasp,label,camera_0\n../etc,g01,slip,x.avi\n").unwrap();
-        assert!(read_labels(&p).unwrap_err().to_string().contains("plain names"));
+        for (csv, want) in [
+            ("object,grasp,label,camera_0\n../etc,g01,slip,x.avi\n", "plain names"),
+            ("object,grasp,label,camera_0\nmug/../../etc,g01,slip,x.avi\n", "plain names"),
+            ("object,grasp,label,camera_0\nmug,..,slip,x.avi\n", "plain names"),
+            ("object,grasp,label,../camera\nmug,g01,slip,x.avi\n", "column name"),
+            ("object,grasp,label,camera_0\nmug,g01,slip,../../etc/shadow\n", "inside the dataset"),
+            ("object,grasp,label,camera_0\nmug,g01,slip,/etc/shadow\n", "inside the dataset"),
+        ] {
+            std::fs::write(&p, csv).unwrap();
+            let e = read_labels(&p).unwrap_err().to_string();
+            assert!(e.contains(want), "{csv:?}: {e}");
+        }
+        std::fs::write(&p, "object,grasp,label,camera_0\nmug,g01,slip,./mug/g01/camera_0.avi\n").unwrap();
+        assert_eq!(read_labels(&p).unwrap().len(), 1);
     }
 }

@@ -261,8 +261,17 @@ impl Recording {
                 }
                 return Err(bad(format!("frames.csv line {}: cannot read \"{line}\"", n + 1)));
             };
-            if offset + len > mjpeg.len() as u64 {
-                break; // frame bytes not all written: a partial recording ends here
+            match offset.checked_add(len) {
+                // Frame bytes not all written: a partial recording ends here.
+                Some(end) if end > mjpeg.len() as u64 => break,
+                Some(_) => {}
+                None => return Err(bad(format!("frames.csv line {}: offset {offset} + length {len} overflows", n + 1))),
+            }
+            if let Some(last) = index.last().map(|e: &IndexEntry| e.t_us).filter(|&last| t_us < last) {
+                return Err(bad(format!(
+                    "frames.csv line {}: time {t_us} µs comes before the previous frame's {last} µs",
+                    n + 1
+                )));
             }
             let truth = match (f.get(4), f.get(5), f.get(6), f.get(7), f.get(8)) {
                 (Some(c), Some(s), Some(o), Some(r), Some(nf)) if !c.is_empty() => Some(Truth {
