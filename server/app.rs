@@ -229,7 +229,7 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         },
         None => config.grasp.clone(),
     };
-    let (records_tx, records_rx) = tokio::sync::mpsc::unbounded_channel();
+    let (records_tx, records_rx) = crate::trial::RecordQueue::new(crate::trial::RECORD_QUEUE);
     let control = control::spawn(ControlSetup {
         hardware,
         perception,

@@ -9,7 +9,7 @@ use super::Config;
 use crate::perception::Perception;
 use crate::sensor::{Frame, TactileSource};
 use crate::servo::FingerActuator;
-use crate::trial::{Event, Record};
+use crate::trial::Event;
 use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
 use std::sync::Arc;
 use std::thread::JoinHandle;
@@ -104,7 +104,7 @@ pub struct ControlSetup {
     pub config: Config,
     /// The id the next grasp gets (one past the largest in the database).
     pub next_grasp_id: i64,
-    pub records: tokio::sync::mpsc::UnboundedSender<Record>,
+    pub records: crate::trial::RecordQueue,
     /// Where each grasp's tactile recording goes; `None` records nothing.
     pub recorder: Option<TrialRecorder>,
 }

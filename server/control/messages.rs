@@ -19,6 +19,8 @@ pub struct Telemetry {
     pub fault: Option<String>,
     /// Set while the tactile sensor is gone: why, and what the finger does meanwhile.
     pub sensor_alarm: Option<String>,
+    /// Records lost because the database did not keep up (the dashboard raises an alarm).
+    pub records_lost: u64,
     pub grasp_id: Option<i64>,
     pub object_id: Option<i64>,
     pub patient_id: Option<i64>,

@@ -3,7 +3,7 @@
 //! Each tick (`Controller::step`): drain commands → poll the tactile source → perceive → read the
 //! servo status → advance the grasp machine → write changed goals → publish. Publishing never
 //! waits: the latest telemetry and frame go out through `watch` (`send_replace`), events through
-//! `broadcast` (a slow viewer lags and skips ahead), database records through an unbounded queue
+//! `broadcast` (a slow viewer lags and skips ahead), database records through a bounded queue
 //! that a store task drains. So no viewer and no disk can delay a tick. Between ticks the thread
 //! waits on the tactile source, and a frame that arrives runs the next tick at once. The rules
 //! that keep the finger safe are in `safety.rs`; this file applies them.
@@ -40,7 +40,7 @@ pub(super) struct Controller {
     config: Config,
     epoch: Instant,
     ch: Channels,
-    records: tokio::sync::mpsc::UnboundedSender<Record>,
+    records: crate::trial::RecordQueue,
     tick: u64,
     stats: TickRecorder,
     tick_stats: TickStats,
@@ -318,7 +318,7 @@ impl Controller {
             r.start(id, meta);
         }
         let settings = self.machine.settings().clone();
-        let _ = self.records.send(Record::GraspStarted { id, at_ms: unix_ms_now(), object_id, patient_id, settings });
+        self.records.push(Record::GraspStarted { id, at_ms: unix_ms_now(), object_id, patient_id, settings });
         Ok(id)
     }
 
@@ -363,7 +363,7 @@ impl Controller {
         tracing::warn!("{message}");
         let grasp_id = self.grasp.map(|g| g.id);
         if let Some(id) = grasp_id {
-            let _ = self.records.send(Record::Event {
+            self.records.push(Record::Event {
                 grasp_id: id,
                 at_ms: unix_ms_now(),
                 kind,
@@ -386,7 +386,7 @@ impl Controller {
                 tracing::debug!("{}", e.message);
             }
             if let Some(id) = grasp_id {
-                let _ = self.records.send(Record::Event {
+                self.records.push(Record::Event {
                     grasp_id: id,
                     at_ms,
                     kind: e.kind,
@@ -427,7 +427,7 @@ impl Controller {
             if let Some(r) = self.recorder.as_mut() {
                 r.end(grasp.id);
             }
-            let _ = self.records.send(Record::GraspEnded {
+            self.records.push(Record::GraspEnded {
                 id: grasp.id,
                 at_ms: unix_ms_now(),
                 reason,
@@ -451,6 +451,7 @@ impl Controller {
             state: self.machine.state(),
             fault: self.machine.fault_reason().map(str::to_string),
             sensor_alarm: self.sensor.alarm().map(str::to_string),
+            records_lost: self.records.dropped(),
             grasp_id: self.grasp.map(|g| g.id),
             object_id: self.grasp.and_then(|g| g.object_id),
             patient_id: self.grasp.and_then(|g| g.patient_id),

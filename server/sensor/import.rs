@@ -61,7 +61,9 @@ pub fn read_labels(csv_path: &Path) -> Result<Vec<GraspRow>, ImportError> {
         return Err(bad("no video columns (e.g. camera_0) besides object, grasp and label".into()));
     }
     if let Some((_, c)) = cameras.iter().find(|(_, c)| !plain_name(c)) {
-        return Err(bad(format!("the column name {c:?} is a folder name of the output: use a plain name such as camera_0")));
+        return Err(bad(format!(
+            "the column name {c:?} is a folder name of the output: use a plain name such as camera_0"
+        )));
     }
     lines
         .enumerate()
@@ -102,7 +104,9 @@ fn plain_name(s: &str) -> bool {
 /// A relative path that stays inside the folder it is joined to.
 fn inside(path: &str) -> bool {
     !path.contains('\\')
-        && Path::new(path).components().all(|c| matches!(c, std::path::Component::Normal(_) | std::path::Component::CurDir))
+        && Path::new(path)
+            .components()
+            .all(|c| matches!(c, std::path::Component::Normal(_) | std::path::Component::CurDir))
 }
 
 /// What `ffprobe` says of a video's first stream.

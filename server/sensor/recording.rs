@@ -265,7 +265,9 @@ impl Recording {
                 // Frame bytes not all written: a partial recording ends here.
                 Some(end) if end > mjpeg.len() as u64 => break,
                 Some(_) => {}
-                None => return Err(bad(format!("frames.csv line {}: offset {offset} + length {len} overflows", n + 1))),
+                None => {
+                    return Err(bad(format!("frames.csv line {}: offset {offset} + length {len} overflows", n + 1)))
+                }
             }
             if let Some(last) = index.last().map(|e: &IndexEntry| e.t_us).filter(|&last| t_us < last) {
                 return Err(bad(format!(

@@ -7,12 +7,7 @@ use std::time::Instant;
 use tokio::sync::{broadcast, mpsc};
 
 /// Runs until the control thread drops its sender, then returns after the last record is written.
-pub async fn run(
-    store: Store,
-    mut records: mpsc::UnboundedReceiver<Record>,
-    events: broadcast::Sender<Event>,
-    epoch: Instant,
-) {
+pub async fn run(store: Store, mut records: mpsc::Receiver<Record>, events: broadcast::Sender<Event>, epoch: Instant) {
     while let Some(record) = records.recv().await {
         let result = store.apply(&record).await;
         let t_ms = epoch.elapsed().as_millis() as u64;

@@ -24,6 +24,12 @@ function renderState(t) {
   const alarm = $("sensor-alarm");
   setText(alarm, t.sensor_alarm ?? "");
   alarm.hidden = !t.sensor_alarm;
+  // Records the database could not keep up with: the finger works on, the record is incomplete.
+  const lost = $("records-alarm");
+  setText(lost, t.records_lost > 0
+    ? `${t.records_lost} record(s) of this session could not be saved: the database is not keeping up. Check the disk and the service log.`
+    : "");
+  lost.hidden = !(t.records_lost > 0);
   setText($("grasp-id"), t.grasp_id != null ? `#${t.grasp_id}` : "—");
   setText($("closure"), `${Math.round((t.closure ?? 0) * 100)} %`);
   setText($("contact"), t.in_contact ? "yes" : "no");
