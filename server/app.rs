@@ -235,7 +235,10 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         perception,
         settings,
         config: config.control.clone(),
-        next_grasp_id: store.next_grasp_id().await?,
+        next_grasp_id: store
+            .next_grasp_id()
+            .await?
+            .max(crate::control::trial_recording::next_grasp_id_after(&config.recordings_path())),
         records: records_tx,
         recorder: match config.recording.enabled {
             true => Some(TrialRecorder::spawn(config.recordings_path()).with_context(|| {

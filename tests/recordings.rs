@@ -366,3 +366,48 @@ async fn a_damaged_frame_index_is_refused_naming_the_line() {
         }
     }
 }
+
+/// A sensor gap longer than the recorder's flush interval does not split the grasp's recording:
+/// one recording, with the frames before and after the gap.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_grasp_recording_spans_a_sensor_gap() {
+    let s = common::start().await;
+    let (_, body) = s.press("/api/v1/grasp/start").await;
+    let id = body["grasp_id"].as_i64().unwrap();
+    s.wait_for(5.0, "holding", |t| state_is(t, "holding")).await;
+    let (code, _) = s.put("/api/v1/sim/faults", serde_json::json!({"sensor_disconnected": true})).await;
+    assert_eq!(code, 200);
+    s.wait_for(2.0, "sensor alarm", |t| !t["sensor_alarm"].is_null()).await;
+    tokio::time::sleep(Duration::from_millis(2600)).await;
+    s.put("/api/v1/sim/faults", serde_json::json!({})).await;
+    s.wait_for(3.0, "frames again", |t| t["sensor_alarm"].is_null()).await;
+    s.press("/api/v1/grasp/release").await;
+    s.wait_for(5.0, "idle", |t| state_is(t, "idle")).await;
+    let data = s.stop().await;
+    let root = data.path().join("recordings");
+    let names: Vec<String> =
+        std::fs::read_dir(&root).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+    assert_eq!(names, [format!("grasp-{id:06}")], "one finished recording");
+    let rec = Recording::open(&root.join(&names[0])).unwrap();
+    let gap = rec.index.windows(2).map(|w| w[1].t_us - w[0].t_us).max().unwrap();
+    assert!(gap > 2_500_000, "the frames on both sides of the {gap} µs gap are in it");
+}
+
+/// A recording left unfinished by a run that died is kept, and its grasp id is not used again,
+/// even when its database row never committed.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_unfinished_recording_is_kept_and_its_id_never_reused() {
+    let dir = tempfile::tempdir().unwrap();
+    let left = dir.path().join("recordings/grasp-000041.partial");
+    std::fs::create_dir_all(&left).unwrap();
+    std::fs::write(left.join("frames.mjpeg"), b"the frames of a grasp cut short").unwrap();
+    let s = common::start_in(dir, |_| {}).await;
+    let (code, body) = s.press("/api/v1/grasp/start").await;
+    assert_eq!(code, 200, "{body}");
+    assert_eq!(body["grasp_id"], 42, "after the recording's id, though the database has no grasp");
+    s.press("/api/v1/grasp/release").await;
+    s.wait_for(5.0, "idle", |t| state_is(t, "idle")).await;
+    let data = s.stop().await;
+    assert_eq!(std::fs::read(left.join("frames.mjpeg")).unwrap(), b"the frames of a grasp cut short", "kept as it was");
+    assert!(data.path().join("recordings/grasp-000042").is_dir());
+}

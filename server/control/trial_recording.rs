@@ -71,8 +71,26 @@ impl Drop for TrialRecorder {
     }
 }
 
-/// A grasp whose `End` was lost (queue full) is closed after this long without frames.
-const IDLE_FINISH: Duration = Duration::from_secs(2);
+/// After this long without a message, what is buffered goes to the disk. The recording stays
+/// open: a sensor gap does not split a grasp's recording; the grasp's end, or the next grasp's
+/// start (should the end have been lost), closes it.
+const IDLE_FLUSH: Duration = Duration::from_secs(2);
+
+/// One past the largest grasp id that has a recording (finished, partial, or kept partial), so
+/// that a grasp whose database row never committed does not have its id, and its recording's
+/// folder, used again.
+pub fn next_grasp_id_after(root: &Path) -> i64 {
+    let Ok(entries) = std::fs::read_dir(root) else { return 1 };
+    entries
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let name = e.file_name().into_string().ok()?;
+            let digits: String = name.strip_prefix("grasp-")?.chars().take_while(char::is_ascii_digit).collect();
+            digits.parse::<i64>().ok()
+        })
+        .max()
+        .map_or(1, |id| id + 1)
+}
 
 impl TrialRecorder {
     /// Starts the writer thread; recordings go to `root/grasp-NNNNNN/`.
@@ -128,6 +146,8 @@ fn finish(current: Option<Current>) {
 
 fn write_loop(root: &Path, rx: Receiver<Message>) {
     let mut current: Option<Current> = None;
+    // A grasp whose recording could not be opened: not tried again on its every frame.
+    let mut refused: Option<i64> = None;
     let open = |grasp_id: i64, meta: Meta| -> Option<Current> {
         match RecordingWriter::create(&grasp_dir(root, grasp_id), meta) {
             Ok(writer) => Some(Current { grasp_id, writer, failed: false }),
@@ -138,10 +158,15 @@ fn write_loop(root: &Path, rx: Receiver<Message>) {
         }
     };
     loop {
-        let m = match rx.recv_timeout(IDLE_FINISH) {
+        let m = match rx.recv_timeout(IDLE_FLUSH) {
             Ok(m) => m,
             Err(RecvTimeoutError::Timeout) => {
-                finish(current.take());
+                if let Some(c) = current.as_mut().filter(|c| !c.failed) {
+                    if let Err(e) = c.writer.flush() {
+                        tracing::error!(grasp = c.grasp_id, "grasp recording stopped: {e}");
+                        c.failed = true;
+                    }
+                }
                 continue;
             }
             Err(RecvTimeoutError::Disconnected) => break,
@@ -150,14 +175,19 @@ fn write_loop(root: &Path, rx: Receiver<Message>) {
             Message::Start { grasp_id, meta } => {
                 finish(current.take());
                 current = open(grasp_id, *meta);
+                refused = current.is_none().then_some(grasp_id);
             }
             Message::Frame { grasp_id, frame, telemetry, dropped_before } => {
+                if refused == Some(grasp_id) {
+                    continue;
+                }
                 if current.as_ref().map(|c| c.grasp_id) != Some(grasp_id) {
                     // The Start message was lost: record with what the frame tells.
                     finish(current.take());
                     let mut meta = Meta::new("unknown", frame.width, frame.height, 25.0);
                     meta.grasp_id = Some(grasp_id);
                     current = open(grasp_id, meta);
+                    refused = current.is_none().then_some(grasp_id);
                 }
                 if let Some(c) = current.as_mut().filter(|c| !c.failed) {
                     c.writer.count_dropped(dropped_before);

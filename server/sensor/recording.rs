@@ -114,7 +114,11 @@ impl RecordingWriter {
         }
         let partial = partial_path(dir);
         if partial.exists() {
-            std::fs::remove_dir_all(&partial).map_err(io_err(&partial))?;
+            // Left by a run that died mid-recording: kept, under a name of its own.
+            let mut kept = partial.clone().into_os_string();
+            kept.push(format!("-{}", crate::units::unix_ms_now()));
+            std::fs::rename(&partial, &kept).map_err(io_err(&partial))?;
+            tracing::warn!("kept an unfinished recording as {}", std::path::Path::new(&kept).display());
         }
         std::fs::create_dir_all(&partial).map_err(io_err(&partial))?;
         let open = |name: &str| -> Result<BufWriter<File>, RecordingError> {
@@ -202,6 +206,14 @@ impl RecordingWriter {
     }
 
     /// Flushes everything and renames the folder to its final name.
+    /// Writes what is buffered to the disk (the recording stays open).
+    pub fn flush(&mut self) -> Result<(), RecordingError> {
+        for w in [&mut self.frames, &mut self.index, &mut self.telemetry] {
+            w.flush().map_err(io_err(&self.partial))?;
+        }
+        Ok(())
+    }
+
     pub fn finish(mut self) -> Result<PathBuf, RecordingError> {
         for w in [&mut self.frames, &mut self.index, &mut self.telemetry] {
             w.flush().map_err(io_err(&self.partial))?;
