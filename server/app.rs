@@ -241,7 +241,7 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
             .max(crate::control::trial_recording::next_grasp_id_after(&config.recordings_path())),
         records: records_tx,
         recorder: match config.recording.enabled {
-            true => Some(TrialRecorder::spawn(config.recordings_path()).with_context(|| {
+            true => Some(TrialRecorder::spawn(config.recordings_path(), &config.recording).with_context(|| {
                 format!("cannot create the recordings folder {}", config.recordings_path().display())
             })?),
             false => None,

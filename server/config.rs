@@ -264,6 +264,7 @@ impl Config {
             ));
         }
         section("perception", self.perception.validate())?;
+        section("recording", self.recording.validate())?;
         section("stream", self.stream.validate())?;
         section("store", self.store.validate())?;
         Ok(())

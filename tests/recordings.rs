@@ -411,3 +411,71 @@ async fn an_unfinished_recording_is_kept_and_its_id_never_reused() {
     assert_eq!(std::fs::read(left.join("frames.mjpeg")).unwrap(), b"the frames of a grasp cut short", "kept as it was");
     assert!(data.path().join("recordings/grasp-000042").is_dir());
 }
+
+/// A disk under the free-space floor: no recording, an alarm that says why, and the grasp, its
+/// trial and a lowered cap all still saved. (The floor set above the disk's size is the full disk.)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_full_disk_stops_recording_with_an_alarm_and_trials_still_commit() {
+    let s = common::start_with(|c| c.recording.min_free_mb = 1 << 40).await;
+    let (code, _) = s.post("/api/v1/objects", serde_json::json!({"name": "cup"})).await;
+    assert_eq!(code, 201);
+    let t = s.wait_for(3.0, "the alarm", |t| t["recording_alarm"].is_string()).await;
+    let why = t["recording_alarm"].as_str().unwrap();
+    assert!(
+        why.contains("recording stopped") && why.contains("min_free_mb") && why.contains("trials are still saved"),
+        "{why}"
+    );
+    let (code, body) = s.post("/api/v1/grasp/start", serde_json::json!({"object_id": 1})).await;
+    assert_eq!(code, 200, "{body}");
+    s.wait_for(5.0, "holding", |t| state_is(t, "holding")).await;
+    let (code, body) = s.put("/api/v1/settings", serde_json::json!({"max_current_ma": 900})).await;
+    assert_eq!(code, 200, "lowering the cap works: {body}");
+    s.press("/api/v1/grasp/release").await;
+    s.wait_for(5.0, "idle", |t| state_is(t, "idle")).await;
+    let mut trial = (0, serde_json::Value::Null);
+    for _ in 0..100 {
+        trial = s.post("/api/v1/trials", serde_json::json!({"outcome": "success"})).await;
+        if trial.0 == 201 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert_eq!(trial.0, 201, "the trial commits: {}", trial.1);
+    let data = s.stop().await;
+    let made: Vec<_> = std::fs::read_dir(data.path().join("recordings")).unwrap().collect();
+    assert!(made.is_empty(), "nothing was recorded: {made:?}");
+}
+
+/// Retention: finished recordings past `keep_days` go, then the oldest while all take more than
+/// `max_total_mb`; unfinished ones stay whatever their size.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn old_and_surplus_recordings_are_deleted_oldest_first_and_partials_kept() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("recordings");
+    let fake = |name: &str, mb: usize| {
+        let d = root.join(name);
+        std::fs::create_dir_all(&d).unwrap();
+        std::fs::write(d.join("meta.json"), "{}").unwrap();
+        std::fs::write(d.join("frames.mjpeg"), vec![0u8; mb << 20]).unwrap();
+        d
+    };
+    let old = fake("grasp-000001", 1);
+    let year_ago = std::time::SystemTime::now() - Duration::from_secs(400 * 86_400);
+    std::fs::File::open(&old).unwrap().set_modified(year_ago).unwrap();
+    let (second, third) = (fake("grasp-000002", 2), fake("grasp-000003", 2));
+    let partial = fake("grasp-000004.partial", 5);
+    let s = common::start_in(dir, |c| {
+        c.recording.keep_days = 365;
+        c.recording.max_total_mb = 3;
+    })
+    .await;
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while second.exists() && Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert!(!old.exists(), "older than keep_days");
+    assert!(!second.exists(), "the oldest while over max_total_mb");
+    assert!(third.exists(), "within the limits");
+    assert!(partial.exists(), "an unfinished recording is never deleted");
+    s.stop().await;
+}

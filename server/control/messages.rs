@@ -21,6 +21,8 @@ pub struct Telemetry {
     pub sensor_alarm: Option<String>,
     /// Records lost because the database did not keep up (the dashboard raises an alarm).
     pub records_lost: u64,
+    /// Why grasps are not being recorded (the disk is under its free-space floor), if so.
+    pub recording_alarm: Option<String>,
     pub grasp_id: Option<i64>,
     pub object_id: Option<i64>,
     pub patient_id: Option<i64>,

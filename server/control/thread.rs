@@ -452,6 +452,7 @@ impl Controller {
             fault: self.machine.fault_reason().map(str::to_string),
             sensor_alarm: self.sensor.alarm().map(str::to_string),
             records_lost: self.records.dropped(),
+            recording_alarm: self.recorder.as_ref().and_then(TrialRecorder::alarm),
             grasp_id: self.grasp.map(|g| g.id),
             object_id: self.grasp.and_then(|g| g.object_id),
             patient_id: self.grasp.and_then(|g| g.patient_id),

@@ -30,6 +30,9 @@ function renderState(t) {
     ? `${t.records_lost} record(s) of this session could not be saved: the database is not keeping up. Check the disk and the service log.`
     : "");
   lost.hidden = !(t.records_lost > 0);
+  const recording = $("recording-alarm");
+  setText(recording, t.recording_alarm ?? "");
+  recording.hidden = !t.recording_alarm;
   setText($("grasp-id"), t.grasp_id != null ? `#${t.grasp_id}` : "—");
   setText($("closure"), `${Math.round((t.closure ?? 0) * 100)} %`);
   setText($("contact"), t.in_contact ? "yes" : "no");
