@@ -424,6 +424,15 @@ mod tests {
                 tick: 0,
             }
         }
+        /// A grasp started on an object that is touched, run until it holds it.
+        fn holding() -> Rig {
+            let mut r = Rig::new();
+            r.m.start(r.now).unwrap();
+            r.obs.in_contact = true;
+            r.obs.closure = Closure(0.6);
+            r.run(300);
+            r
+        }
         fn run(&mut self, ms: u64) {
             for _ in 0..ms / 10 {
                 self.now += 10 * MS;
@@ -530,11 +539,7 @@ mod tests {
     #[test]
     fn an_e_stop_or_fault_while_opening_is_how_the_grasp_ended() {
         for estop in [true, false] {
-            let mut r = Rig::new();
-            r.m.start(r.now).unwrap();
-            r.obs.in_contact = true;
-            r.obs.closure = Closure(0.6);
-            r.run(300);
+            let mut r = Rig::holding();
             r.m.release(r.now);
             assert_eq!(r.m.state(), GraspState::Releasing);
             if estop {
@@ -561,11 +566,7 @@ mod tests {
 
     #[test]
     fn losing_contact_while_holding_ends_the_grasp() {
-        let mut r = Rig::new();
-        r.m.start(r.now).unwrap();
-        r.obs.in_contact = true;
-        r.obs.closure = Closure(0.6);
-        r.run(300);
+        let mut r = Rig::holding();
         assert_eq!(r.m.state(), GraspState::Holding);
         r.obs.in_contact = false;
         r.run(200);
@@ -630,11 +631,7 @@ mod tests {
 
     #[test]
     fn release_that_never_opens_faults_with_torque_off() {
-        let mut r = Rig::new();
-        r.m.start(r.now).unwrap();
-        r.obs.in_contact = true;
-        r.obs.closure = Closure(0.6);
-        r.run(300);
+        let mut r = Rig::holding();
         r.m.release(r.now);
         r.run(3100);
         assert_eq!(r.m.state(), GraspState::Fault);
