@@ -121,6 +121,11 @@ struct ViewerRequest {
     fps: u32,
 }
 
+/// The frame rate a viewer's text message asks for, at most [`MAX_FPS`].
+pub fn requested_fps(text: &str) -> Result<u32, serde_json::Error> {
+    serde_json::from_str::<ViewerRequest>(text).map(|r| r.fps.min(MAX_FPS))
+}
+
 #[derive(Serialize)]
 struct Tagged<'a, T: Serialize> {
     #[serde(rename = "type")]
@@ -196,9 +201,9 @@ async fn viewer(socket: WebSocket, s: AppState, fps: u32, credential: Credential
                 return Some(CloseFrame { code: close_code::SIZE, reason: Utf8Bytes::from(reason) });
             };
             match msg {
-                Message::Text(t) => match serde_json::from_str::<ViewerRequest>(&t) {
-                    Ok(r) => {
-                        fps_tx.send_replace(r.fps.min(MAX_FPS));
+                Message::Text(t) => match requested_fps(&t) {
+                    Ok(fps) => {
+                        fps_tx.send_replace(fps);
                     }
                     Err(e) => tracing::debug!("ignored viewer message {t:?}: {e}"),
                 },

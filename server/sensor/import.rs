@@ -45,8 +45,14 @@ pub struct GraspRow {
 
 /// Reads `grasps.csv`: a header with `object,grasp,label` and one column per camera.
 pub fn read_labels(csv_path: &Path) -> Result<Vec<GraspRow>, ImportError> {
+    let text =
+        std::fs::read_to_string(csv_path).map_err(|e| ImportError::Labels(csv_path.to_path_buf(), e.to_string()))?;
+    parse_labels(csv_path, &text)
+}
+
+/// The rows of a labels file's text (`csv_path` names it in errors).
+pub fn parse_labels(csv_path: &Path, text: &str) -> Result<Vec<GraspRow>, ImportError> {
     let bad = |why: String| ImportError::Labels(csv_path.to_path_buf(), why);
-    let text = std::fs::read_to_string(csv_path).map_err(|e| bad(e.to_string()))?;
     let mut lines = text.lines().filter(|l| !l.trim().is_empty());
     let header: Vec<&str> = lines.next().ok_or_else(|| bad("empty file".into()))?.split(',').map(str::trim).collect();
     let col = |name: &str| header.iter().position(|h| *h == name).ok_or_else(|| bad(format!("no `{name}` column")));

@@ -251,17 +251,24 @@ pub struct Recording {
 impl Recording {
     /// Opens a finished recording, or a `.partial` one up to its last complete frame.
     pub fn open(dir: &Path) -> Result<Recording, RecordingError> {
-        let bad = |why: String| RecordingError::Format { path: dir.to_path_buf(), why };
         let meta_path = dir.join("meta.json");
-        let meta: Meta = serde_json::from_slice(&std::fs::read(&meta_path).map_err(io_err(&meta_path))?)
-            .map_err(|e| bad(format!("meta.json: {e}")))?;
-        if meta.format != FORMAT || meta.version != VERSION {
-            return Err(bad(format!("not a {FORMAT} v{VERSION} (found {} v{})", meta.format, meta.version)));
-        }
+        let meta = std::fs::read(&meta_path).map_err(io_err(&meta_path))?;
         let mjpeg_path = dir.join("frames.mjpeg");
         let mjpeg = std::fs::read(&mjpeg_path).map_err(io_err(&mjpeg_path))?;
         let index_path = dir.join("frames.csv");
-        let csv = std::fs::read_to_string(&index_path).map_err(io_err(&index_path))?;
+        let csv = std::fs::read(&index_path).map_err(io_err(&index_path))?;
+        Recording::parse(dir, &meta, &csv, mjpeg)
+    }
+
+    /// A recording from the bytes of its three files (`dir` names it in errors): every index
+    /// entry is checked against the frame bytes, so no later read can go out of bounds.
+    pub fn parse(dir: &Path, meta: &[u8], csv: &[u8], mjpeg: Vec<u8>) -> Result<Recording, RecordingError> {
+        let bad = |why: String| RecordingError::Format { path: dir.to_path_buf(), why };
+        let meta: Meta = serde_json::from_slice(meta).map_err(|e| bad(format!("meta.json: {e}")))?;
+        if meta.format != FORMAT || meta.version != VERSION {
+            return Err(bad(format!("not a {FORMAT} v{VERSION} (found {} v{})", meta.format, meta.version)));
+        }
+        let csv = std::str::from_utf8(csv).map_err(|e| bad(format!("frames.csv is not text: {e}")))?;
         let mut index = Vec::new();
         for (n, line) in csv.lines().enumerate().skip(1) {
             let f: Vec<&str> = line.split(',').collect();
