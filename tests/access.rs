@@ -350,8 +350,16 @@ async fn a_revoked_token_stops_working_at_once() {
     );
     let (_, lease) = s.get("/api/v1/lease").await;
     assert_eq!(lease["holder"]["name"], "token:ward-script");
-    let (_, tokens) = call(&s, &admin, Method::GET, "/api/v1/tokens", None).await;
-    let listed = tokens.as_array().unwrap().iter().find(|t| t["name"] == "ward-script").unwrap();
+    // The last use is written in the background, so that no request waits on it.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(3);
+    let listed = loop {
+        let (_, tokens) = call(&s, &admin, Method::GET, "/api/v1/tokens", None).await;
+        let listed = tokens.as_array().unwrap().iter().find(|t| t["name"] == "ward-script").unwrap().clone();
+        if listed["last_used_ms"].is_i64() || std::time::Instant::now() > deadline {
+            break listed;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(10)).await;
+    };
     assert!(listed["last_used_ms"].is_i64() && listed.get("token").is_none(), "listed without its secret: {listed}");
     let (code, _) = call(&s, &admin, Method::DELETE, "/api/v1/tokens/ward-script", None).await;
     assert_eq!(code, 200);
