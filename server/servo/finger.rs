@@ -238,13 +238,27 @@ impl<P: Port> Mx64Finger<P> {
         Ok(self)
     }
 
-    /// A goal write; a refusal because the watchdog fired is named as such.
+    /// Clears a fired Bus Watchdog (written 0) and arms it again.
+    fn rearm_watchdog(&mut self) -> Result<(), ActuatorError> {
+        self.bus.write(self.id, mx64::BUS_WATCHDOG.addr, &[0])?;
+        self.bus.write(self.id, mx64::BUS_WATCHDOG.addr, &[self.watchdog])?;
+        self.watchdog_fired = false;
+        Ok(())
+    }
+
+    /// A goal write; a refusal because the watchdog fired is named as such. With the torque
+    /// off nothing can move, so there the watchdog is cleared and the goal written: a reset
+    /// from the fault (goals first, torque last) goes through.
     fn write_goal(&mut self, addr: u16, bytes: &[u8]) -> Result<(), ActuatorError> {
         match self.bus.write(self.id, addr, bytes) {
             Err(e @ BusError::Status { error: StatusError::Access, .. }) if self.watchdog > 0 => {
                 let fired = self.bus.read(self.id, mx64::BUS_WATCHDOG.addr, 1).is_ok_and(|r| r.params[0] == 0xFF);
                 if !fired {
                     return Err(e.into());
+                }
+                if !self.torque {
+                    self.rearm_watchdog()?;
+                    return self.bus.write(self.id, addr, bytes).map(|_| ()).map_err(Into::into);
                 }
                 self.watchdog_fired = true;
                 let timeout_ms = self.watchdog as u32 * mx64::BUS_WATCHDOG_UNIT_MS as u32;
@@ -279,10 +293,8 @@ impl<P: Port> FingerActuator for Mx64Finger<P> {
             self.write_goal_current()?;
             self.write_goal_position()?;
         }
-        if std::mem::take(&mut self.watchdog_fired) {
-            // Cleared with 0, then armed again.
-            self.bus.write(self.id, mx64::BUS_WATCHDOG.addr, &[0])?;
-            self.bus.write(self.id, mx64::BUS_WATCHDOG.addr, &[self.watchdog])?;
+        if self.watchdog_fired {
+            self.rearm_watchdog()?;
             self.write_goal_current()?;
             self.write_goal_position()?;
         }
