@@ -54,7 +54,8 @@ async fn pouring_into_a_held_cup_raises_the_grip_until_it_holds() {
     }
     let final_current = holding["goal_current_ma"].as_i64().unwrap();
     assert!(final_current <= cap);
-    // 450 g at μ 0.6 needs about 1150 mA to stop sliding in the simulator.
+    // 450 g at μ 0.6 needs 920 mA to stop sliding in the simulator (μ·N ≥ m·g, 8 N/A): the
+    // fixed steps from 500 mA end at 1000.
     assert!((1000..=1400).contains(&final_current), "grip settled at {final_current} mA");
     assert!(holding["in_contact"].as_bool().unwrap(), "the cup is still held");
     assert!(viewer.frames > 10, "frames arrive over the stream: {}", viewer.frames);

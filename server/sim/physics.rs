@@ -8,7 +8,9 @@
 //!   the goal current allows (`N = kt · I_goal`) — the stall behaviour of current-based position mode;
 //! - after contact the patient lifts: the load ramps to `m·g` over `lift_time_s`;
 //! - the contact sticks while `load ≤ μs·N` (Coulomb); above, it slides with viscous resistance at
-//!   `v = (load − μk·N) / c` until `load ≤ μk·N` again; sliding past `drop_distance_m` drops the object;
+//!   `v = (load − μ(v)·N) / c`, where friction falls from μs towards μk as the slide speeds up
+//!   (`μ(v) = μk + (μs − μk)·e^(−v/v_s)`, Stribeck), until it stops; sliding past
+//!   `drop_distance_m` drops the object;
 //! - while sticking, the stick region of the contact shrinks with load as in Cattaneo–Mindlin:
 //!   `c/a = (1 − load/(μs·N))^(1/3)`.
 
@@ -16,6 +18,8 @@
 pub const G: f64 = 9.81;
 /// Integration step.
 pub const DT: f64 = 0.001;
+/// The sliding speed over which friction falls from static to kinetic, m/s.
+pub const STRIBECK_SPEED: f64 = 0.002;
 
 /// Constants of the simulated finger, hand and object.
 #[derive(Clone, Debug)]
@@ -74,6 +78,13 @@ pub struct Object {
     /// How far the object has slid in this grasp.
     pub slip_disp_m: f64,
     pub dropped: bool,
+    /// An extra tangential load on the contact, N: the patient's arm jerking, a knock.
+    pub disturbance_n: f64,
+    /// When the current gross slip began (cleared when it stops), s.
+    pub slip_since: Option<f64>,
+    /// The highest normal force and tangential load since the contact began, N.
+    pub peak_normal_n: f64,
+    pub peak_load_n: f64,
 }
 
 /// The MX-64's heating, as two thermal nodes: copper losses `I²·R` heat the winding, which
@@ -109,6 +120,8 @@ pub struct Finger {
     pub temperature_c: f64,
     /// The motor winding's, °C.
     pub winding_c: f64,
+    /// When Goal Current was last written, s.
+    pub goal_current_at: f64,
 }
 
 impl Finger {
@@ -157,6 +170,10 @@ impl World {
                 slip_speed: 0.0,
                 slip_disp_m: 0.0,
                 dropped: false,
+                disturbance_n: 0.0,
+                slip_since: None,
+                peak_normal_n: 0.0,
+                peak_load_n: 0.0,
             },
             t: 0.0,
         }
@@ -184,7 +201,9 @@ impl World {
     /// Tangential load the patient's lift puts on the contact, N.
     pub fn load(&self) -> f64 {
         match self.object.contact_since {
-            Some(t0) => self.object.mass_kg * G * ((self.t - t0) / self.params.lift_time_s).min(1.0),
+            Some(t0) => {
+                self.object.mass_kg * G * ((self.t - t0) / self.params.lift_time_s).min(1.0) + self.object.disturbance_n
+            }
             None => 0.0,
         }
     }
@@ -248,18 +267,28 @@ impl World {
             if self.object.contact_since.is_none() {
                 self.object.contact_since = Some(self.t);
                 self.object.slip_disp_m = 0.0;
+                self.object.peak_normal_n = 0.0;
+                self.object.peak_load_n = 0.0;
             }
-            let load = self.load();
+            let (load, t) = (self.load(), self.t);
             let o = &mut self.object;
+            o.peak_normal_n = o.peak_normal_n.max(n);
+            o.peak_load_n = o.peak_load_n.max(load);
             let kinetic = o.friction * p.kinetic_ratio * n;
             if !o.slipping && load > o.friction * n {
                 o.slipping = true;
+                o.slip_since = Some(t);
             }
             if o.slipping {
-                o.slip_speed = (load - kinetic) / p.slide_damping;
+                // Friction falls from static to kinetic as the slide speeds up (Stribeck), so a
+                // creep under μs·N stops instead of going on for ever.
+                let weakening = (-o.slip_speed / STRIBECK_SPEED).exp();
+                let friction = kinetic + (o.friction * n - kinetic) * weakening;
+                o.slip_speed = (load - friction) / p.slide_damping;
                 if o.slip_speed <= 0.0 {
                     o.slipping = false;
                     o.slip_speed = 0.0;
+                    o.slip_since = None;
                 }
             }
             o.slip_disp_m += o.slip_speed * DT;
@@ -267,12 +296,14 @@ impl World {
                 o.dropped = true;
                 o.slipping = false;
                 o.slip_speed = 0.0;
+                o.slip_since = None;
             }
         } else {
             let o = &mut self.object;
             o.contact_since = None;
             o.slipping = false;
             o.slip_speed = 0.0;
+            o.slip_since = None;
         }
         // Once the finger is open again the therapist puts a dropped object back in the hand.
         if self.finger.closure < 0.05 && self.object.dropped {
