@@ -278,6 +278,7 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
             })?),
             false => None,
         },
+        clock: Default::default(),
     })
     .context("cannot start the control thread")?;
     let handle = control.handle.clone();

@@ -10,6 +10,8 @@ mod alloc_count;
 pub mod api;
 pub mod app;
 pub mod auth;
+pub mod clock;
+pub mod closed_loop;
 pub mod config;
 pub mod control;
 pub mod eval;

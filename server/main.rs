@@ -99,6 +99,51 @@ enum EvalCommand {
         #[command(flatten)]
         args: EvalArgs,
     },
+    /// The paper's experiment on the simulator in closed loop: grasps of fourteen objects and
+    /// pours into a held cup, through the real control loop, driver and detectors, faster than
+    /// real time (see docs/evaluation.md).
+    ClosedLoop(ClosedLoopArgs),
+}
+
+#[derive(Args)]
+struct ClosedLoopArgs {
+    /// Seed of every random choice (placement, friction, lift, disturbances, pours).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Grasps of each object.
+    #[arg(long, value_name = "N", default_value_t = 30)]
+    grasps_per_object: usize,
+    /// Pours into the held paper cup.
+    #[arg(long, value_name = "N", default_value_t = 30)]
+    pours: usize,
+    /// The detectors, as for `eval slip`.
+    #[arg(long, value_name = "NAME", default_value = "baseline",
+          value_parser = clap::builder::PossibleValuesParser::new(sixthfinger::eval::DETECTORS.iter().copied()))]
+    detector: String,
+    /// Folder of the model files; default: the models/ folder of the source tree.
+    #[arg(long, value_name = "DIR")]
+    models: Option<PathBuf>,
+    /// Grasp settings to change from the defaults, as for `PUT /api/v1/settings`, e.g.
+    /// '{"force_policy": "relax", "initial_current_ma": 300}'.
+    #[arg(long, value_name = "JSON")]
+    settings: Option<String>,
+    /// Let computation take no simulated time, so that a run repeats exactly (the latencies
+    /// then leave out the detectors' and the driver's cost).
+    #[arg(long)]
+    deterministic: bool,
+    /// Run objects side by side on this many threads (latencies grow when they share a core).
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    /// Only this object (repeat for more); default: all fourteen.
+    #[arg(long = "object", value_name = "NAME")]
+    objects: Vec<String>,
+    /// Instead of the experiment: this many grasps with a fault injected at a random moment,
+    /// each checked against the fault's documented safe state.
+    #[arg(long, value_name = "N")]
+    faults: Option<usize>,
+    /// Write the JSON report to PATH, or to standard output with `-`.
+    #[arg(long, value_name = "PATH|-")]
+    json: Option<PathBuf>,
 }
 
 /// What `eval slip` and `eval touch` share.
@@ -160,14 +205,21 @@ struct ServeArgs {
 }
 
 fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    // The closed-loop evaluation runs thousands of grasps, faults among them, each of which the
+    // control loop logs as the service would: its summary says what happened.
+    let quiet = matches!(cli.command, Some(Command::Eval(EvalCommand::ClosedLoop(_))));
+    let default_filter = if quiet {
+        "warn,sixthfinger::control=off,sixthfinger::servo=off"
+    } else {
+        "info,tower_http=warn,sqlx=warn,tract_linalg=warn"
+    };
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
-                tracing_subscriber::EnvFilter::new("info,tower_http=warn,sqlx=warn,tract_linalg=warn")
-            }),
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_filter)),
         )
         .init();
-    let cli = Cli::parse();
     let result = match cli.command {
         Some(Command::Serve(a)) => run(a),
         Some(Command::Sim(SimCommand::Servo { id })) => sim_servo(id),
@@ -378,7 +430,74 @@ fn eval(command: EvalCommand) -> anyhow::Result<()> {
             );
             write_json(&r, &args.json)
         }
+        EvalCommand::ClosedLoop(args) => closed_loop(args),
     }
+}
+
+fn closed_loop(args: ClosedLoopArgs) -> anyhow::Result<()> {
+    use sixthfinger::closed_loop::{self, Options};
+    use sixthfinger::control::settings::{GraspSettings, SettingsPatch};
+    let mut settings = GraspSettings::default();
+    if let Some(json) = &args.settings {
+        let value: serde_json::Value = serde_json::from_str(json).context("--settings is not JSON")?;
+        let map =
+            value.as_object().context("--settings must be a JSON object, e.g. '{\"initial_current_ma\": 300}'")?;
+        settings = settings.patched(&SettingsPatch::from_json(map).map_err(|e| anyhow::anyhow!("--settings: {e}"))?);
+        let hard = sixthfinger::control::safety::Config::default().hard_max_current_ma;
+        settings.validate(hard).map_err(|e| anyhow::anyhow!("--settings: {e}"))?;
+    }
+    let options = Options {
+        seed: args.seed,
+        grasps_per_object: args.grasps_per_object,
+        pours: args.pours,
+        detector: args.detector,
+        models_dir: args.models.unwrap_or_else(sixthfinger::eval::default_models_dir),
+        settings,
+        deterministic: args.deterministic,
+        threads: args.threads.max(1),
+        objects: args.objects,
+    };
+    if let Some(n) = args.faults {
+        let r = closed_loop::faults::run(&options, n, |g| {
+            if !g.as_expected {
+                eprintln!("{} at {:.2} s ({}): {}", g.fault, g.at_s, g.object, g.failure.as_deref().unwrap_or(""))
+            }
+        })?;
+        eprintln!(
+            "{} fault-injected grasps, detector {}: {} in the expected safe state ({:.1} %), {} cap violations",
+            r.fault_grasps,
+            r.detector,
+            r.as_expected,
+            r.safe_state_rate * 100.0,
+            r.cap_violations
+        );
+        return write_json(&r, &args.json);
+    }
+    let r = closed_loop::run(&options, |g| {
+        let verdict = if g.success { "held".to_string() } else { g.failure.clone().unwrap_or_default() };
+        eprintln!("{}{}: {verdict}", g.object, if g.pour { " (pour)" } else { "" });
+    })?;
+    eprintln!(
+        "{} grasps {:.1} % held, {} pours {:.1} % held, {} crushes, {} cap violations; slip onset → grip raised \
+         median {:.1} ms, p99 {:.1} ms ({} slips, {} unanswered); peak grip {:.2}× the least that holds (median); \
+         grasp time median {:.2} s; detector {}, force policy {}, {:.0}× real time",
+        r.grasps,
+        r.grasp_success_rate * 100.0,
+        r.pours,
+        r.pouring_success_rate * 100.0,
+        r.crushes,
+        r.cap_violations,
+        r.latency_ms_median,
+        r.latency_ms_p99,
+        r.slips_answered,
+        r.slips_unanswered,
+        r.peak_grip_ratio_median,
+        r.grasp_time_s_median,
+        r.detector,
+        r.force_policy,
+        r.speed_vs_real_time
+    );
+    write_json(&r, &args.json)
 }
 
 fn sim_servo(id: u8) -> anyhow::Result<()> {

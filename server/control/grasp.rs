@@ -68,6 +68,8 @@ pub struct Observation {
     pub in_contact: bool,
     /// Slip is going on (debounced), as of the newest frame.
     pub slipping: bool,
+    /// The newest frame's slip probability.
+    pub slip: f32,
     /// When the newest frame, the one `slipping` judges, was captured.
     pub seen_at: Instant,
     pub closure: Closure,
@@ -121,6 +123,11 @@ pub struct GraspMachine {
     fault: Option<String>,
     /// When the frame that prompted the last grip step was captured.
     last_raise: Option<Instant>,
+    /// When the newest frame that showed slip was captured, and the grip the last slip began at.
+    last_slip_seen: Option<Instant>,
+    slipped_at: Option<Milliamps>,
+    /// When the grip last eased off.
+    last_relax: Option<Instant>,
     last_contact: Instant,
     at_cap_reported: bool,
     slip_count: u32,
@@ -144,6 +151,9 @@ impl GraspMachine {
             timing,
             fault: None,
             last_raise: None,
+            last_slip_seen: None,
+            slipped_at: None,
+            last_relax: None,
             last_contact: now,
             at_cap_reported: false,
             slip_count: 0,
@@ -226,6 +236,9 @@ impl GraspMachine {
         self.slip_events.reset();
         self.peak_current = Milliamps::ZERO;
         self.last_raise = None;
+        self.last_slip_seen = None;
+        self.slipped_at = None;
+        self.last_relax = None;
         self.at_cap_reported = false;
         self.active = true;
         self.end = None;
@@ -265,6 +278,11 @@ impl GraspMachine {
 
     /// A hardware fault. `torque_off` for servo errors; sensor loss keeps the current grip.
     pub fn fault(&mut self, now: Instant, reason: String, torque_off: bool) {
+        // A link that keeps failing is one fault, whatever each failure says (a corrupted
+        // answer names its own checksum); a hardware error still turns the torque off.
+        if self.state == GraspState::Fault && !torque_off {
+            return;
+        }
         if torque_off {
             self.goal.torque = false;
         }
@@ -358,14 +376,16 @@ impl GraspMachine {
         // Slip is watched from Holding on: a slip that began while the grip settled counts now.
         if self.slip_events.update(obs.slipping, true) {
             self.slip_count += 1;
+            self.slipped_at = Some(self.goal.current);
             self.emit(EventKind::Slip, format!("slip #{}", self.slip_count));
         }
         if obs.slipping {
+            self.last_slip_seen = Some(obs.seen_at);
             self.enter(GraspState::Regrip, now, "slip");
             // The refractory time runs on the frames' clock: the next step waits for a frame
             // captured that long after the one that prompted the last step. Between frames
             // the slip state is the newest frame's, which cannot show what the last step did.
-            if let Some(next) = self.policy.on_slip(self.goal.current, self.last_raise, obs.seen_at) {
+            if let Some(next) = self.policy.on_slip(self.goal.current, obs.slip, self.last_raise, obs.seen_at) {
                 self.goal.current = next;
                 self.last_raise = Some(obs.seen_at);
                 self.emit(EventKind::ForceStep, format!("grip raised to {next}"));
@@ -378,6 +398,26 @@ impl GraspMachine {
             }
         } else if self.state == GraspState::Regrip && self.policy.ready(self.last_raise, obs.seen_at) {
             self.enter(GraspState::Holding, now, "slip stopped");
+        } else if self.state == GraspState::Holding {
+            self.relax(obs.seen_at);
+        }
+    }
+
+    /// Eases the grip off where the force policy says so (judged on the frames' clock).
+    fn relax(&mut self, seen_at: Instant) {
+        let Some(slip_seen) = self.last_slip_seen else { return };
+        let quiet = seen_at.saturating_duration_since(slip_seen);
+        let changed = self.last_relax.into_iter().chain(self.last_raise).max().unwrap_or(slip_seen);
+        let since = seen_at.saturating_duration_since(changed);
+        if let Some(next) = self.policy.relaxed(self.goal.current, quiet, since, self.slipped_at) {
+            if self.last_relax.is_none_or(|t| t < slip_seen) {
+                self.emit(
+                    EventKind::ForceStep,
+                    format!("no slip for {} ms: easing the grip off from {}", quiet.as_millis(), self.goal.current),
+                );
+            }
+            self.goal.current = next;
+            self.last_relax = Some(seen_at);
         }
     }
 }
@@ -388,6 +428,15 @@ mod tests {
     use proptest::prelude::*;
 
     const MS: Duration = Duration::from_millis(1);
+
+    /// The settings these tests were written for: 500 mA on touch, a fixed 100 mA step.
+    fn settings() -> GraspSettings {
+        GraspSettings {
+            initial_current_ma: Milliamps(500),
+            force_policy: crate::control::force::StepRule::Fixed,
+            ..GraspSettings::default()
+        }
+    }
 
     fn timing() -> Timing {
         Timing { closing_timeout: 4000 * MS, settle: 200 * MS, release_timeout: 3000 * MS, contact_lost: 300 * MS }
@@ -411,12 +460,13 @@ mod tests {
                 now,
                 in_contact: false,
                 slipping: false,
+                slip: 0.0,
                 seen_at: now,
                 closure: Closure(0.0),
                 present_current: Milliamps(0),
             };
             Rig {
-                m: GraspMachine::new(GraspSettings::default(), timing(), now),
+                m: GraspMachine::new(settings(), timing(), now),
                 now,
                 obs,
                 ticks_per_frame: 1,
@@ -550,6 +600,38 @@ mod tests {
             let want = if estop { EndReason::EStop } else { EndReason::Fault };
             assert_eq!(r.m.take_ended(), Some(want), "not `released`");
         }
+    }
+
+    #[test]
+    fn the_relax_rule_eases_off_after_a_quiet_second_but_not_below_the_margin() {
+        use crate::control::force::{StepRule, RELAX_MARGIN};
+        let mut r = Rig::new();
+        r.m.apply_settings(GraspSettings { force_policy: StepRule::Relax, ..settings() });
+        r.m.start(r.now).unwrap();
+        r.obs.in_contact = true;
+        r.obs.closure = Closure(0.6);
+        r.run(300);
+        r.obs.slipping = true;
+        r.obs.slip = 1.0;
+        r.run(10);
+        r.run(150);
+        r.run(10);
+        assert_eq!(r.m.goal().current, Milliamps(700), "two steps from 500");
+        r.obs.slipping = false;
+        r.run(900);
+        assert_eq!(r.m.goal().current, Milliamps(700), "no easing within a second of the slip");
+        r.run(3000);
+        let floor = Milliamps((500.0 * RELAX_MARGIN) as i32);
+        assert!(r.m.goal().current < Milliamps(700), "eased off: {}", r.m.goal().current);
+        r.run(20_000);
+        assert_eq!(r.m.goal().current, floor, "down to 1.25 × the grip it slipped at");
+        assert_eq!(r.m.state(), GraspState::Holding);
+        let kinds = r.kinds();
+        assert_eq!(
+            kinds.iter().filter(|k| **k == EventKind::ForceStep).count(),
+            3,
+            "two raises, one easing: {kinds:?}"
+        );
     }
 
     #[test]

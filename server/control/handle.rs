@@ -3,9 +3,10 @@
 
 use super::messages::{Command, ControlError, Reply, Telemetry};
 use super::settings::GraspSettings;
-use super::thread::Controller;
+use super::thread::{Controller, Pace};
 use super::trial_recording::TrialRecorder;
 use super::Config;
+use crate::clock::Clock;
 use crate::perception::Perception;
 use crate::sensor::{Frame, TactileSource};
 use crate::servo::FingerActuator;
@@ -41,13 +42,20 @@ pub struct ControlHandle {
 impl ControlHandle {
     /// Sends a command and waits for its answer (the thread answers within a tick or two).
     pub async fn request<T>(&self, make: impl FnOnce(Reply<T>) -> Command) -> Result<T, ControlError> {
+        answer(self.send(make)?).await
+    }
+
+    /// Sends a command without waiting: its answer comes on the returned receiver.
+    pub fn send<T>(
+        &self,
+        make: impl FnOnce(Reply<T>) -> Command,
+    ) -> Result<oneshot::Receiver<Result<T, ControlError>>, ControlError> {
         let (tx, rx) = oneshot::channel();
         match self.commands.try_send(make(tx)) {
-            Ok(()) => {}
-            Err(TrySendError::Full(_)) => return Err(ControlError::Busy),
-            Err(TrySendError::Disconnected(_)) => return Err(ControlError::Stopped),
+            Ok(()) => Ok(rx),
+            Err(TrySendError::Full(_)) => Err(ControlError::Busy),
+            Err(TrySendError::Disconnected(_)) => Err(ControlError::Stopped),
         }
-        answer(rx).await
     }
 
     /// E-stop: torque off at the thread's next look, which comes before any other command.
@@ -114,11 +122,12 @@ pub struct ControlSetup {
     pub records: crate::trial::RecordQueue,
     /// Where each grasp's tactile recording goes; `None` records nothing.
     pub recorder: Option<TrialRecorder>,
+    /// The wall clock, or the closed-loop evaluation's virtual one.
+    pub clock: Clock,
 }
 
-/// Starts the control thread.
-pub fn spawn(setup: ControlSetup) -> std::io::Result<ControlThread> {
-    let epoch = Instant::now();
+/// The channels between a new controller and its handle.
+fn connect(epoch: Instant) -> (Channels, ControlHandle) {
     let (cmd_tx, cmd_rx) = mpsc::sync_channel(64);
     let (estop_tx, estop_rx) = mpsc::channel();
     let (events, _) = broadcast::channel(256);
@@ -133,9 +142,6 @@ pub fn spawn(setup: ControlSetup) -> std::io::Result<ControlThread> {
         frames: frames_tx,
         telemetry: telemetry_tx,
     };
-    let controller = Controller::new(setup, epoch, channels);
-    controller.publish();
-    let join = std::thread::Builder::new().name("control".into()).spawn(move || controller.run())?;
     let handle = ControlHandle {
         commands: cmd_tx,
         estops: estop_tx,
@@ -145,5 +151,40 @@ pub fn spawn(setup: ControlSetup) -> std::io::Result<ControlThread> {
         frames: frames_rx,
         epoch,
     };
+    (channels, handle)
+}
+
+/// Starts the control thread.
+pub fn spawn(setup: ControlSetup) -> std::io::Result<ControlThread> {
+    let epoch = setup.clock.now();
+    let (channels, handle) = connect(epoch);
+    let controller = Controller::new(setup, epoch, channels);
+    controller.publish();
+    let join = std::thread::Builder::new().name("control".into()).spawn(move || controller.run())?;
     Ok(ControlThread { handle, join })
+}
+
+/// The control loop run by its caller, one tick at a time, on the clock of its setup: the
+/// closed-loop evaluation drives it this way on a virtual clock, with the simulator's devices
+/// in the same thread. Dropping it leaves the finger safe, as the thread does.
+pub struct InProcess {
+    controller: Controller,
+    pace: Pace,
+    pub handle: ControlHandle,
+}
+
+impl InProcess {
+    pub fn new(setup: ControlSetup) -> InProcess {
+        let epoch = setup.clock.now();
+        let (channels, handle) = connect(epoch);
+        let mut controller = Controller::new(setup, epoch, channels);
+        controller.warm_up();
+        controller.publish();
+        InProcess { controller, pace: Pace::new(epoch), handle }
+    }
+
+    /// One tick, then the wait for the next; false once shut down.
+    pub fn cycle(&mut self) -> bool {
+        self.controller.cycle(&mut self.pace)
+    }
 }

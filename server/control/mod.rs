@@ -14,7 +14,7 @@ pub mod stats;
 mod thread;
 pub mod trial_recording;
 
-pub use handle::{spawn, ControlHandle, ControlSetup, ControlThread, Hardware};
+pub use handle::{spawn, ControlHandle, ControlSetup, ControlThread, Hardware, InProcess};
 pub use messages::{Command, ControlError, Reply, Telemetry};
 
 use crate::validate::{in_range, Invalid};

@@ -1,5 +1,6 @@
 //! The grasp parameters a therapist tunes at run time (force step, currents, thresholds).
 
+use super::force::StepRule;
 use crate::units::Milliamps;
 use serde::{Deserialize, Serialize};
 
@@ -24,19 +25,22 @@ pub struct GraspSettings {
     pub slip_threshold: f32,
     /// Whether the patient's button starts and releases grasps.
     pub patient_button: bool,
+    /// How big each step is, and whether the grip eases off when no slip is seen.
+    pub force_policy: StepRule,
 }
 
 impl Default for GraspSettings {
     fn default() -> Self {
         GraspSettings {
             approach_current_ma: Milliamps(150),
-            initial_current_ma: Milliamps(500),
+            initial_current_ma: Milliamps(300),
             force_step_ma: Milliamps(100),
             max_current_ma: Milliamps(1500),
             refractory_ms: 150,
             touch_threshold: 0.5,
             slip_threshold: 0.5,
             patient_button: true,
+            force_policy: StepRule::Scaled,
         }
     }
 }
@@ -51,6 +55,7 @@ impl GraspSettings {
             && self.max_current_ma <= before.max_current_ma
             && self.refractory_ms >= before.refractory_ms
             && (before.patient_button || !self.patient_button)
+            && self.force_policy.max_step_factor() <= before.force_policy.max_step_factor()
     }
 }
 
@@ -74,6 +79,7 @@ pub struct SettingsPatch {
     pub touch_threshold: Option<f32>,
     pub slip_threshold: Option<f32>,
     pub patient_button: Option<bool>,
+    pub force_policy: Option<StepRule>,
 }
 
 impl SettingsPatch {
@@ -159,6 +165,7 @@ impl GraspSettings {
             touch_threshold: patch.touch_threshold.unwrap_or(self.touch_threshold),
             slip_threshold: patch.slip_threshold.unwrap_or(self.slip_threshold),
             patient_button: patch.patient_button.unwrap_or(self.patient_button),
+            force_policy: patch.force_policy.unwrap_or(self.force_policy),
         }
     }
 }
@@ -183,6 +190,12 @@ mod tests {
         let off = GraspSettings { patient_button: false, ..d.clone() };
         assert!(off.no_riskier_than(&d), "switching the patient's button off");
         assert!(!d.no_riskier_than(&off), "switching it on lets a press start a grasp");
+        let fixed = GraspSettings { force_policy: StepRule::Fixed, ..d.clone() };
+        let relax = GraspSettings { force_policy: StepRule::Relax, ..d.clone() };
+        assert!(relax.no_riskier_than(&fixed) && fixed.no_riskier_than(&relax), "easing off takes no bigger steps");
+        let scaled = GraspSettings { force_policy: StepRule::Scaled, ..d.clone() };
+        assert!(!scaled.no_riskier_than(&fixed), "the scaled step can be twice the step");
+        assert!(fixed.no_riskier_than(&scaled));
     }
 
     #[test]

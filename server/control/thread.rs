@@ -15,6 +15,7 @@ use super::safety::{self, ReadFailure, SensorWatch, ServoReads};
 use super::stats::{LatencyRecorder, LatencyStats, TickRecorder, TickStats};
 use super::trial_recording::{FrameTelemetry, TrialRecorder};
 use super::Config;
+use crate::clock::Clock;
 use crate::perception::{Percept, Perception};
 use crate::sensor::recording::Meta;
 use crate::sensor::Frame;
@@ -33,8 +34,21 @@ struct ActiveGrasp {
     patient_id: Option<i64>,
 }
 
+/// When the loop's ticks fall: the next one's due time, and when the last one started.
+pub(super) struct Pace {
+    next: Instant,
+    previous: Option<Instant>,
+}
+
+impl Pace {
+    pub(super) fn new(now: Instant) -> Pace {
+        Pace { next: now, previous: None }
+    }
+}
+
 pub(super) struct Controller {
     hw: Hardware,
+    clock: Clock,
     perception: Perception,
     machine: GraspMachine,
     config: Config,
@@ -66,6 +80,7 @@ impl Controller {
         let (tick, sensor_timeout) = (ms(setup.config.tick_ms), ms(setup.config.sensor_timeout_ms));
         Controller {
             hw: setup.hardware,
+            clock: setup.clock,
             perception: setup.perception,
             machine: GraspMachine::new(setup.settings, timing, epoch),
             config: setup.config,
@@ -93,55 +108,63 @@ impl Controller {
 
     pub(super) fn run(mut self) {
         tracing::info!(sensor = self.hw.source.name(), servo = self.hw.actuator.name(), "control thread started");
-        self.perception.warm_up();
-        let period = Duration::from_millis(self.config.tick_ms as u64);
-        let mut next = Instant::now();
-        let mut previous: Option<Instant> = None;
-        loop {
-            let start = Instant::now();
-            let keep_going = self.step(start);
-            let busy = start.elapsed();
-            if let Some(p) = previous {
-                self.stats.record(start - p, busy);
-            }
-            previous = Some(start);
-            if self.tick % 25 == 0 {
-                self.tick_stats = self.stats.stats();
-                let allocating = self.latency_stats.frames_allocating;
-                self.latency_stats = self.latency.stats();
-                if allocating == 0 && self.latency_stats.frames_allocating > 0 {
-                    tracing::warn!(
-                        "rating frames fell back on the system allocator ({} so far): the frame arena's \
-                         {} MiB region was full (models too large for it) or taken; detection goes on, with less \
-                         predictable timing (see docs/architecture.md)",
-                        self.latency_stats.frames_allocating,
-                        crate::frame_arena::REGION_BYTES >> 20
-                    );
-                }
-            }
-            self.publish();
-            if !keep_going {
-                break;
-            }
-            next += period;
-            let now = Instant::now();
-            if next > now {
-                // Between ticks, wait on the camera: a frame that arrives before the next tick is
-                // perceived and acted on at once, and the ticks fall in step with the frames from
-                // then on (one early tick per frame at most: 100 Hz becomes at most 125 with a
-                // 25 fps camera). Not sooner than a tenth of a period after the last tick
-                // started, so that a source that kept saying "ready" could not make the loop spin.
-                crate::sensor::sleep_until(start + period / 10);
-                if self.hw.source.wait_until(next) {
-                    next = Instant::now();
-                }
-            } else {
-                self.stats.overruns += 1;
-                next = now;
-            }
-        }
+        self.warm_up();
+        let mut pace = Pace::new(self.clock.now());
+        while self.cycle(&mut pace) {}
         tracing::info!("control thread stopping");
         // Dropping the controller leaves the finger safe (see `Drop`).
+    }
+
+    /// Runs the detectors once, so the first frame is not the one that pays for their set-up.
+    pub(super) fn warm_up(&mut self) {
+        self.perception.warm_up();
+    }
+
+    /// One tick, then the wait for the next. Returns false when asked to shut down.
+    pub(super) fn cycle(&mut self, pace: &mut Pace) -> bool {
+        let period = Duration::from_millis(self.config.tick_ms as u64);
+        let start = self.clock.now();
+        let keep_going = self.step(start);
+        let busy = self.clock.now().saturating_duration_since(start);
+        if let Some(p) = pace.previous {
+            self.stats.record(start - p, busy);
+        }
+        pace.previous = Some(start);
+        if self.tick % 25 == 0 {
+            self.tick_stats = self.stats.stats();
+            let allocating = self.latency_stats.frames_allocating;
+            self.latency_stats = self.latency.stats();
+            if allocating == 0 && self.latency_stats.frames_allocating > 0 {
+                tracing::warn!(
+                    "rating frames fell back on the system allocator ({} so far): the frame arena's \
+                     {} MiB region was full (models too large for it) or taken; detection goes on, with less \
+                     predictable timing (see docs/architecture.md)",
+                    self.latency_stats.frames_allocating,
+                    crate::frame_arena::REGION_BYTES >> 20
+                );
+            }
+        }
+        self.publish();
+        if !keep_going {
+            return false;
+        }
+        pace.next += period;
+        let now = self.clock.now();
+        if pace.next > now {
+            // Between ticks, wait on the camera: a frame that arrives before the next tick is
+            // perceived and acted on at once, and the ticks fall in step with the frames from
+            // then on (one early tick per frame at most: 100 Hz becomes at most 125 with a
+            // 25 fps camera). Not sooner than a tenth of a period after the last tick
+            // started, so that a source that kept saying "ready" could not make the loop spin.
+            self.clock.sleep_until(start + period / 10);
+            if self.hw.source.wait_until(pace.next) {
+                pace.next = self.clock.now();
+            }
+        } else {
+            self.stats.overruns += 1;
+            pace.next = now;
+        }
+        true
     }
 
     /// One tick. Returns false when asked to shut down.
@@ -179,6 +202,7 @@ impl Controller {
             // The debounced slip state holds until the next frame says otherwise: a slip that
             // goes on must not look stopped on the ticks between frames.
             slipping: self.percept.slipping,
+            slip: self.percept.slip,
             seen_at: self.last_frame_at,
             closure: self.status.closure,
             present_current: self.status.present_current,
@@ -193,7 +217,7 @@ impl Controller {
         // A failed write has become a fault; the next tick writes again.
         let _ = self.apply_goal(now);
         if decided && self.applied == Some(self.machine.goal()) {
-            let written = Instant::now();
+            let written = self.clock.now();
             self.latency.grip_change(written.saturating_duration_since(self.last_frame_at));
             if self.machine.goal().current > grip && self.machine.state() == GraspState::Regrip {
                 self.latency.grip_raised(written);
@@ -215,9 +239,9 @@ impl Controller {
                 }
                 let s = self.machine.settings();
                 let (touch, slip) = (s.touch_threshold, s.slip_threshold);
-                let started = Instant::now();
+                let started = self.clock.now();
                 self.percept = self.perception.process(&frame, touch, slip);
-                let done = Instant::now();
+                let done = self.clock.now();
                 self.latency.frame(done - started, done.saturating_duration_since(frame.captured));
                 self.last_frame_at = frame.captured;
                 if let Some(truth) = frame.truth {
@@ -495,7 +519,7 @@ impl Controller {
     }
 
     fn telemetry(&self) -> Telemetry {
-        let now = Instant::now();
+        let now = self.clock.now();
         let (touch_detector, slip_detector) = self.perception.names();
         Telemetry {
             tick: self.tick,

@@ -13,6 +13,7 @@ pub mod mx64;
 pub mod physics;
 pub mod pty;
 pub mod tactile;
+pub mod wire;
 
 use crate::validate::Invalid;
 use serde::{Deserialize, Serialize};
@@ -120,6 +121,8 @@ pub struct SimStatus {
 pub struct SimState {
     pub world: physics::World,
     pub faults: SimFaults,
+    /// The object's shape where it touches the gel (the closed-loop evaluation's camera draws it).
+    pub indenter: gel::Indenter,
 }
 
 /// A handle on the shared simulator state; time is seconds since `epoch`.
@@ -132,7 +135,10 @@ pub struct Sim {
 impl Sim {
     pub fn new(config: &Config, epoch: Instant) -> Sim {
         let world = physics::World::new(config.object_mass_g / 1000.0, config.friction);
-        Sim { state: Arc::new(Mutex::new(SimState { world, faults: SimFaults::default() })), epoch }
+        Sim {
+            state: Arc::new(Mutex::new(SimState { world, faults: SimFaults::default(), indenter: config.indenter })),
+            epoch,
+        }
     }
 
     /// Locks the state after advancing the physics to `now`.

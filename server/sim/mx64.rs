@@ -38,6 +38,8 @@ pub struct VirtualMx64 {
     epoch: Instant,
     /// When the last instruction packet for this servo arrived (the Bus Watchdog's reference).
     last_packet: Instant,
+    /// The time of the packet being answered (the wall clock on a pty, virtual in-process).
+    now: Instant,
     noise: super::gel::Noise,
 }
 
@@ -50,6 +52,7 @@ impl VirtualMx64 {
             registered: None,
             epoch: Instant::now(),
             last_packet: Instant::now(),
+            now: Instant::now(),
             noise: super::gel::Noise::new(id as u64 ^ 0x5E5E),
         };
         v.factory_reset(0xFF);
@@ -96,11 +99,11 @@ impl VirtualMx64 {
     }
 
     fn sync_goal_to_present(&mut self) {
-        let closure = self.sim.at(Instant::now()).world.finger.closure;
+        let closure = self.sim.at(self.now).world.finger.closure;
         let ticks = self.range.ticks_of(Closure(closure as f32));
         self.set(&mx64::GOAL_POSITION, ticks);
         self.set(&mx64::PRESENT_POSITION, ticks);
-        self.sim.at(Instant::now()).world.finger.goal_closure = closure;
+        self.sim.at(self.now).world.finger.goal_closure = closure;
     }
 
     fn torque_on(&self) -> bool {
@@ -109,7 +112,7 @@ impl VirtualMx64 {
 
     fn apply_torque(&mut self, on: bool) {
         self.set(&mx64::TORQUE_ENABLE, on as i64);
-        self.sim.at(Instant::now()).world.finger.torque = on;
+        self.sim.at(self.now).world.finger.torque = on;
     }
 
     /// Brings the present-value registers up to date with the physics at `now`, and latches
@@ -172,6 +175,7 @@ impl VirtualMx64 {
         if p.id != id && !broadcast {
             return None;
         }
+        self.now = self.now.max(now);
         self.watch(now);
         self.last_packet = now;
         self.refresh(now);
@@ -327,10 +331,12 @@ impl VirtualMx64 {
             }
             self.apply_torque(wanted);
         }
-        let now = Instant::now();
+        let now = self.now;
         if touched(&mx64::GOAL_CURRENT) {
             let amps = self.get(&mx64::GOAL_CURRENT).abs() as f64 * mx64::MA_PER_LSB / 1000.0;
-            self.sim.at(now).world.finger.goal_current_a = amps;
+            let t = self.sim.seconds(now);
+            let finger = &mut self.sim.at(now).world.finger;
+            (finger.goal_current_a, finger.goal_current_at) = (amps, t);
         }
         if touched(&mx64::GOAL_POSITION) {
             let closure = self.range.closure_of(self.get(&mx64::GOAL_POSITION)).0.clamp(0.0, 1.0);

@@ -1,13 +1,12 @@
 //! Serves a [`VirtualMx64`] on a pseudo-terminal, so any Protocol 2.0 client — our driver,
 //! ROBOTIS's SDK, DYNAMIXEL Wizard pointed at the path — talks to it as to a U2D2 with one servo.
 //!
-//! Injected faults act on the wire: `servo_silent` drops every answer, `servo_lose_answers`
-//! drops the next few, `servo_corrupt_crc` breaks the CRC of each answer.
+//! Answers leave it as `super::wire` says, with the injected line faults.
 
 use super::mx64::VirtualMx64;
 use super::Sim;
 use crate::servo::mx64;
-use crate::servo::protocol::{v1, DecodeError, Decoder};
+use crate::servo::protocol::{v1, Decoder};
 use std::io::{Read, Write};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -64,29 +63,11 @@ impl PtyServo {
                     }
                 }
                 while let Some(decoded) = decoder.next_packet() {
-                    let now = Instant::now();
-                    let reply = match decoded {
-                        Ok(p) => device.handle(&p, now),
-                        Err(DecodeError::InvalidChecksum { id, .. }) if id == device.id() => Some(device.crc_error()),
-                        Err(_) => None,
-                    };
-                    let (faults, lost) = {
-                        let mut s = sim.at(now);
-                        let lost = s.faults.servo_lose_answers > 0;
-                        s.faults.servo_lose_answers = s.faults.servo_lose_answers.saturating_sub(1);
-                        (s.faults, lost)
-                    };
-                    let Some(reply) = reply.filter(|_| !faults.servo_silent && !lost) else { continue };
-                    let delay_us = device.get(&mx64::RETURN_DELAY_TIME) as u64 * 2;
-                    if delay_us > 0 {
-                        std::thread::sleep(Duration::from_micros(delay_us));
+                    let Some(a) = super::wire::answer(&mut device, &sim, decoded, Instant::now()) else { continue };
+                    if !a.delay.is_zero() {
+                        std::thread::sleep(a.delay);
                     }
-                    let mut bytes = reply.encode();
-                    if faults.servo_corrupt_crc {
-                        let n = bytes.len();
-                        bytes[n - 1] ^= 0x5A;
-                    }
-                    if let Err(e) = master.write_all(&bytes) {
+                    if let Err(e) = master.write_all(&a.bytes) {
                         tracing::debug!("virtual MX-64 write: {e}");
                     }
                 }

@@ -5,10 +5,12 @@
 //! normal force).
 
 use super::gel::{GelRenderer, Indenter};
+use super::physics::ContactState;
 use super::Config as SimConfig;
 use super::Sim;
+use crate::clock::VirtualClock;
 use crate::sensor::capture::{Backoff, Camera, CaptureSource, Captured};
-use crate::sensor::{Truth, FRAME_HEIGHT, FRAME_WIDTH};
+use crate::sensor::{Frame, SensorError, TactileSource, Truth, FRAME_HEIGHT, FRAME_WIDTH};
 use std::time::{Duration, Instant};
 
 pub struct SimCamera {
@@ -70,19 +72,96 @@ impl Camera for SimCamera {
         if unplugged {
             return Err("simulated GelSight Mini unplugged (injected fault)".into());
         }
-        let mut rgb = vec![0u8; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
-        self.renderer.render(&contact, self.sim.seconds(captured), &mut rgb);
-        let truth = Truth {
-            contact: contact.normal_n > 0.0,
-            slipping: contact.slipping,
-            slip_onset: contact.slipping && !std::mem::replace(&mut self.was_slipping, contact.slipping),
-            stick_ratio: contact.stick_ratio as f32,
-            normal_n: contact.normal_n as f32,
-        };
+        let (rgb, truth) = expose(&mut self.renderer, &contact, self.sim.seconds(captured), &mut self.was_slipping);
         Ok(Captured { captured, width: FRAME_WIDTH, height: FRAME_HEIGHT, rgb, truth: Some(truth) })
     }
 
     fn close(&mut self) {
         self.open = false;
+    }
+}
+
+/// Renders what the gel shows at simulated time `t` with its ground truth; `was_slipping` is the
+/// previous frame's gross slip, for the onset flag.
+fn expose(renderer: &mut GelRenderer, contact: &ContactState, t: f64, was_slipping: &mut bool) -> (Vec<u8>, Truth) {
+    let mut rgb = vec![0u8; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
+    renderer.render(contact, t, &mut rgb);
+    let slipped_before = std::mem::replace(was_slipping, contact.slipping);
+    let truth = Truth {
+        contact: contact.normal_n > 0.0,
+        slipping: contact.slipping,
+        slip_onset: contact.slipping && !slipped_before,
+        stick_ratio: contact.stick_ratio as f32,
+        normal_n: contact.normal_n as f32,
+    };
+    (rgb, truth)
+}
+
+/// The simulated camera without a thread, on a virtual clock, for the closed-loop evaluation:
+/// a frame is exposed every period of virtual time and is ready at its capture instant (the
+/// real sensor's transfer and decode are not simulated: `docs/evaluation.md`). Rendering costs
+/// no virtual time; it draws the indenter of the sim's state. Unplugged, it reports the loss as the capture thread does, and the frames
+/// resume where the period says once it is plugged back in.
+pub struct VirtualCamera {
+    sim: Sim,
+    clock: VirtualClock,
+    renderer: GelRenderer,
+    period: Duration,
+    next: Instant,
+    seq: u64,
+    was_slipping: bool,
+}
+
+impl VirtualCamera {
+    pub fn new(sim: Sim, clock: VirtualClock, fps: f64, seed: u64) -> VirtualCamera {
+        let renderer = GelRenderer::new(seed);
+        let next = clock.now();
+        VirtualCamera {
+            sim,
+            clock,
+            renderer,
+            period: Duration::from_secs_f64(1.0 / fps),
+            next,
+            seq: 0,
+            was_slipping: false,
+        }
+    }
+}
+
+impl TactileSource for VirtualCamera {
+    fn name(&self) -> &str {
+        "sim"
+    }
+
+    fn poll_frame(&mut self, now: Instant) -> Result<Option<Frame>, SensorError> {
+        if self.next > now {
+            return Ok(None);
+        }
+        // The newest exposure due; any older ones were dropped, as a camera drops them.
+        let behind = (now - self.next).as_secs_f64() / self.period.as_secs_f64();
+        let skipped = behind.floor() as u32;
+        let captured = self.next + self.period * skipped;
+        self.next = captured + self.period;
+        self.seq += skipped as u64;
+        let (contact, unplugged) = {
+            let s = self.sim.at(captured);
+            self.renderer.indenter = s.indenter;
+            (s.world.contact(), s.faults.sensor_disconnected)
+        };
+        if unplugged {
+            return Err(SensorError::Lost("simulated GelSight Mini unplugged (injected fault)".into()));
+        }
+        let t = self.sim.seconds(captured);
+        let (renderer, was_slipping) = (&mut self.renderer, &mut self.was_slipping);
+        let (rgb, truth) = self.clock.excluding(|| expose(renderer, &contact, t, was_slipping));
+        let seq = self.seq;
+        self.seq += 1;
+        Ok(Some(Frame { seq, captured, width: FRAME_WIDTH, height: FRAME_HEIGHT, rgb, truth: Some(truth) }))
+    }
+
+    fn wait_until(&mut self, deadline: Instant) -> bool {
+        let early = self.next < deadline;
+        self.clock.sleep_until(if early { self.next } else { deadline });
+        early
     }
 }

@@ -35,6 +35,11 @@ pub async fn start_in(dir: tempfile::TempDir, tweak: impl FnOnce(&mut Config)) -
     let mut config = Config::default();
     config.server.bind = "127.0.0.1:0".parse().unwrap();
     config.server.data_dir = dir.path().to_path_buf();
+    // The live tests hold the simulator's 200 g cup steadily until they pour into it, so they
+    // grip at 500 mA with fixed steps; the shipped defaults, gentler, are the closed-loop
+    // evaluation's (tests/closed_loop.rs).
+    config.grasp.initial_current_ma = sixthfinger::units::Milliamps(500);
+    config.grasp.force_policy = sixthfinger::control::force::StepRule::Fixed;
     tweak(&mut config);
     let db = config.database_path();
     let running = sixthfinger::app::start(config).await.expect("server starts");

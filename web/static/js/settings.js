@@ -6,8 +6,10 @@ import { $ } from "./dom.js";
 import { announce, flash } from "./notices.js";
 import { clearInvalid, markInvalid, reportError } from "./validation.js";
 
-const SETTINGS_FIELDS = ["approach_current_ma", "initial_current_ma", "force_step_ma",
+const NUMBER_FIELDS = ["approach_current_ma", "initial_current_ma", "force_step_ma",
   "max_current_ma", "refractory_ms", "touch_threshold", "slip_threshold"];
+const CHOICE_FIELDS = ["force_policy"];
+const SETTINGS_FIELDS = [...NUMBER_FIELDS, ...CHOICE_FIELDS];
 
 const settings = {
   loaded: null,   // the values currently loaded into the form
@@ -51,7 +53,11 @@ export function syncSettings(s) {
 function readSettingsChanges(form) {
   const changes = {};
   const errors = [];
-  for (const f of SETTINGS_FIELDS) {
+  for (const f of CHOICE_FIELDS) {
+    const v = form.elements[f].value;
+    if (!settings.loaded || v !== settings.loaded[f]) changes[f] = v;
+  }
+  for (const f of NUMBER_FIELDS) {
     const raw = form.elements[f].value.trim();
     const v = Number(raw);
     const isThreshold = f.endsWith("_threshold");

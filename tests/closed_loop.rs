@@ -1,0 +1,93 @@
+//! The closed-loop evaluation (`sixthfinger eval closed-loop`) in short runs: the real control
+//! loop, driver and detectors on the simulator, on a virtual clock. The full runs (30 grasps
+//! per object, 10 000 fault-injected grasps) are in docs/evaluation.md with their commands.
+
+use sixthfinger::closed_loop::{self, faults, Options};
+use sixthfinger::control::settings::GraspSettings;
+use sixthfinger::units::Milliamps;
+
+fn options(grasps: usize, pours: usize) -> Options {
+    Options { grasps_per_object: grasps, pours, threads: 2, ..Options::default() }
+}
+
+#[test]
+fn a_short_experiment_holds_every_object_and_pour_without_crushing_or_passing_the_cap() {
+    let r = closed_loop::run(&options(2, 3), |_| {}).unwrap();
+    assert_eq!((r.grasps, r.pours), (28, 3));
+    assert_eq!(r.per_object.len(), 14, "the paper's nine and five more");
+    assert!(r.per_object.iter().all(|o| o.grasps == 2));
+    assert_eq!(r.grasp_success_rate, 1.0, "{:#?}", r.failures);
+    assert_eq!(r.pouring_success_rate, 1.0, "{:#?}", r.failures);
+    assert_eq!((r.crushes, r.cap_violations), (0, 0));
+    assert!(r.slips_answered > 0, "the lift and the pours make the objects slip, and the grip answers");
+    assert!(r.latency_ms_median > 0.0 && r.latency_ms_p99 >= r.latency_ms_median);
+    assert!(r.peak_grip_ratio_median > 1.0, "a grip that held is at least the least that holds");
+    assert!(r.grasp_time_s_median > 0.3 && r.grasp_time_s_median < 20.0, "{}", r.grasp_time_s_median);
+    assert!(r.speed_vs_real_time > 1.0, "faster than real time: {:.1}×", r.speed_vs_real_time);
+    // The keys other tools read.
+    let json = serde_json::to_value(&r).unwrap();
+    for key in [
+        "grasps",
+        "grasp_success_rate",
+        "pours",
+        "pouring_success_rate",
+        "latency_ms_median",
+        "latency_ms_p99",
+        "peak_grip_ratio_median",
+        "crushes",
+        "cap_violations",
+        "grasp_time_s_median",
+        "per_object",
+        "detector",
+    ] {
+        assert!(json.get(key).is_some(), "no {key} in the report");
+    }
+    let first = &json["per_object"][0];
+    assert!(first["object"].is_string() && first["grasps"].is_u64() && first["successes"].is_u64());
+}
+
+#[test]
+fn a_grip_that_starts_too_hard_is_counted_as_crushing_the_bread() {
+    let settings = GraspSettings { initial_current_ma: Milliamps(500), ..GraspSettings::default() };
+    let o = Options { settings, objects: vec!["bread roll".into()], pours: 0, ..options(2, 0) };
+    let r = closed_loop::run(&o, |_| {}).unwrap();
+    assert_eq!(r.crushes, 2, "4 N on a roll that dents at 3 N: {:#?}", r.outcomes);
+    assert_eq!(r.grasp_success_rate, 0.0);
+    assert!(r.failures[0].failure.as_deref().unwrap().contains("crushed"));
+}
+
+#[test]
+fn on_a_pure_clock_the_same_seed_gives_the_same_run() {
+    let o = Options {
+        deterministic: true,
+        objects: vec!["ceramic mug".into(), "paper cup".into()],
+        seed: 7,
+        ..options(2, 1)
+    };
+    let strip = |mut r: closed_loop::Report| {
+        r.speed_vs_real_time = 0.0;
+        serde_json::to_string(&r).unwrap()
+    };
+    let (a, b) = (closed_loop::run(&o, |_| {}).unwrap(), closed_loop::run(&o, |_| {}).unwrap());
+    assert!(a.slips_answered > 0);
+    assert_eq!(strip(a), strip(b));
+    let other = closed_loop::run(&Options { seed: 8, ..o }, |_| {}).unwrap();
+    assert_ne!(other.outcomes[0].grasp_time_s, None);
+}
+
+#[test]
+fn every_injected_fault_ends_in_its_documented_safe_state() {
+    let n = std::env::var("SIXTHFINGER_FAULT_GRASPS").ok().and_then(|v| v.parse().ok()).unwrap_or(160);
+    let r = faults::run(&options(0, 0), n, |_| {}).unwrap();
+    assert_eq!(r.fault_grasps, n);
+    assert_eq!(r.cap_violations, 0);
+    assert!(r.per_fault.iter().all(|f| f.grasps >= n / faults::FAULTS.len()), "{:?}", r.per_fault);
+    assert_eq!(r.as_expected, n, "{:#?}", r.failures);
+}
+
+#[test]
+fn an_unknown_object_is_named_with_the_ones_there_are() {
+    let o = Options { objects: vec!["anvil".into()], ..options(1, 0) };
+    let e = closed_loop::run(&o, |_| {}).unwrap_err().to_string();
+    assert!(e.contains("anvil") && e.contains("tomato"), "{e}");
+}
