@@ -5,7 +5,7 @@
 //! |---|---|
 //! | sensor unplugged (0.1–1.5 s) | no fault; once the loss is noticed the grip never rises while blind; the grasp goes on once frames return |
 //! | one servo answer lost | line noise: no fault |
-//! | a burst of 5–20 answers lost; answers corrupted or the servo silent for 30–300 ms; the U2D2's port failing for 30–300 ms | fault; from then on the grip never rises and a torque that was on stays on (the servo may be holding the object) |
+//! | a burst of 5–20 answers lost; answers corrupted or the servo silent for 30–300 ms; the U2D2's port failing for 30–300 ms | fault; the goals are kept: the grip never rises past the goal of the moment the fault was found, and a torque that was on stays on (the servo may be holding the object) |
 //! | overload, overheating (the servo's own shutdown) | fault, torque off |
 //!
 //! In every grasp: the Goal Current never over the cap, and after the fault clears, Release
@@ -255,13 +255,16 @@ fn one(rig: &mut Rig, fault: Fault, rng: &mut Rng) -> FaultGrasp {
         } else {
             t.state == GraspState::Fault
         };
+        // The goals kept are the machine's: a step decided in the tick that found the fault is
+        // written once the link is back.
+        let kept = t.goal_current_ma.0 as f64;
         drop(t);
         let goal = servo(r).goal_ma;
         match known {
             // Frames are back: the grasp goes on, and may grip harder again.
             Some(_) if fault == Fault::SensorUnplugged && !knows => known = None,
-            Some(at) if goal > at + 1.0 => rose = true,
-            None if knows => known = Some(goal),
+            Some(at) if goal > at + crate::servo::mx64::MA_PER_LSB => rose = true,
+            None if knows => known = Some(kept.max(goal)),
             _ => {}
         }
     };
