@@ -24,7 +24,7 @@ async fn main() {
     let mut lost = 0;
     for i in 0..GRASPS {
         // Masses and friction the grip can hold once raised (a 200 g cup with 250 g poured in
-        // needs about 1150 mA at μ 0.6; the cap is 1500 mA).
+        // needs about 920 mA at μ 0.6; the cap is 1500 mA).
         let mass = 180.0 + 5.0 * i as f64;
         let friction = 0.6 + 0.01 * (i % 6) as f64;
         ok(s.put("/api/v1/sim/object", json!({"mass_g": mass, "friction": friction})).await);

@@ -373,6 +373,10 @@ async fn dashboard_streams_and_runs_a_grasp(kind: Kind) {
     )
     .await;
     b.screenshot("dashboard-holding").await;
+    // The step rule is one of the grip settings, loaded into its select.
+    assert_eq!(b.js("return document.querySelector('#set-force_policy').value").await, "fixed");
+    b.js("document.querySelector('#settings-form').scrollIntoView()").await;
+    b.screenshot("dashboard-settings").await;
     let t = s.state().await;
     assert_eq!(t["state"], "holding");
     assert!(t["object_id"].is_i64(), "the grasp was started for the selected object: {t}");
