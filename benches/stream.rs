@@ -1,10 +1,13 @@
 //! Control-loop timing under load: tick period median/p99 and frames per second per viewer with
-//! 0, 1 and 10 WebSocket viewers watching the live stream at 25 fps.
+//! 0, 1 and 10 WebSocket viewers watching the live stream at 25 fps, with the baseline detectors
+//! and with the learned `fused` pair (rated on the rating thread, so the tick should not feel
+//! the model), in the same run.
 //!
 //! Run: `cargo bench --bench stream` (release build). Each configuration runs for 10 s, the
 //! length of the control thread's statistics window, after 1 s of warm-up.
 
 use futures_util::StreamExt;
+use sixthfinger::perception::{DetectorChoice, DetectorSet};
 #[path = "../tests/common/mod.rs"]
 mod common;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -16,11 +19,18 @@ const WINDOW: Duration = Duration::from_secs(10);
 
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
 async fn main() {
-    let server = common::start().await;
+    for detector in [DetectorSet::Baseline, DetectorSet::Fused] {
+        run(detector).await;
+    }
+}
+
+async fn run(detector: DetectorSet) {
+    let server = common::start_with(|c| c.perception.detector = DetectorChoice::Fixed(detector)).await;
     // Hold an object, so perception works on contact frames as in use.
     server.press("/api/v1/grasp/start").await;
 
-    println!("viewers | tick period median | tick period p99 | busy median | busy p99 | overruns | fps per viewer (min / median)");
+    println!("\n{} detectors", detector.name());
+    println!("viewers | tick period median | tick period p99 | busy median | busy p99 | overruns | fps per viewer (min / median) | rating median / p99 | frames skipped");
     for viewers in [0usize, 1, 10] {
         let frames: Vec<Arc<AtomicUsize>> = (0..viewers).map(|_| Arc::new(AtomicUsize::new(0))).collect();
         let mut tasks = Vec::new();
@@ -37,7 +47,9 @@ async fn main() {
         }
         tokio::time::sleep(Duration::from_secs(1)).await;
         let before: Vec<usize> = frames.iter().map(|c| c.load(Ordering::Relaxed)).collect();
-        let overruns_before = server.state().await["tick_stats"]["overruns"].as_u64().unwrap();
+        let before_state = server.state().await;
+        let overruns_before = before_state["tick_stats"]["overruns"].as_u64().unwrap();
+        let dropped_before = before_state["latency"]["frames_dropped"].as_u64().unwrap();
         tokio::time::sleep(WINDOW).await;
         let t = server.state().await;
         let mut fps: Vec<f64> = frames
@@ -50,12 +62,15 @@ async fn main() {
         let fps_text =
             if fps.is_empty() { "—".to_string() } else { format!("{:.1} / {:.1}", fps[0], fps[fps.len() / 2]) };
         println!(
-            "{viewers:7} | {:14.3} ms | {:12.3} ms | {:8.3} ms | {:5.3} ms | {:8} | {fps_text}",
+            "{viewers:7} | {:14.3} ms | {:12.3} ms | {:8.3} ms | {:5.3} ms | {:8} | {fps_text:29} | {:6.2} / {:6.2} ms | {}",
             ts["period_ms_median"].as_f64().unwrap(),
             ts["period_ms_p99"].as_f64().unwrap(),
             ts["busy_ms_median"].as_f64().unwrap(),
             ts["busy_ms_p99"].as_f64().unwrap(),
             ts["overruns"].as_u64().unwrap() - overruns_before,
+            t["latency"]["perception_ms_median"].as_f64().unwrap(),
+            t["latency"]["perception_ms_p99"].as_f64().unwrap(),
+            t["latency"]["frames_dropped"].as_u64().unwrap() - dropped_before,
         );
         for task in tasks {
             task.abort();

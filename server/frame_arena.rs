@@ -13,7 +13,7 @@
 //!   that outlives its frame (kept in a detector's state, say) keeps its region from rewinding;
 //!   later frames then go on from the region's rest and then from the system allocator
 //!   ([`Stats::overflowed`] counts those), never from a block still in use.
-//! - One thread at a time holds a region (`busy`): the control thread, an `eval` or a test
+//! - One thread at a time holds a region (`busy`): the rating thread, an `eval` or a test
 //!   thread. A thread that finds all [`REGIONS`] held, and every thread outside [`frame`], uses
 //!   the system allocator.
 //! - Any thread may free a block of a region: `live` is atomic.
@@ -29,7 +29,7 @@ use std::alloc::{GlobalAlloc, Layout};
 use std::cell::{Cell, UnsafeCell};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
-/// Regions: one per thread rating frames at once (the control thread, an `eval`, test threads).
+/// Regions: one per thread rating frames at once (the rating thread, an `eval`, test threads).
 pub const REGIONS: usize = 4;
 /// Bytes of each region: room for the largest shipped detector's frame (see the model card's
 /// allocations per frame), with margin.

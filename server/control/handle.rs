@@ -158,7 +158,7 @@ fn connect(epoch: Instant) -> (Channels, ControlHandle) {
 pub fn spawn(setup: ControlSetup) -> std::io::Result<ControlThread> {
     let epoch = setup.clock.now();
     let (channels, handle) = connect(epoch);
-    let controller = Controller::new(setup, epoch, channels);
+    let controller = Controller::new(setup, epoch, channels, true)?;
     controller.publish();
     let join = std::thread::Builder::new().name("control".into()).spawn(move || controller.run())?;
     Ok(ControlThread { handle, join })
@@ -177,7 +177,7 @@ impl InProcess {
     pub fn new(setup: ControlSetup) -> InProcess {
         let epoch = setup.clock.now();
         let (channels, handle) = connect(epoch);
-        let mut controller = Controller::new(setup, epoch, channels);
+        let mut controller = Controller::new(setup, epoch, channels, false).expect("rating inline starts no thread");
         controller.warm_up();
         controller.publish();
         InProcess { controller, pace: Pace::new(epoch), handle }

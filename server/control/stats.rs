@@ -27,10 +27,11 @@ pub struct TickStats {
 /// [`FRAME_WINDOW`]; grip changes in the last [`CHANGE_WINDOW`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct LatencyStats {
-    /// Touch and slip detection of one frame, on the control thread.
+    /// Touch and slip detection of one frame, on the rating thread.
     pub perception_ms_median: f64,
     pub perception_ms_p99: f64,
-    /// Capture → decision: the frame's percept is ready (capture thread, hand-over, perception).
+    /// Capture → decision: the frame's percept is ready on the control thread (capture thread,
+    /// decode, rating thread, hand-overs).
     pub decision_ms_median: f64,
     pub decision_ms_p99: f64,
     /// Frames in the window.
@@ -53,6 +54,9 @@ pub struct LatencyStats {
     /// Frames since start whose perception fell back on the system allocator because the frame
     /// arena had no room (see `frame_arena`); 0 while the per-frame path allocates nothing.
     pub frames_allocating: usize,
+    /// Frames since start the control thread never received: the camera's sequence skipped
+    /// them because rating (or decoding) fell behind the camera.
+    pub frames_dropped: u64,
 }
 
 /// The last `capacity` values, oldest overwritten first.
@@ -133,6 +137,7 @@ pub struct LatencyRecorder {
     /// The true slip going on, if any.
     true_slip: Option<TrueSlip>,
     slips_unanswered: u64,
+    frames_dropped: u64,
     scratch: Vec<f64>,
 }
 
@@ -161,6 +166,7 @@ impl Default for LatencyRecorder {
             reaction: Window::new(CHANGE_WINDOW),
             true_slip: None,
             slips_unanswered: 0,
+            frames_dropped: 0,
             scratch: Vec::with_capacity(FRAME_WINDOW),
         }
     }
@@ -171,6 +177,11 @@ impl LatencyRecorder {
     pub fn frame(&mut self, perception: Duration, decision: Duration) {
         self.perception.push(ms(perception));
         self.decision.push(ms(decision));
+    }
+
+    /// Frames skipped between two received ones.
+    pub fn dropped(&mut self, frames: u64) {
+        self.frames_dropped += frames;
     }
 
     /// A grip change written to the servo, capture of the frame behind it → written.
@@ -234,6 +245,7 @@ impl LatencyRecorder {
             slips_answered: answered,
             slips_unanswered: self.slips_unanswered,
             frames_allocating: crate::frame_arena::stats().missed_frames,
+            frames_dropped: self.frames_dropped,
         }
     }
 }

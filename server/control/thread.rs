@@ -9,17 +9,18 @@
 //! that keep the finger safe are in `safety.rs`; this file applies them.
 
 use super::grasp::{ActuatorGoal, GraspMachine, GraspState, Observation, Timing};
-use super::handle::{Channels, ControlSetup, Hardware};
+use super::handle::{Channels, ControlSetup};
 use super::messages::{ButtonOutcome, ButtonPress as Press, ButtonTelemetry, Command, ControlError, Telemetry};
 use super::safety::{self, ReadFailure, SensorWatch, ServoReads};
 use super::stats::{LatencyRecorder, LatencyStats, TickRecorder, TickStats};
 use super::trial_recording::{FrameTelemetry, TrialRecorder};
 use super::Config;
 use crate::clock::Clock;
-use crate::perception::{Percept, Perception};
+use crate::perception::rating::{InlineRating, Rated, Rating, RatingThread, Restart};
+use crate::perception::{Gates, Percept};
 use crate::sensor::recording::Meta;
 use crate::sensor::Frame;
-use crate::servo::{ActuatorError, ActuatorStatus, HardwareFault};
+use crate::servo::{ActuatorError, ActuatorStatus, FingerActuator, HardwareFault};
 use crate::trial::{EndReason, Event, EventKind, Record};
 use crate::units::unix_ms_now;
 use std::sync::mpsc::TryRecvError;
@@ -47,9 +48,13 @@ impl Pace {
 }
 
 pub(super) struct Controller {
-    hw: Hardware,
+    actuator: Box<dyn FingerActuator>,
     clock: Clock,
-    perception: Perception,
+    /// The tactile source and the detectors, on their rating thread or inline.
+    rating: Box<dyn Rating>,
+    /// The epoch of the detectors' history the decisions are made with (see `Rating::restart`).
+    rating_epoch: u64,
+    gates: Gates,
     machine: GraspMachine,
     config: Config,
     epoch: Instant,
@@ -74,14 +79,24 @@ pub(super) struct Controller {
 }
 
 impl Controller {
-    pub(super) fn new(setup: ControlSetup, epoch: Instant, ch: Channels) -> Controller {
+    /// A controller whose frames are rated on a rating thread (`apart`) or within its ticks.
+    pub(super) fn new(setup: ControlSetup, epoch: Instant, ch: Channels, apart: bool) -> std::io::Result<Controller> {
         let timing = Timing::from(&setup.config);
         let ms = |v: u32| Duration::from_millis(v as u64);
         let (tick, sensor_timeout) = (ms(setup.config.tick_ms), ms(setup.config.sensor_timeout_ms));
-        Controller {
-            hw: setup.hardware,
+        let (detectors, gates) = setup.perception.into_parts();
+        let source = setup.hardware.source;
+        let rating: Box<dyn Rating> = if apart {
+            Box::new(RatingThread::spawn(source, detectors)?)
+        } else {
+            Box::new(InlineRating::new(source, detectors, setup.clock.clone()))
+        };
+        Ok(Controller {
+            actuator: setup.hardware.actuator,
             clock: setup.clock,
-            perception: setup.perception,
+            rating,
+            rating_epoch: 0,
+            gates,
             machine: GraspMachine::new(setup.settings, timing, epoch),
             config: setup.config,
             epoch,
@@ -103,11 +118,11 @@ impl Controller {
             recorder: setup.recorder,
             button: ButtonTelemetry::default(),
             reads: ServoReads::new(tick),
-        }
+        })
     }
 
     pub(super) fn run(mut self) {
-        tracing::info!(sensor = self.hw.source.name(), servo = self.hw.actuator.name(), "control thread started");
+        tracing::info!(sensor = self.rating.source_name(), servo = self.actuator.name(), "control thread started");
         self.warm_up();
         let mut pace = Pace::new(self.clock.now());
         while self.cycle(&mut pace) {}
@@ -117,7 +132,7 @@ impl Controller {
 
     /// Runs the detectors once, so the first frame is not the one that pays for their set-up.
     pub(super) fn warm_up(&mut self) {
-        self.perception.warm_up();
+        self.rating.warm_up();
     }
 
     /// One tick, then the wait for the next. Returns false when asked to shut down.
@@ -157,7 +172,7 @@ impl Controller {
             // 25 fps camera). Not sooner than a tenth of a period after the last tick
             // started, so that a source that kept saying "ready" could not make the loop spin.
             self.clock.sleep_until(start + period / 10);
-            if self.hw.source.wait_until(pace.next) {
+            if self.rating.wait_until(pace.next) {
                 pace.next = self.clock.now();
             }
         } else {
@@ -181,7 +196,7 @@ impl Controller {
             }
         }
         self.poll_sensor(now);
-        match self.hw.actuator.read_status(now) {
+        match self.actuator.read_status(now) {
             Ok(s) => {
                 self.reads.answered();
                 if let Some(alert) = safety::new_alert(self.status.alert, s.alert) {
@@ -230,37 +245,56 @@ impl Controller {
         true
     }
 
-    /// Polls the tactile source and perceives a new frame.
+    /// Takes the frames rated since the last tick, in order, and decides on each.
     fn poll_sensor(&mut self, now: Instant) {
-        match self.hw.source.poll_frame(now) {
-            Ok(Some(frame)) => {
-                if let Some(gap) = self.sensor.frame(now) {
-                    self.sensor_back(now, gap);
+        let mut any = false;
+        loop {
+            match self.rating.poll(now) {
+                Ok(Some(rated)) => {
+                    any = true;
+                    self.perceive(now, rated);
                 }
-                let s = self.machine.settings();
-                let (touch, slip) = (s.touch_threshold, s.slip_threshold);
-                let started = self.clock.now();
-                self.percept = self.perception.process(&frame, touch, slip);
-                let done = self.clock.now();
-                self.latency.frame(done - started, done.saturating_duration_since(frame.captured));
-                self.last_frame_at = frame.captured;
-                if let Some(truth) = frame.truth {
-                    let gripping =
-                        matches!(self.machine.state(), GraspState::Touching | GraspState::Holding | GraspState::Regrip);
-                    self.latency.truth(gripping && truth.contact && truth.slipping, frame.captured);
-                }
-                let frame = Arc::new(frame);
-                self.record_frame(&frame);
-                self.last_frame = Some(frame.clone());
-                self.ch.frames.send_replace(Some(frame));
-            }
-            Ok(None) => {
-                if let Some(why) = self.sensor.silence(now, self.last_frame_at) {
-                    self.sensor_alarm(now, &why);
+                Ok(None) => break,
+                Err(e) => {
+                    self.sensor_alarm(now, &e.to_string());
+                    return;
                 }
             }
-            Err(e) => self.sensor_alarm(now, &e.to_string()),
         }
+        if !any {
+            if let Some(why) = self.sensor.silence(now, self.last_frame_at) {
+                self.sensor_alarm(now, &why);
+            }
+        }
+    }
+
+    /// One rated frame: the decision, the latency figures, the recording and the stream.
+    fn perceive(&mut self, now: Instant, rated: Rated) {
+        let Rated { frame, touch, slip, epoch, rating } = rated;
+        if let Some(gap) = self.sensor.frame(now) {
+            self.sensor_back(now, gap);
+        }
+        if let Some(last) = &self.last_frame {
+            self.latency.dropped(frame.seq.saturating_sub(last.seq + 1));
+        }
+        // A rating made before the detectors' history last started over belongs to the grasp
+        // (or the stretch before a gap) that is over: it decides nothing.
+        if epoch == self.rating_epoch {
+            let s = self.machine.settings();
+            self.percept = self.gates.decide(touch, slip, s.touch_threshold, s.slip_threshold);
+            let done = self.clock.now();
+            self.latency.frame(rating, done.saturating_duration_since(frame.captured));
+        }
+        self.last_frame_at = frame.captured;
+        if let Some(truth) = frame.truth {
+            let gripping =
+                matches!(self.machine.state(), GraspState::Touching | GraspState::Holding | GraspState::Regrip);
+            self.latency.truth(gripping && truth.contact && truth.slipping, frame.captured);
+        }
+        let frame = Arc::new(frame);
+        self.record_frame(&frame);
+        self.last_frame = Some(frame.clone());
+        self.ch.frames.send_replace(Some(frame));
     }
 
     /// The sensor is gone: raise the alarm once, keep the grip, and wait for frames.
@@ -273,12 +307,13 @@ impl Controller {
 
     fn sensor_back(&mut self, now: Instant, gap: Duration) {
         let gap = gap.as_millis();
-        self.perception.resume_after_gap();
+        self.rating_epoch = self.rating.restart(Restart::Gap);
+        self.gates.reset_slip();
         let message = if self.machine.state().is_grasping() {
             self.machine.resume_after_sensor_gap(now);
-            format!("tactile sensor {} back after {gap} ms: slip detection resumed", self.hw.source.name())
+            format!("tactile sensor {} back after {gap} ms: slip detection resumed", self.rating.source_name())
         } else {
-            format!("tactile sensor {} back after {gap} ms", self.hw.source.name())
+            format!("tactile sensor {} back after {gap} ms", self.rating.source_name())
         };
         self.note(now, EventKind::Info, message);
     }
@@ -383,13 +418,14 @@ impl Controller {
         }
         let reference = self.last_frame.clone().ok_or(ControlError::NoFrame)?;
         self.machine.start(now)?;
-        self.perception.reset(&reference);
+        self.rating_epoch = self.rating.restart(Restart::Grasp(reference.clone()));
+        self.gates.reset();
         self.percept = Percept::default();
         let id = self.next_grasp_id;
         self.next_grasp_id += 1;
         self.grasp = Some(ActiveGrasp { id, object_id, patient_id });
         if let Some(r) = self.recorder.as_mut() {
-            let mut meta = Meta::new(self.hw.source.name(), reference.width, reference.height, 25.0);
+            let mut meta = Meta::new(self.rating.source_name(), reference.width, reference.height, 25.0);
             (meta.grasp_id, meta.object_id, meta.patient_id) = (Some(id), object_id, patient_id);
             r.start(id, meta);
         }
@@ -404,7 +440,7 @@ impl Controller {
         let goal = self.machine.goal();
         let last = self.applied;
         let result = (|| -> Result<(), ActuatorError> {
-            let a = self.hw.actuator.as_mut();
+            let a = self.actuator.as_mut();
             if last.map(|l| l.torque) != Some(goal.torque) && !goal.torque {
                 a.disable()?;
             }
@@ -520,7 +556,7 @@ impl Controller {
 
     fn telemetry(&self) -> Telemetry {
         let now = self.clock.now();
-        let (touch_detector, slip_detector) = self.perception.names();
+        let (touch_detector, slip_detector) = self.rating.detector_names();
         Telemetry {
             tick: self.tick,
             t_ms: self.t_ms(now),
@@ -548,8 +584,8 @@ impl Controller {
                 .map(|f| now.saturating_duration_since(f.captured).as_secs_f64() * 1e3),
             tick_stats: self.tick_stats,
             latency: self.latency_stats,
-            sensor: self.hw.source.name().to_string(),
-            servo: self.hw.actuator.name().to_string(),
+            sensor: self.rating.source_name().to_string(),
+            servo: self.actuator.name().to_string(),
             touch_detector,
             slip_detector,
             settings: self.machine.settings().clone(),
@@ -563,7 +599,7 @@ impl Drop for Controller {
     /// aborted and the torque goes off (the tendon slackens and the finger opens).
     fn drop(&mut self) {
         self.record_end(EndReason::Aborted);
-        if let Err(e) = self.hw.actuator.disable() {
+        if let Err(e) = self.actuator.disable() {
             tracing::error!("could not turn the servo torque off at shutdown: {e}");
         }
     }

@@ -53,6 +53,12 @@ impl Gates {
         let (slipping, _) = self.slip.feed(SLIP, slip, slip_threshold);
         (true, slipping)
     }
+
+    /// One frame's probabilities as a [`Percept`](super::Percept).
+    pub fn decide(&mut self, touch: f32, slip: f32, touch_threshold: f32, slip_threshold: f32) -> super::Percept {
+        let (in_contact, slipping) = self.update(touch, slip, touch_threshold, slip_threshold);
+        super::Percept { touch, slip, in_contact, slipping }
+    }
 }
 
 /// Slip events as the controller counts them: each episode of the slip decision counts once — at

@@ -1,5 +1,5 @@
 //! Perception: frames in, probabilities and events out. Pure — no I/O, no clocks — so the same
-//! code runs live on the control thread and offline over recordings.
+//! code runs live on the rating thread and offline over recordings.
 //!
 //! Detectors sit behind two small traits so learned models can join or replace the non-learned
 //! baselines of [`baseline`] without the control thread noticing.
@@ -10,6 +10,7 @@ pub mod features;
 pub mod gate;
 pub mod model;
 pub mod preprocess;
+pub mod rating;
 
 use crate::sensor::Frame;
 pub use detector_set::{Config, DetectorChoice, DetectorSet, Fallback};
@@ -54,23 +55,14 @@ pub struct Percept {
     pub slipping: bool,
 }
 
-/// Touch and slip detectors with the debouncing that turns their probabilities into decisions.
-pub struct Perception {
+/// The touch and slip detectors: frames in, probabilities out, with the history a slip
+/// detector keeps. What turns the probabilities into decisions is [`Gates`].
+pub struct Detectors {
     touch: Box<dyn TouchDetector>,
     slip: Box<dyn SlipDetector>,
-    gates: Gates,
 }
 
-impl Perception {
-    pub fn new(touch: Box<dyn TouchDetector>, slip: Box<dyn SlipDetector>) -> Perception {
-        Perception { touch, slip, gates: Gates::default() }
-    }
-
-    /// The non-learned baselines.
-    pub fn baseline() -> Perception {
-        Perception::new(Box::new(baseline::DiffTouch::new()), Box::new(baseline::MarkerFlowSlip::new()))
-    }
-
+impl Detectors {
     /// Names of the detectors in use, for telemetry.
     pub fn names(&self) -> (&'static str, &'static str) {
         (self.touch.name(), self.slip.name())
@@ -80,40 +72,88 @@ impl Perception {
     pub fn reset(&mut self, reference: &Frame) {
         self.touch.set_reference(reference);
         self.slip.reset();
-        self.gates.reset();
-    }
-
-    /// Whether the touch detector needs an untouched reference (see [`Perception::reset`]).
-    pub fn touch_needs_reference(&self) -> bool {
-        self.touch.needs_reference()
-    }
-
-    /// The touch probability of a single frame against the reference (no gating, no history).
-    pub fn touch_probability(&mut self, frame: &Frame) -> f32 {
-        self.touch.touch_probability(frame)
     }
 
     /// Frames resume after a sensor gap: motion across the gap means nothing, so the slip history
-    /// starts over; the untouched-gel reference and the contact decision stay.
+    /// starts over; the untouched-gel reference stays.
     pub fn resume_after_gap(&mut self) {
         self.slip.reset();
-        self.gates.reset_slip();
     }
 
     /// Prepares the calling thread to rate frames without allocating: call it once on the thread
-    /// that will call [`process`](Self::process) (see [`TouchDetector::warm_up`]).
+    /// that will call [`rate`](Self::rate) (see [`TouchDetector::warm_up`]).
     pub fn warm_up(&mut self) {
         self.touch.warm_up();
         self.slip.warm_up();
     }
 
-    /// Rates one frame. Slip is only reported while in contact. The detectors' allocations (tract
-    /// allocates each node's output) come from the frame arena, not the system allocator.
+    /// Touch and slip probability of one frame. The detectors' allocations (tract allocates each
+    /// node's output) come from the frame arena, not the system allocator.
+    pub fn rate(&mut self, frame: &Frame) -> (f32, f32) {
+        crate::frame_arena::frame(|| (self.touch.touch_probability(frame), self.slip.slip_probability(frame)))
+    }
+}
+
+/// Touch and slip detectors with the debouncing that turns their probabilities into decisions,
+/// rated and decided in one call: the offline evaluations use it. The control thread holds the
+/// two parts apart, the detectors on their own thread (see [`rating`]).
+pub struct Perception {
+    detectors: Detectors,
+    gates: Gates,
+}
+
+impl Perception {
+    pub fn new(touch: Box<dyn TouchDetector>, slip: Box<dyn SlipDetector>) -> Perception {
+        Perception { detectors: Detectors { touch, slip }, gates: Gates::default() }
+    }
+
+    /// The non-learned baselines.
+    pub fn baseline() -> Perception {
+        Perception::new(Box::new(baseline::DiffTouch::new()), Box::new(baseline::MarkerFlowSlip::new()))
+    }
+
+    /// The detectors and the gates, to be run apart.
+    pub fn into_parts(self) -> (Detectors, Gates) {
+        (self.detectors, self.gates)
+    }
+
+    /// Names of the detectors in use, for telemetry.
+    pub fn names(&self) -> (&'static str, &'static str) {
+        self.detectors.names()
+    }
+
+    /// Starts a new grasp with `reference` as the untouched gel.
+    pub fn reset(&mut self, reference: &Frame) {
+        self.detectors.reset(reference);
+        self.gates.reset();
+    }
+
+    /// Whether the touch detector needs an untouched reference (see [`Perception::reset`]).
+    pub fn touch_needs_reference(&self) -> bool {
+        self.detectors.touch.needs_reference()
+    }
+
+    /// The touch probability of a single frame against the reference (no gating, no history).
+    pub fn touch_probability(&mut self, frame: &Frame) -> f32 {
+        self.detectors.touch.touch_probability(frame)
+    }
+
+    /// Frames resume after a sensor gap: motion across the gap means nothing, so the slip history
+    /// starts over; the untouched-gel reference and the contact decision stay.
+    pub fn resume_after_gap(&mut self) {
+        self.detectors.resume_after_gap();
+        self.gates.reset_slip();
+    }
+
+    /// As [`Detectors::warm_up`].
+    pub fn warm_up(&mut self) {
+        self.detectors.warm_up();
+    }
+
+    /// Rates one frame and decides. Slip is only reported while in contact.
     pub fn process(&mut self, frame: &Frame, touch_threshold: f32, slip_threshold: f32) -> Percept {
-        let (touch, slip) =
-            crate::frame_arena::frame(|| (self.touch.touch_probability(frame), self.slip.slip_probability(frame)));
-        let (in_contact, slipping) = self.gates.update(touch, slip, touch_threshold, slip_threshold);
-        Percept { touch, slip, in_contact, slipping }
+        let (touch, slip) = self.detectors.rate(frame);
+        self.gates.decide(touch, slip, touch_threshold, slip_threshold)
     }
 }
 

@@ -1,6 +1,6 @@
 //! The learned detectors, ONNX files run through tract: each is loaded, optimised and tried once
 //! at start-up (so a wrong file fails then, naming itself, not at the first grasp), then run frame
-//! by frame on the control thread.
+//! by frame on the rating thread.
 //!
 //! | detector | file | input | state between frames |
 //! |---|---|---|---|
@@ -224,7 +224,7 @@ mod tests {
             let mut out = Vec::with_capacity(frames.len());
             for (i, frame) in frames.iter().enumerate() {
                 if i == reset_at {
-                    perception.reset(&frames[0]); // Start, outside the frame as on the control thread
+                    perception.reset(&frames[0]); // Start, outside the frame as on the rating thread
                 }
                 let (percept, system) = allocations(|| perception.process(frame, 0.5, 0.5));
                 out.push((system, percept));

@@ -81,6 +81,8 @@ function renderFooter(t) {
     // The true slip → raised grip reflex, where the sensor knows the truth (the simulator).
     const reflex = l.slip_reaction_ms_median == null ? "" : ` · slip → grip ${ms(l.slip_reaction_ms_median, l.slip_reaction_ms_p99)}`;
     setText($("latency"), `decision ${ms(l.decision_ms_median, l.decision_ms_p99)} · servo ${servo}${reflex}`);
+    setText($("rating"), `${ms(l.perception_ms_median, l.perception_ms_p99)} · ${l.frames_dropped} skipped`);
+    $("rating").classList.toggle("warn", l.frames_dropped > 0);
   }
   setText($("hw-sensor"), t.sensor ?? "–");
   setText($("hw-servo"), t.servo ?? "–");
