@@ -1,29 +1,131 @@
 //! One GelSight Mini frame (3280×2464 MJPEG, built from a real frame scaled up, quality 90) to the
-//! 320×240 working image on one core: our reduced-scale decode against a full decode + crop +
-//! resize with the `image` crate, in the same run.
+//! 320×240 working image: the quarter-size decoder (`sensor/quarter.rs`) on one core, and on two
+//! where the frame carries restart markers, against jpeg-decoder's 1/4 scaling and a full decode,
+//! crop and resize with the `image` crate, in the same run; with `--features bench-turbojpeg`
+//! (needs Debian's libturbojpeg0-dev) also libjpeg-turbo at 1/4 and 1/8, the floor of a serial
+//! decoder. Latency is one frame alone; throughput is frames per second with the two cores kept
+//! busy (two frames at once, or one frame's intervals on both).
 //!
-//! Run: `cargo bench --bench decode`. Target: ≥ 25 fps and ≤ 8 ms CPU per frame.
+//! Run: `cargo bench --bench decode`. Targets: ≥ 25 fps with two cores, ≤ 20 ms latency (median).
 
 #[path = "../tests/common/camera_jpeg.rs"]
 mod camera_jpeg;
 
 #[path = "common/timing.rs"]
 mod timing;
-use timing::median_ms;
+use timing::times_ms;
 
-use sixthfinger::sensor::decode::decode_frame;
+use sixthfinger::sensor::decode::{decode_frame_on, decode_scaled};
+use std::time::Instant;
+
+const RUNS: usize = 31;
+
+fn row(name: &str, ms: &[f64]) -> f64 {
+    let (median, p99) = (ms[ms.len() / 2], ms[ms.len() * 99 / 100]);
+    println!("  {name:58} {median:6.2} ms (p99 {p99:6.2})");
+    median
+}
+
+/// Frames per second of `decode` run back to back on `streams` threads at once.
+fn throughput(streams: usize, decode: impl Fn() + Sync) -> f64 {
+    let per_stream = 16;
+    let t = Instant::now();
+    std::thread::scope(|s| {
+        for _ in 0..streams {
+            s.spawn(|| (0..per_stream).for_each(|_| decode()));
+        }
+    });
+    (streams * per_stream) as f64 / t.elapsed().as_secs_f64()
+}
 
 fn main() {
-    let jpeg = camera_jpeg::camera_jpeg();
+    let plain = camera_jpeg::camera_jpeg();
+    // A restart marker after every row of MCUs (205 of 16×16 pixels), as camera encoders do.
+    let restarts = camera_jpeg::camera_jpeg_with_restarts(205);
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    println!(
+        "3280×2464 JPEG ({} kB; {} kB with restart markers) → 320×240 RGB, {cores} cores, {RUNS} runs",
+        plain.len() / 1024,
+        restarts.len() / 1024
+    );
     let mut out = vec![0u8; 320 * 240 * 3];
-    decode_frame(&jpeg, &mut out).unwrap();
-    let ours = median_ms(31, || decode_frame(&jpeg, &mut out).unwrap());
-    let full = median_ms(11, || {
-        camera_jpeg::full_decode_resize(&jpeg);
+    let full_image = camera_jpeg::full_decode_resize(&plain);
+    let mut check = |jpeg: &[u8], threads: usize| {
+        decode_frame_on(jpeg, &mut out, threads).unwrap();
+        camera_jpeg::psnr(&out, &full_image)
+    };
+    let agreement = [check(&plain, 1), check(&restarts, 2)];
+    decode_scaled(&plain, &mut out).unwrap();
+    let before = camera_jpeg::psnr(&out, &full_image);
+
+    println!("latency, one frame alone (median, p99)");
+    let mut buf = vec![0u8; 320 * 240 * 3];
+    let q1 = row("quarter decoder, 1 thread", &times_ms(RUNS, || decode_frame_on(&plain, &mut buf, 1).unwrap()));
+    let q1b = row(
+        "quarter decoder, no markers, 2 threads (planes and filter)",
+        &times_ms(RUNS, || decode_frame_on(&plain, &mut buf, 2).unwrap()),
+    );
+    let q2 = row(
+        "quarter decoder, restart intervals on 2 threads",
+        &times_ms(RUNS, || decode_frame_on(&restarts, &mut buf, 2).unwrap()),
+    );
+    let jd = row(
+        "jpeg-decoder at 1/4 + crop + box filter (before)",
+        &times_ms(RUNS, || decode_scaled(&plain, &mut buf).unwrap()),
+    );
+    let full = row(
+        "full decode + crop + resize (image crate)",
+        &times_ms(11, || {
+            camera_jpeg::full_decode_resize(&plain);
+        }),
+    );
+    #[cfg(feature = "bench-turbojpeg")]
+    turbo(&plain);
+
+    println!("throughput, both cores busy");
+    let one = |jpeg: &[u8], threads: usize| {
+        let mut o = vec![0u8; 320 * 240 * 3];
+        decode_frame_on(jpeg, &mut o, threads).unwrap();
+    };
+    let t_plain = throughput(2, || one(&plain, 1));
+    let t_dri = throughput(1, || one(&restarts, 2));
+    let t_before = throughput(2, || {
+        let mut o = vec![0u8; 320 * 240 * 3];
+        decode_scaled(&plain, &mut o).unwrap();
     });
-    let agreement = camera_jpeg::psnr(&out, &camera_jpeg::full_decode_resize(&jpeg));
-    println!("3280×2464 JPEG ({} kB) → 320×240 RGB, one core, median of runs", jpeg.len() / 1024);
-    println!("reduced-scale decode (jpeg-decoder 1/4 + crop + box filter): {ours:.2} ms = {:.1} fps", 1e3 / ours);
-    println!("full decode + crop + resize (image crate):                    {full:.2} ms = {:.1} fps", 1e3 / full);
-    println!("speed-up: {:.1}×; the two working images agree to {agreement:.1} dB PSNR", full / ours);
+    println!("  {:58} {t_plain:6.1} fps", "quarter decoder, two frames at once");
+    println!("  {:58} {t_dri:6.1} fps", "quarter decoder, one frame's intervals on 2 threads");
+    println!("  {:58} {t_before:6.1} fps", "jpeg-decoder at 1/4, two frames at once (before)");
+    println!(
+        "speed-up over jpeg-decoder at 1/4: {:.2}× on one thread, {:.2}× on two without markers, {:.2}× with restart markers on two; full decode {:.1}× slower",
+        jd / q1,
+        jd / q1b,
+        jd / q2,
+        full / q1
+    );
+    println!(
+        "working image against full decode + resize: {:.1} dB (no markers), {:.1} dB (markers); jpeg-decoder at 1/4: {before:.1} dB",
+        agreement[0], agreement[1]
+    );
+}
+
+/// libjpeg-turbo through the `turbojpeg` crate (TurboJPEG 2 API: it scales to fit the
+/// destination), decode only.
+#[cfg(feature = "bench-turbojpeg")]
+fn turbo(jpeg: &[u8]) {
+    let mut dec = turbojpeg::Decompressor::new().unwrap();
+    for den in [4, 8] {
+        let (w, h) = (3280 / den, 2464 / den);
+        let mut img = turbojpeg::Image {
+            pixels: vec![0u8; 3 * w * h],
+            width: w,
+            pitch: 3 * w,
+            height: h,
+            format: turbojpeg::PixelFormat::RGB,
+        };
+        row(
+            &format!("libjpeg-turbo at 1/{den}, decode only (no crop, no filter)"),
+            &times_ms(RUNS, || dec.decompress(jpeg, img.as_deref_mut()).unwrap()),
+        );
+    }
 }

@@ -1,11 +1,11 @@
-//! GelSight Mini frames to the working image: the camera's MJPEG 3280×2464 frame is decoded at
-//! reduced scale (JPEG DCT scaling, here 1/4: the IDCT produces 820×616 directly) instead of a
-//! full 8-megapixel decode, then the official preprocessing applies: 15 % cropped off each border
-//! and a box-filter resize to 320×240.
+//! GelSight Mini frames to the working image: the camera's MJPEG 3280×2464 frame is decoded at a
+//! quarter of its size (820×616, each pixel the mean of a 4×4 square of the full image; see
+//! `quarter.rs`) instead of a full 8-megapixel decode, then the official preprocessing applies:
+//! 15 % cropped off each border and a box-filter resize to 320×240.
 //!
-//! Decoding is the dominant CPU cost of the sensor path: a full decode + resize of an 8 MP frame
-//! takes several times longer (see `cargo bench --bench decode`).
+//! Decoding is the dominant CPU cost of the sensor path (`cargo bench --bench decode`).
 
+use super::quarter::QuarterError;
 use super::{FRAME_HEIGHT, FRAME_WIDTH};
 
 /// Share of each border the official GelSight preprocessing crops away.
@@ -21,16 +21,46 @@ pub enum DecodeError {
     TooSmall(u32, u32),
 }
 
-/// Decodes one MJPEG frame into `out` (RGB8, 320×240).
+/// Threads a frame's restart intervals are decoded on: the machine's cores, at most 4.
+pub fn decode_threads() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get()).min(4)
+}
+
+/// Decodes one MJPEG frame into `out` (RGB8, 320×240), its restart intervals (if it has them)
+/// on [`decode_threads`] threads.
 pub fn decode_frame(jpeg: &[u8], out: &mut [u8]) -> Result<(), DecodeError> {
+    decode_frame_on(jpeg, out, decode_threads())
+}
+
+/// The size, before cropping, that still covers 320×240 once [`CROP`] is cut off each border.
+fn wanted() -> (usize, usize) {
+    let keep = 1.0 - 2.0 * CROP;
+    ((FRAME_WIDTH as f64 / keep).ceil() as usize, (FRAME_HEIGHT as f64 / keep).ceil() as usize)
+}
+
+/// As [`decode_frame`], on up to `threads` threads. Frames large enough are decoded at a
+/// quarter of their size by [`super::quarter`]; the rest (small, progressive, …) by
+/// `jpeg-decoder` at the smallest scale that covers the working image.
+pub fn decode_frame_on(jpeg: &[u8], out: &mut [u8], threads: usize) -> Result<(), DecodeError> {
     assert_eq!(out.len(), (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize, "output must be 320×240 RGB");
+    match super::quarter::decode(jpeg, threads, wanted()) {
+        Ok(q) => {
+            let (cols, rows) = boxes(q.width as u32, q.height as u32)?;
+            q.box_filter(&cols, &rows, out);
+            Ok(())
+        }
+        Err(QuarterError::Unsupported(_)) => decode_scaled(jpeg, out),
+        Err(e @ QuarterError::Corrupt(_)) => Err(DecodeError::Jpeg(e.to_string())),
+    }
+}
+
+/// The `jpeg-decoder` path: its DCT scaling (1/8, 1/4, 1/2) at the smallest scale that covers
+/// the working image.
+pub fn decode_scaled(jpeg: &[u8], out: &mut [u8]) -> Result<(), DecodeError> {
     let mut decoder = jpeg_decoder::Decoder::new(jpeg);
     decoder.read_info().map_err(|e| DecodeError::Jpeg(e.to_string()))?;
-    // The smallest DCT scale whose cropped centre still covers 320×240.
-    let keep = 1.0 - 2.0 * CROP;
-    let want_w = (FRAME_WIDTH as f64 / keep).ceil() as u16;
-    let want_h = (FRAME_HEIGHT as f64 / keep).ceil() as u16;
-    let (w, h) = decoder.scale(want_w, want_h).map_err(|e| DecodeError::Jpeg(e.to_string()))?;
+    let (want_w, want_h) = wanted();
+    let (w, h) = decoder.scale(want_w as u16, want_h as u16).map_err(|e| DecodeError::Jpeg(e.to_string()))?;
     let pixels = decoder.decode().map_err(|e| DecodeError::Jpeg(e.to_string()))?;
     let format = decoder.info().map(|i| i.pixel_format).ok_or_else(|| DecodeError::Jpeg("no image info".into()))?;
     let channels = match format {
@@ -41,22 +71,35 @@ pub fn decode_frame(jpeg: &[u8], out: &mut [u8]) -> Result<(), DecodeError> {
     crop_resize(&pixels, w as u32, h as u32, channels, out)
 }
 
-/// Crops [`CROP`] off each border of an image and box-filters the rest to 320×240 RGB.
-pub fn crop_resize(src: &[u8], w: u32, h: u32, channels: usize, out: &mut [u8]) -> Result<(), DecodeError> {
+/// Source index ranges, one per output column or row.
+pub type Spans = Vec<(usize, usize)>;
+
+/// The source columns and rows each output column and row of the 320×240 working image averages,
+/// once [`CROP`] is cut off each border of a `w`×`h` image.
+pub fn boxes(w: u32, h: u32) -> Result<(Spans, Spans), DecodeError> {
     let (x0, y0) = ((w as f64 * CROP).round(), (h as f64 * CROP).round());
     let (cw, ch) = (w as f64 - 2.0 * x0, h as f64 - 2.0 * y0);
     if cw < FRAME_WIDTH as f64 || ch < FRAME_HEIGHT as f64 {
         return Err(DecodeError::TooSmall(w, h));
     }
-    let (sx, sy) = (cw / FRAME_WIDTH as f64, ch / FRAME_HEIGHT as f64);
+    // Source rows (columns) whose centres fall in each output row (column).
+    let spans = |start: f64, step: f64, n: u32| -> Vec<(usize, usize)> {
+        (0..n as usize)
+            .map(|o| {
+                let a = (start + o as f64 * step).round() as usize;
+                (a, ((start + (o + 1) as f64 * step).round() as usize).max(a + 1))
+            })
+            .collect()
+    };
+    Ok((spans(x0, cw / FRAME_WIDTH as f64, FRAME_WIDTH), spans(y0, ch / FRAME_HEIGHT as f64, FRAME_HEIGHT)))
+}
+
+/// Crops [`CROP`] off each border of an image and box-filters the rest to 320×240 RGB.
+pub fn crop_resize(src: &[u8], w: u32, h: u32, channels: usize, out: &mut [u8]) -> Result<(), DecodeError> {
+    let (cols, rows) = boxes(w, h)?;
     let stride = w as usize * channels;
-    for oy in 0..FRAME_HEIGHT as usize {
-        // Source rows whose centres fall in this output row.
-        let ya = (y0 + oy as f64 * sy).round() as usize;
-        let yb = ((y0 + (oy + 1) as f64 * sy).round() as usize).max(ya + 1);
-        for ox in 0..FRAME_WIDTH as usize {
-            let xa = (x0 + ox as f64 * sx).round() as usize;
-            let xb = ((x0 + (ox + 1) as f64 * sx).round() as usize).max(xa + 1);
+    for (oy, &(ya, yb)) in rows.iter().enumerate() {
+        for (ox, &(xa, xb)) in cols.iter().enumerate() {
             let mut sum = [0u32; 3];
             for y in ya..yb {
                 let row = &src[y * stride..];

@@ -7,6 +7,7 @@ pub mod decode;
 pub mod discovery;
 pub mod gelsight;
 pub mod import;
+pub mod quarter;
 pub mod recording;
 pub mod replay;
 

@@ -7,11 +7,20 @@ pub const CAMERA_WIDTH: u32 = 3280;
 pub const CAMERA_HEIGHT: u32 = 2464;
 
 pub fn camera_jpeg() -> Vec<u8> {
+    camera_jpeg_with_restarts(0)
+}
+
+/// The same frame with a restart marker every `interval` MCUs (0: none).
+pub fn camera_jpeg_with_restarts(interval: u16) -> Vec<u8> {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/gelsight/frame.png");
     let small = image::open(path).expect("fixture frame").to_rgb8();
     let big = image::imageops::resize(&small, CAMERA_WIDTH, CAMERA_HEIGHT, FilterType::CatmullRom);
     let mut out = Vec::new();
-    jpeg_encoder::Encoder::new(&mut out, 90)
+    let mut encoder = jpeg_encoder::Encoder::new(&mut out, 90);
+    if interval > 0 {
+        encoder.set_restart_interval(interval);
+    }
+    encoder
         .encode(big.as_raw(), CAMERA_WIDTH as u16, CAMERA_HEIGHT as u16, jpeg_encoder::ColorType::Rgb)
         .expect("encode");
     out
