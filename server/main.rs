@@ -137,6 +137,11 @@ struct ClosedLoopArgs {
     /// Only this object (repeat for more); default: all fourteen.
     #[arg(long = "object", value_name = "NAME")]
     objects: Vec<String>,
+    /// Send the frames the real sensor's way: scaled up to the camera's 3280×2464 and encoded as
+    /// its MJPEG (off the clock), over USB, and decoded as a real frame is (on the clock). Slow:
+    /// each frame's encoding takes wall time.
+    #[arg(long)]
+    real_path: bool,
     /// Instead of the experiment: this many grasps with a fault injected at a random moment,
     /// each checked against the fault's documented safe state.
     #[arg(long, value_name = "N")]
@@ -456,6 +461,7 @@ fn closed_loop(args: ClosedLoopArgs) -> anyhow::Result<()> {
         deterministic: args.deterministic,
         threads: args.threads.max(1),
         objects: args.objects,
+        real_path: args.real_path,
     };
     if let Some(n) = args.faults {
         let r = closed_loop::faults::run(&options, n, |g| {
@@ -497,6 +503,19 @@ fn closed_loop(args: ClosedLoopArgs) -> anyhow::Result<()> {
         r.force_policy,
         r.speed_vs_real_time
     );
+    if let Some(p) = &r.real_path {
+        eprintln!(
+            "real sensor path over {} frames: {:.0} kB MJPEG, transfer {:.1} ms, decode {:.1} ms (p99 {:.1}), \
+             rating {:.1} ms (p99 {:.1}) (medians)",
+            p.frames,
+            p.jpeg_kb_median,
+            p.transfer_ms_median,
+            p.decode_ms_median,
+            p.decode_ms_p99,
+            p.rating_ms_median,
+            p.rating_ms_p99
+        );
+    }
     write_json(&r, &args.json)
 }
 

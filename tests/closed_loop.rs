@@ -91,3 +91,22 @@ fn an_unknown_object_is_named_with_the_ones_there_are() {
     let e = closed_loop::run(&o, |_| {}).unwrap_err().to_string();
     assert!(e.contains("anvil") && e.contains("tomato"), "{e}");
 }
+
+#[test]
+fn a_grasp_on_the_real_sensor_path_holds_and_says_where_the_time_went() {
+    let o = Options { objects: vec!["drink can".into()], real_path: true, ..options(1, 0) };
+    let r = closed_loop::run(&o, |_| {}).unwrap();
+    assert_eq!(r.grasp_success_rate, 1.0, "{:#?}", r.failures);
+    let json = serde_json::to_value(&r).unwrap();
+    assert!(json["real_path"]["decode_ms_median"].is_number(), "{}", json["real_path"]);
+    let p = r.real_path.expect("a real-path run reports its path");
+    assert!(p.frames > 25, "every frame took the path: {}", p.frames);
+    assert!((100.0..2000.0).contains(&p.jpeg_kb_median), "{} kB", p.jpeg_kb_median);
+    let wire_ms = p.jpeg_kb_median * 1024.0 / sixthfinger::sim::tactile::USB_BYTES_PER_S * 1e3;
+    assert!((p.transfer_ms_median - wire_ms).abs() < 1.0, "{} ms for {} kB", p.transfer_ms_median, p.jpeg_kb_median);
+    assert!(p.decode_ms_median > 0.0 && p.decode_ms_p99 >= p.decode_ms_median);
+    assert!(p.rating_ms_median > 0.0);
+    // Without it, no such key.
+    let plain = serde_json::to_value(closed_loop::run(&options(1, 0), |_| {}).unwrap()).unwrap();
+    assert!(plain.get("real_path").is_none());
+}

@@ -22,7 +22,7 @@ use crate::servo::finger::Mx64Finger;
 use crate::servo::mx64::TendonRange;
 use crate::sim::mx64::VirtualMx64;
 use crate::sim::physics::{World, G};
-use crate::sim::tactile::VirtualCamera;
+use crate::sim::tactile::{PathStats, VirtualCamera};
 use crate::sim::wire::{InProcessServo, PortFault};
 use crate::sim::{Config as SimConfig, Sim};
 use crate::trial::{EndReason, Record};
@@ -30,6 +30,7 @@ use crate::units::Milliamps;
 use objects::{ObjectSpec, OBJECTS};
 use serde::Serialize;
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 /// What to run.
@@ -48,6 +49,9 @@ pub struct Options {
     pub threads: usize,
     /// Only these objects (by name); empty: all of them.
     pub objects: Vec<String>,
+    /// Frames take the real sensor's path: the camera's 3280×2464 MJPEG, its USB transfer and
+    /// the decode (`sim::tactile::VirtualCamera::real_path`).
+    pub real_path: bool,
 }
 
 impl Default for Options {
@@ -62,6 +66,7 @@ impl Default for Options {
             deterministic: false,
             threads: 1,
             objects: Vec::new(),
+            real_path: false,
         }
     }
 }
@@ -122,6 +127,36 @@ pub struct Report {
     pub deterministic: bool,
     /// Simulated seconds over wall seconds.
     pub speed_vs_real_time: f64,
+    /// A frame's capture (its exposure) → its decision on the control thread: transfer, decode,
+    /// rating and hand-over (the medians of the loop's telemetry at the end of each grasp).
+    pub capture_to_decision_ms_median: f64,
+    /// Where the frames' time went on the real sensor's path (with `real_path` only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub real_path: Option<PathReport>,
+}
+
+/// The real sensor path's costs per frame, medians and 99th percentiles over the run.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct PathReport {
+    pub frames: usize,
+    pub jpeg_kb_median: f64,
+    /// Exposure → the frame's last byte over USB.
+    pub transfer_ms_median: f64,
+    pub decode_ms_median: f64,
+    pub decode_ms_p99: f64,
+    /// The detectors' time per frame: the medians of the control loop's telemetry (its median
+    /// and 99th percentile over its last 250 frames) at the end of each grasp.
+    pub rating_ms_median: f64,
+    pub rating_ms_p99: f64,
+}
+
+/// What one object's series measured of the real path.
+#[derive(Default)]
+struct PathSample {
+    stats: PathStats,
+    rating_ms: Vec<f64>,
+    rating_ms_p99: Vec<f64>,
+    decision_ms: Vec<f64>,
 }
 
 /// The simulator and the control loop of one run, on one virtual clock.
@@ -133,6 +168,8 @@ pub(crate) struct Rig {
     pub port_fault: PortFault,
     pub cap: Milliamps,
     pub ended: Vec<EndReason>,
+    /// The real sensor path's costs, where the frames take it.
+    path: Option<Arc<Mutex<PathStats>>>,
 }
 
 /// The bus's USB latency: a U2D2 with its latency timer at 1 ms (`docs/architecture.md`).
@@ -144,7 +181,8 @@ impl Rig {
         let clock = if options.deterministic { VirtualClock::pure() } else { VirtualClock::default() };
         let sim_config = SimConfig { seed, ..SimConfig::default() };
         let sim = Sim::new(&sim_config, clock.now());
-        let camera = VirtualCamera::new(sim.clone(), clock.clone(), sim_config.fps, seed);
+        let mut camera = VirtualCamera::new(sim.clone(), clock.clone(), sim_config.fps, seed);
+        let path = options.real_path.then(|| camera.real_path());
         let device = VirtualMx64::new(sim.clone(), 1, TendonRange::default());
         let port = InProcessServo::new(device, sim.clone(), clock.clone(), BAUD, USB_LATENCY);
         let port_fault = port.fault();
@@ -173,6 +211,7 @@ impl Rig {
             port_fault,
             cap: options.settings.max_current_ma,
             ended: Vec::new(),
+            path,
         })
     }
 
@@ -475,18 +514,31 @@ fn rate(ok: usize, n: usize) -> f64 {
 
 /// The grasps of one object (its pours too, for the vessel), on a rig of their own.
 /// Also returns the simulated seconds it took.
-fn object_series(options: &Options, index: usize, pours: usize) -> Result<(Vec<GraspOutcome>, f64), EvalError> {
+fn object_series(options: &Options, index: usize, pours: usize) -> Result<Series, EvalError> {
     let object = &OBJECTS[index];
     let mut rig = Rig::new(options, options.seed.wrapping_add(index as u64))?;
     let mut rng = Rng::new(options.seed, index as u64 + 1);
-    let mut out = Vec::new();
-    for _ in 0..options.grasps_per_object {
-        out.push(grasp(&mut rig, object, false, &mut rng));
+    let (mut out, mut path) = (Vec::new(), PathSample::default());
+    for k in 0..options.grasps_per_object + pours {
+        out.push(grasp(&mut rig, object, k >= options.grasps_per_object, &mut rng));
+        let latency = rig.control.handle.telemetry.borrow().latency;
+        if latency.frames > 0 {
+            path.rating_ms.push(latency.perception_ms_median);
+            path.rating_ms_p99.push(latency.perception_ms_p99);
+            path.decision_ms.push(latency.decision_ms_median);
+        }
     }
-    for _ in 0..pours {
-        out.push(grasp(&mut rig, object, true, &mut rng));
+    if let Some(stats) = &rig.path {
+        path.stats = stats.lock().unwrap_or_else(|e| e.into_inner()).clone();
     }
-    Ok((out, rig.t()))
+    Ok(Series { outcomes: out, simulated_s: rig.t(), path })
+}
+
+/// One object's series: its grasps, the simulated seconds they took, the real path's costs.
+struct Series {
+    outcomes: Vec<GraspOutcome>,
+    simulated_s: f64,
+    path: PathSample,
 }
 
 /// Runs the whole evaluation; `progress` hears of each grasp as it ends.
@@ -504,8 +556,7 @@ pub fn run(options: &Options, progress: impl Fn(&GraspOutcome) + Sync) -> Result
         .collect();
     let chosen = &chosen;
     let threads = options.threads.clamp(1, chosen.len());
-    type Series = Result<(Vec<GraspOutcome>, f64), EvalError>;
-    let mut results: Vec<Option<Series>> = (0..OBJECTS.len()).map(|_| None).collect();
+    let mut results: Vec<Option<Result<Series, EvalError>>> = (0..OBJECTS.len()).map(|_| None).collect();
     std::thread::scope(|scope| {
         let progress = &progress;
         let workers: Vec<_> = (0..threads)
@@ -517,8 +568,8 @@ pub fn run(options: &Options, progress: impl Fn(&GraspOutcome) + Sync) -> Result
                             let i = chosen[k];
                             let pours = if i == vessel { options.pours } else { 0 };
                             let r = object_series(options, i, pours);
-                            if let Ok((v, _)) = &r {
-                                v.iter().for_each(progress);
+                            if let Ok(series) = &r {
+                                series.outcomes.iter().for_each(progress);
                             }
                             (i, r)
                         })
@@ -532,13 +583,34 @@ pub fn run(options: &Options, progress: impl Fn(&GraspOutcome) + Sync) -> Result
             }
         }
     });
-    let (mut all, mut simulated_s) = (Vec::new(), 0.0);
+    let (mut all, mut simulated_s, mut path) = (Vec::new(), 0.0, PathSample::default());
     for r in results.into_iter().flatten() {
-        let (outcomes, seconds) = r?;
-        all.extend(outcomes);
-        simulated_s += seconds;
+        let series = r?;
+        all.extend(series.outcomes);
+        simulated_s += series.simulated_s;
+        let (p, s) = (&mut path, series.path);
+        p.stats.jpeg_bytes.extend(s.stats.jpeg_bytes);
+        p.stats.transfer_ms.extend(s.stats.transfer_ms);
+        p.stats.decode_ms.extend(s.stats.decode_ms);
+        p.rating_ms.extend(s.rating_ms);
+        p.rating_ms_p99.extend(s.rating_ms_p99);
+        p.decision_ms.extend(s.decision_ms);
     }
-    Ok(report(options, &all, simulated_s / started.elapsed().as_secs_f64()))
+    let mut report = report(options, &all, simulated_s / started.elapsed().as_secs_f64());
+    report.capture_to_decision_ms_median = median(&mut path.decision_ms);
+    if options.real_path {
+        let mut s = path.stats;
+        report.real_path = Some(PathReport {
+            frames: s.decode_ms.len(),
+            jpeg_kb_median: median(&mut s.jpeg_bytes) / 1024.0,
+            transfer_ms_median: median(&mut s.transfer_ms),
+            decode_ms_median: median(&mut s.decode_ms),
+            decode_ms_p99: percentile(&mut s.decode_ms, 0.99),
+            rating_ms_median: median(&mut path.rating_ms),
+            rating_ms_p99: median(&mut path.rating_ms_p99),
+        });
+    }
+    Ok(report)
 }
 
 fn report(options: &Options, all: &[GraspOutcome], speed_vs_real_time: f64) -> Report {
@@ -585,5 +657,7 @@ fn report(options: &Options, all: &[GraspOutcome], speed_vs_real_time: f64) -> R
         seed: options.seed,
         deterministic: options.deterministic,
         speed_vs_real_time,
+        capture_to_decision_ms_median: f64::NAN,
+        real_path: None,
     }
 }

@@ -11,6 +11,7 @@ use super::Sim;
 use crate::clock::VirtualClock;
 use crate::sensor::capture::{Backoff, Camera, CaptureSource, Captured};
 use crate::sensor::{Frame, SensorError, TactileSource, Truth, FRAME_HEIGHT, FRAME_WIDTH};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 pub struct SimCamera {
@@ -110,6 +111,35 @@ pub struct VirtualCamera {
     next: Instant,
     seq: u64,
     was_slipping: bool,
+    /// The real sensor's path, where the frames take it.
+    path: Option<CameraPath>,
+}
+
+/// The GelSight Mini's own frame size.
+pub const CAMERA_WIDTH: usize = 3280;
+pub const CAMERA_HEIGHT: usize = 2464;
+/// USB 2.0's high-bandwidth isochronous limit, bytes per second (3 × 1024 bytes each 125 µs
+/// microframe), the most a UVC camera's stream gets.
+pub const USB_BYTES_PER_S: f64 = 24_576_000.0;
+/// The JPEG quality of the simulated camera's MJPEG.
+pub const MJPEG_QUALITY: u8 = 90;
+
+/// The real sensor's path for the closed loop: each exposure scaled up to the camera's
+/// 3280×2464 and JPEG-encoded (the camera's own work: off the clock), sent at
+/// [`USB_BYTES_PER_S`], then decoded to the working image as the capture thread decodes a real
+/// frame (on the clock).
+struct CameraPath {
+    /// Exposed frames on their way, with their JPEG and when the last byte arrives.
+    in_flight: std::collections::VecDeque<(Frame, Vec<u8>, Instant)>,
+    stats: Arc<Mutex<PathStats>>,
+}
+
+/// What the frames cost on the real path, frame by frame.
+#[derive(Clone, Debug, Default)]
+pub struct PathStats {
+    pub jpeg_bytes: Vec<f64>,
+    pub transfer_ms: Vec<f64>,
+    pub decode_ms: Vec<f64>,
 }
 
 impl VirtualCamera {
@@ -124,8 +154,89 @@ impl VirtualCamera {
             next,
             seq: 0,
             was_slipping: false,
+            path: None,
         }
     }
+
+    /// Sends the frames the real sensor's way (see [`CameraPath`]); returns where their costs
+    /// are counted.
+    pub fn real_path(&mut self) -> Arc<Mutex<PathStats>> {
+        let stats = Arc::new(Mutex::new(PathStats::default()));
+        self.path = Some(CameraPath { in_flight: Default::default(), stats: stats.clone() });
+        stats
+    }
+
+    /// The frame in flight whose last byte has arrived by `now`, decoded.
+    fn deliver(&mut self, now: Instant) -> Result<Option<Frame>, SensorError> {
+        let Some(path) = self.path.as_mut() else { return Ok(None) };
+        if path.in_flight.front().is_none_or(|f| f.2 > now) {
+            return Ok(None);
+        }
+        let (mut frame, jpeg, arrived) = path.in_flight.pop_front().expect("looked at");
+        let started = self.clock.now();
+        frame.rgb = vec![0u8; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
+        crate::sensor::decode::decode_frame(&jpeg, &mut frame.rgb)
+            .map_err(|e| SensorError::Lost(format!("the simulated camera's frame did not decode: {e}")))?;
+        let mut stats = path.stats.lock().unwrap_or_else(|e| e.into_inner());
+        stats.jpeg_bytes.push(jpeg.len() as f64);
+        stats.transfer_ms.push((arrived - frame.captured).as_secs_f64() * 1e3);
+        stats.decode_ms.push((self.clock.now() - started).as_secs_f64() * 1e3);
+        Ok(Some(frame))
+    }
+}
+
+/// `rgb` (`w`×`h`) scaled up by bilinear interpolation (pixel centres aligned) to fill the
+/// rectangle `inner` (x, y, width, height) of an `ow`×`oh` image; outside it the edge pixels
+/// repeat.
+pub fn upscale(rgb: &[u8], w: usize, h: usize, ow: usize, oh: usize, inner: (usize, usize, usize, usize)) -> Vec<u8> {
+    // Source position of each output column and row, in 1/256 of a pixel.
+    let taps = |n: usize, on: usize, start: usize, len: usize| -> Vec<(usize, u32)> {
+        (0..on)
+            .map(|o| {
+                let x = ((o as f64 - start as f64 + 0.5) * n as f64 / len as f64 - 0.5).clamp(0.0, (n - 1) as f64);
+                let i = (x.floor() as usize).min(n.saturating_sub(2));
+                (i, ((x - i as f64) * 256.0).round() as u32)
+            })
+            .collect()
+    };
+    let (xs, ys) = (taps(w, ow, inner.0, inner.2), taps(h, oh, inner.1, inner.3));
+    let mut out = vec![0u8; ow * oh * 3];
+    let mut row = vec![0u32; w * 3];
+    for (oy, &(y, fy)) in ys.iter().enumerate() {
+        let (a, b) = (&rgb[y * w * 3..][..w * 3], &rgb[(y + 1).min(h - 1) * w * 3..][..w * 3]);
+        for ((r, &a), &b) in row.iter_mut().zip(a).zip(b) {
+            *r = a as u32 * (256 - fy) + b as u32 * fy;
+        }
+        let line = &mut out[oy * ow * 3..][..ow * 3];
+        for (o, &(x, fx)) in line.chunks_exact_mut(3).zip(&xs) {
+            let x1 = (x + 1).min(w - 1);
+            for k in 0..3 {
+                let v = row[x * 3 + k] * (256 - fx) + row[x1 * 3 + k] * fx;
+                o[k] = ((v + (1 << 15)) >> 16) as u8;
+            }
+        }
+    }
+    out
+}
+
+/// The camera's MJPEG of a working-size frame, encoded at [`MJPEG_QUALITY`] without restart
+/// markers (whether the GelSight Mini's frames carry them is not known, so the decode is not
+/// credited with them). The working image is what the official preprocessing keeps of the
+/// camera's frame, so it is scaled up into the frame's centre, [`CROP`](crate::sensor::decode::CROP)
+/// short of each border, and the gel's margin around it repeats its edge.
+pub fn camera_mjpeg(rgb: &[u8]) -> Vec<u8> {
+    let crop = crate::sensor::decode::CROP;
+    let (x0, y0) = ((CAMERA_WIDTH as f64 * crop).round() as usize, (CAMERA_HEIGHT as f64 * crop).round() as usize);
+    let inner = (x0, y0, CAMERA_WIDTH - 2 * x0, CAMERA_HEIGHT - 2 * y0);
+    let big = upscale(rgb, FRAME_WIDTH as usize, FRAME_HEIGHT as usize, CAMERA_WIDTH, CAMERA_HEIGHT, inner);
+    let mut jpeg = Vec::with_capacity(1 << 20);
+    let mut encoder = jpeg_encoder::Encoder::new(&mut jpeg, MJPEG_QUALITY);
+    // 4:2:2, as a UVC camera's MJPEG made from its sensor's YUYV commonly is.
+    encoder.set_sampling_factor(jpeg_encoder::SamplingFactor::F_2_1);
+    encoder
+        .encode(&big, CAMERA_WIDTH as u16, CAMERA_HEIGHT as u16, jpeg_encoder::ColorType::Rgb)
+        .expect("a frame of the right size encodes");
+    jpeg
 }
 
 impl TactileSource for VirtualCamera {
@@ -135,7 +246,7 @@ impl TactileSource for VirtualCamera {
 
     fn poll_frame(&mut self, now: Instant) -> Result<Option<Frame>, SensorError> {
         if self.next > now {
-            return Ok(None);
+            return self.deliver(now);
         }
         // The newest exposure due; any older ones were dropped, as a camera drops them.
         let behind = (now - self.next).as_secs_f64() / self.period.as_secs_f64();
@@ -156,12 +267,73 @@ impl TactileSource for VirtualCamera {
         let (rgb, truth) = self.clock.excluding(|| expose(renderer, &contact, t, was_slipping));
         let seq = self.seq;
         self.seq += 1;
-        Ok(Some(Frame { seq, captured, width: FRAME_WIDTH, height: FRAME_HEIGHT, rgb, truth: Some(truth) }))
+        let frame = Frame { seq, captured, width: FRAME_WIDTH, height: FRAME_HEIGHT, rgb, truth: Some(truth) };
+        let Some(path) = self.path.as_mut() else { return Ok(Some(frame)) };
+        let jpeg = self.clock.excluding(|| camera_mjpeg(&frame.rgb));
+        let arrives = captured + Duration::from_secs_f64(jpeg.len() as f64 / USB_BYTES_PER_S);
+        path.in_flight.push_back((Frame { rgb: Vec::new(), ..frame }, jpeg, arrives));
+        self.deliver(now)
     }
 
     fn wait_until(&mut self, deadline: Instant) -> bool {
-        let early = self.next < deadline;
-        self.clock.sleep_until(if early { self.next } else { deadline });
+        let arrival = self.path.as_ref().and_then(|p| p.in_flight.front().map(|f| f.2));
+        let next = arrival.map_or(self.next, |a| a.min(self.next));
+        let early = next < deadline;
+        self.clock.sleep_until(if early { next } else { deadline });
         early
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn upscaling_keeps_flat_areas_flat_and_ramps_straight() {
+        let (w, h) = (8, 4);
+        let mut rgb = vec![0u8; w * h * 3];
+        for y in 0..h {
+            for x in 0..w {
+                rgb[(y * w + x) * 3..][..3].copy_from_slice(&[(x * 32) as u8, 100, (y * 60) as u8]);
+            }
+        }
+        let big = upscale(&rgb, w, h, 80, 40, (0, 0, 80, 40));
+        for y in 0..40 {
+            for x in 0..80 {
+                let p = &big[(y * 80 + x) * 3..][..3];
+                assert_eq!(p[1], 100, "a flat channel stays flat at ({x}, {y})");
+                // Between the centres of source pixels, the ramp is linear (x/10 − 0.45 source
+                // pixels, held at the edges).
+                let sx = (x as f64 / 10.0 + 0.05 - 0.5).clamp(0.0, 7.0);
+                assert!((p[0] as f64 - sx * 32.0).abs() <= 1.0, "({x}, {y}): {} against {}", p[0], sx * 32.0);
+            }
+        }
+    }
+
+    #[test]
+    fn on_the_real_path_a_frame_arrives_after_its_transfer_and_decoded() {
+        let clock = VirtualClock::default();
+        let sim = Sim::new(&SimConfig::default(), clock.now());
+        let mut camera = VirtualCamera::new(sim, clock.clone(), 25.0, 1);
+        let stats = camera.real_path();
+        // Exposed at once, but its bytes are still on the wire.
+        assert!(camera.poll_frame(clock.now()).unwrap().is_none());
+        let asked = clock.now();
+        assert!(camera.wait_until(asked + Duration::from_millis(39)), "wakes for the arrival, not the next exposure");
+        let frame = camera.poll_frame(clock.now()).unwrap().expect("arrived");
+        let exposed = frame.captured;
+        assert!(exposed <= asked && frame.seq == 0, "stamped at its exposure");
+        let s = stats.lock().unwrap().clone();
+        let kb = s.jpeg_bytes[0] / 1024.0;
+        assert!((100.0..2000.0).contains(&kb), "an 8-megapixel MJPEG frame: {kb:.0} kB");
+        let wire_ms = s.jpeg_bytes[0] / USB_BYTES_PER_S * 1e3;
+        assert!((s.transfer_ms[0] - wire_ms).abs() < 0.01, "{} ms on the wire", s.transfer_ms[0]);
+        assert!(s.decode_ms[0] > 0.0 && clock.now() - exposed >= Duration::from_secs_f64(wire_ms / 1e3));
+        // The decoded frame is the rendered one, through the camera's size and back.
+        let mut direct = VirtualCamera::new(Sim::new(&SimConfig::default(), exposed), VirtualClock::default(), 25.0, 1);
+        let rendered = direct.poll_frame(direct.clock.now()).unwrap().unwrap();
+        let mse = frame.rgb.iter().zip(&rendered.rgb).map(|(a, b)| (*a as f64 - *b as f64).powi(2)).sum::<f64>()
+            / frame.rgb.len() as f64;
+        assert!(10.0 * (255.0f64.powi(2) / mse).log10() > 35.0, "MSE {mse:.1}");
     }
 }
