@@ -17,7 +17,7 @@ use super::Detectors;
 use crate::clock::Clock;
 use crate::sensor::{Frame, SensorError, TactileSource};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError};
+use std::sync::mpsc::{self, Receiver, SyncSender, TryRecvError, TrySendError};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -226,22 +226,7 @@ impl Rating for RatingThread {
     }
 
     fn wait_until(&mut self, deadline: Instant) -> bool {
-        if self.waiting.is_some() {
-            return true;
-        }
-        match self.messages.recv_timeout(deadline.saturating_duration_since(Instant::now())) {
-            Ok(m) => {
-                self.waiting = Some(m);
-                true
-            }
-            Err(RecvTimeoutError::Timeout) => false,
-            // The thread is gone: the next poll says so. Not early, or a loop that waits here
-            // would spin.
-            Err(RecvTimeoutError::Disconnected) => {
-                crate::sensor::sleep_until(deadline);
-                false
-            }
-        }
+        crate::sensor::wait_on(&self.messages, &mut self.waiting, deadline)
     }
 
     fn restart(&mut self, why: Restart) -> u64 {

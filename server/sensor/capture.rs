@@ -12,7 +12,7 @@
 
 use super::{Frame, SensorError, TactileSource};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError};
+use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TryRecvError, TrySendError};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -213,22 +213,7 @@ impl TactileSource for CaptureSource {
     }
 
     fn wait_until(&mut self, deadline: Instant) -> bool {
-        if self.waiting.is_some() {
-            return true;
-        }
-        match self.messages.recv_timeout(deadline.saturating_duration_since(Instant::now())) {
-            Ok(m) => {
-                self.waiting = Some(m);
-                true
-            }
-            Err(RecvTimeoutError::Timeout) => false,
-            // The capture thread is gone: the next poll says so. Not early, or a loop that
-            // waits here would spin.
-            Err(RecvTimeoutError::Disconnected) => {
-                super::sleep_until(deadline);
-                false
-            }
-        }
+        super::wait_on(&self.messages, &mut self.waiting, deadline)
     }
 }
 

@@ -86,6 +86,27 @@ pub trait TactileSource: Send {
     }
 }
 
+/// [`TactileSource::wait_until`] for a source fed by a thread through `messages`: waits for the
+/// next message until `deadline` and keeps it in `waiting`, first in line for the next poll.
+pub(crate) fn wait_on<M>(messages: &std::sync::mpsc::Receiver<M>, waiting: &mut Option<M>, deadline: Instant) -> bool {
+    if waiting.is_some() {
+        return true;
+    }
+    match messages.recv_timeout(deadline.saturating_duration_since(Instant::now())) {
+        Ok(m) => {
+            *waiting = Some(m);
+            true
+        }
+        Err(std::sync::mpsc::RecvTimeoutError::Timeout) => false,
+        // The thread is gone: the next poll says so. Not early, or a loop that waits here
+        // would spin.
+        Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
+            sleep_until(deadline);
+            false
+        }
+    }
+}
+
 /// Sleeps until `deadline` (not at all if it has passed).
 pub fn sleep_until(deadline: Instant) {
     let now = Instant::now();
