@@ -372,6 +372,14 @@ async fn dashboard_streams_and_runs_a_grasp(kind: Kind) {
         r"return /^decision \d+\.\d \/ \d+\.\d ms · servo \d+\.\d \/ \d+\.\d ms$/.test(document.querySelector('#latency').textContent)",
     )
     .await;
+    // The rating thread's time per frame and the frames it skipped (a busy machine may make it
+    // skip some), flagged when it did.
+    b.until(
+        3.0,
+        "rating shown",
+        r"const e = document.querySelector('#rating'), m = /^\d+\.\d \/ \d+\.\d ms · (\d+) skipped$/.exec(e.textContent); return !!m && e.classList.contains('warn') === (m[1] !== '0')",
+    )
+    .await;
     b.screenshot("dashboard-holding").await;
     // The step rule is one of the grip settings, loaded into its select.
     assert_eq!(b.js("return document.querySelector('#set-force_policy').value").await, "fixed");
