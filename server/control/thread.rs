@@ -1,12 +1,14 @@
-//! The control thread: the only owner of the hardware and of the grasp state.
+//! The control thread: the only owner of the servo and of the grasp state.
 //!
-//! Each tick (`Controller::step`): drain commands → poll the tactile source → perceive → read the
-//! servo status → advance the grasp machine → write changed goals → publish. Publishing never
-//! waits: the latest telemetry and frame go out through `watch` (`send_replace`), events through
-//! `broadcast` (a slow viewer lags and skips ahead), database records through a bounded queue
-//! that a store task drains. So no viewer and no disk can delay a tick. Between ticks the thread
-//! waits on the tactile source, and a frame that arrives runs the next tick at once. The rules
-//! that keep the finger safe are in `safety.rs`; this file applies them.
+//! Each tick (`Controller::step`): drain commands → take the frames rated since the last tick
+//! (the rating thread owns the tactile source and the detectors, `perception/rating.rs`) and
+//! gate them → read the servo status → advance the grasp machine → write changed goals →
+//! publish. Publishing never waits: the latest telemetry and frame go out through `watch`
+//! (`send_replace`), events through `broadcast` (a slow viewer lags and skips ahead), database
+//! records through a bounded queue that a store task drains. So no viewer, no disk and no model
+//! can delay a tick. Between ticks the thread waits on the ratings, and a rated frame that
+//! arrives runs the next tick at once. The rules that keep the finger safe are in `safety.rs`;
+//! this file applies them.
 
 use super::grasp::{ActuatorGoal, GraspMachine, GraspState, Observation, Timing};
 use super::handle::{Channels, ControlSetup};
