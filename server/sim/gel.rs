@@ -183,15 +183,18 @@ impl GelRenderer {
         let n = contact.normal_n as f32;
         // Hertz: the contact radius grows with the cube root of the load.
         let a = if n > 0.0 { (30.0 * n.cbrt()).clamp(4.0, 100.0) } else { 0.0 };
-        let slide_px = contact.slip_disp_m as f32 * 1000.0 * PX_PER_MM;
-        // In gross slip the object, and with it the contact patch, travels along the gel.
-        let cy = cy + (PATCH_FOLLOW * slide_px).min(MAX_PATCH_TRAVEL_PX);
+        // Where the object sticks, the gel's surface and the object's imprint on it are carried
+        // along by the shear, as the markers are; in gross slip the object, and with it the
+        // contact patch, travels along the gel.
+        let stuck_px = SHEAR_PX_PER_N * contact.shear_n as f32;
+        let slide_px = contact.slip_disp_m as f32 * 1000.0 * PX_PER_MM + stuck_px;
+        let cy = cy + (PATCH_FOLLOW * (slide_px - stuck_px)).min(MAX_PATCH_TRAVEL_PX);
 
         for (o, b) in out.iter_mut().zip(self.background.iter()) {
             *o = (b * drift) as u8;
         }
         if a > 0.0 {
-            self.shade_contact(out, cx, cy, a, slide_px, drift);
+            self.shade_contact(out, cx, cy + stuck_px, a, slide_px, drift);
         }
         self.place_markers(contact, cx, cy, a);
         for m in 0..self.markers.len() {
