@@ -95,6 +95,8 @@ pub struct StreamingSlip<'a> {
     slip_threshold: f32,
     settle_frames: u64,
     contact_frames: u64,
+    /// Slip is watched, as the controller watches it from Holding on.
+    watching: bool,
     events: SlipEvents,
     started: bool,
 }
@@ -108,6 +110,7 @@ impl<'a> StreamingSlip<'a> {
             slip_threshold: settings.slip_threshold,
             settle_frames: (settle.as_secs_f64() * fps).ceil() as u64,
             contact_frames: 0,
+            watching: false,
             events: SlipEvents::default(),
             started: false,
         }
@@ -121,8 +124,10 @@ impl<'a> StreamingSlip<'a> {
         }
         let p = self.perception.process(frame, self.touch_threshold, self.slip_threshold);
         self.contact_frames = if p.in_contact { self.contact_frames + 1 } else { 0 };
-        // As the controller, which watches slip once the grip has settled.
-        let counts = self.events.update(p.slipping, self.contact_frames > self.settle_frames);
+        // As the controller, which watches slip once the grip has settled, or from a slip the
+        // detector is sure of while it settles, on.
+        self.watching = p.in_contact && (self.watching || p.sure || self.contact_frames > self.settle_frames);
+        let counts = self.events.update(p.slipping, self.watching);
         (p.in_contact, p.slipping, counts)
     }
 }

@@ -70,6 +70,9 @@ pub struct Observation {
     pub slipping: bool,
     /// The newest frame's slip probability.
     pub slip: f32,
+    /// The newest frame's slip detector is sure of the slip: it is acted on while the grip still
+    /// settles, too.
+    pub slip_sure: bool,
     /// When the newest frame, the one `slipping` judges, was captured.
     pub seen_at: Instant,
     pub closure: Closure,
@@ -344,7 +347,12 @@ impl GraspMachine {
                 if obs.in_contact {
                     self.last_contact = now;
                 }
-                if in_state >= self.timing.settle {
+                if obs.slipping && obs.slip_sure {
+                    // The settle time keeps the pressing from passing for slip; a slip the
+                    // detector is sure of is no pressing.
+                    self.enter(GraspState::Holding, now, "a sure slip while the grip settled");
+                    self.hold(obs);
+                } else if in_state >= self.timing.settle {
                     self.enter(GraspState::Holding, now, "watching for slip");
                 }
             }
@@ -461,6 +469,7 @@ mod tests {
                 in_contact: false,
                 slipping: false,
                 slip: 0.0,
+                slip_sure: false,
                 seen_at: now,
                 closure: Closure(0.0),
                 present_current: Milliamps(0),
@@ -556,6 +565,24 @@ mod tests {
         assert_eq!(kinds.iter().filter(|k| **k == EventKind::Slip).count(), 1);
         assert!(kinds.iter().filter(|k| **k == EventKind::ForceStep).count() >= 3);
         assert_eq!(r.m.state(), GraspState::Regrip, "no 'slip stopped' while it goes on");
+    }
+
+    #[test]
+    fn a_sure_slip_is_answered_while_the_grip_settles() {
+        let mut r = Rig::new();
+        r.m.start(r.now).unwrap();
+        r.obs.closure = Closure(0.56);
+        r.obs.in_contact = true;
+        r.run(10);
+        assert_eq!(r.m.state(), GraspState::Touching);
+        let initial = r.m.goal().current;
+        r.obs.slipping = true;
+        r.obs.slip = 0.99;
+        r.obs.slip_sure = true;
+        r.run(10);
+        assert_eq!(r.m.state(), GraspState::Regrip, "answered at once, not after the settle time");
+        assert!(r.m.goal().current > initial, "the grip is raised on the same tick");
+        assert_eq!(r.m.slip_count(), 1);
     }
 
     #[test]

@@ -220,6 +220,7 @@ impl Controller {
             // goes on must not look stopped on the ticks between frames.
             slipping: self.percept.slipping,
             slip: self.percept.slip,
+            slip_sure: self.percept.sure,
             seen_at: self.last_frame_at,
             closure: self.status.closure,
             present_current: self.status.present_current,

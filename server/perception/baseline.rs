@@ -157,8 +157,11 @@ pub struct MarkerFlowSlip {
     finder: MarkerFinder,
     previous: Vec<[f32; 2]>,
     current: Vec<[f32; 2]>,
-    /// Last frame's score, px/frame.
+    imprint: ImprintTracker,
+    /// Last frame's marker score: the markers' common motion, px/frame.
     pub last_score: f32,
+    /// Last frame's imprint score: the object's imprint moving over the markers, px/frame.
+    pub last_imprint: f32,
 }
 
 impl MarkerFlowSlip {
@@ -167,7 +170,9 @@ impl MarkerFlowSlip {
             finder: MarkerFinder::new(),
             previous: Vec::with_capacity(256),
             current: Vec::with_capacity(256),
+            imprint: ImprintTracker::default(),
             last_score: 0.0,
+            last_imprint: 0.0,
         }
     }
 
@@ -177,8 +182,8 @@ impl MarkerFlowSlip {
         self.current.extend_from_slice(self.finder.find(frame));
     }
 
-    /// Magnitude of the mean displacement of the markers that moved, px/frame.
-    fn common_motion(&self) -> f32 {
+    /// The mean displacement of the markers that moved, px/frame.
+    fn common_motion_vector(&self) -> [f32; 2] {
         let (mut sum, mut moving) = ([0f32; 2], 0u32);
         for c in &self.current {
             let nearest = self
@@ -197,9 +202,9 @@ impl MarkerFlowSlip {
         }
         // At least four movers to call it a field: a lone marker jumping is noise.
         if moving < 4 {
-            return 0.0;
+            return [0.0, 0.0];
         }
-        sum[0].hypot(sum[1]) / moving as f32
+        [sum[0] / moving as f32, sum[1] / moving as f32]
     }
 }
 
@@ -216,14 +221,186 @@ impl SlipDetector for MarkerFlowSlip {
 
     fn reset(&mut self) {
         self.previous.clear();
+        self.imprint.reset();
         self.last_score = 0.0;
+        self.last_imprint = 0.0;
     }
 
     fn slip_probability(&mut self, frame: &Frame) -> f32 {
         self.find_markers(frame);
-        self.last_score = if self.previous.is_empty() { 0.0 } else { self.common_motion() };
+        let (markers, imprint) = if self.previous.is_empty() {
+            self.imprint.push(frame);
+            ([0.0, 0.0], None)
+        } else {
+            (self.common_motion_vector(), self.imprint.push(frame))
+        };
+        self.last_score = markers[0].hypot(markers[1]);
+        self.last_imprint = imprint.map_or(0.0, |[x, y]| (x - markers[0]).hypot(y - markers[1]));
         std::mem::swap(&mut self.previous, &mut self.current);
-        logistic(self.last_score, 0.35, 0.08)
+        logistic(self.last_score, MARKER_SLIP_PX, 0.08).max(logistic(self.last_imprint, IMPRINT_SLIP_PX, 0.1))
+    }
+
+    fn sure_level(&self) -> Option<f32> {
+        Some(SURE)
+    }
+}
+
+/// The markers' common motion rated as slip with probability 0.5, px/frame.
+const MARKER_SLIP_PX: f32 = 0.35;
+/// The imprint's motion over the markers rated as slip with probability 0.5, px/frame (0.08 mm).
+const IMPRINT_SLIP_PX: f32 = 0.6;
+/// A slip probability the baseline is sure of in one frame: the markers' common motion at
+/// 0.59 px/frame, or the imprint 1.9 px/frame over them.
+const SURE: f32 = 0.95;
+
+/// Luma darker than this is a marker dot (or its rim) and tells nothing of the imprint.
+const IMPRINT_DARK: u32 = 85;
+/// A half-resolution pixel that holds some of a marker dot.
+const MARKED: i16 = -1;
+/// A half-resolution pixel this far from the untouched gel is part of the imprint.
+const IMPRINT_DELTA: i16 = 6;
+/// The largest imprint shift searched, half-resolution px a frame (1.3 mm at full resolution).
+const IMPRINT_REACH: i32 = 10;
+/// Fewer imprint pixels than this is no imprint to follow.
+const MIN_IMPRINT_PIXELS: usize = 60;
+/// The most imprint pixels compared (an even sample of them); bounds the cost of a large contact.
+const MAX_IMPRINT_PIXELS: usize = 2048;
+
+/// Follows the object's imprint on the gel from frame to frame: the shift, searched over
+/// ±[`IMPRINT_REACH`] half-resolution pixels, that best matches the last frame's imprint (its
+/// difference to the untouched gel, marker dots left out) to this frame's. A sliding object
+/// carries its imprint across the gel while the markers, fixed in the gel, stay behind; under a
+/// grip that holds, the two move together.
+#[derive(Default)]
+pub struct ImprintTracker {
+    /// Half-resolution luma of the untouched gel (the first frame after a reset), of the last
+    /// frame and of this one; and the imprint pixels of the last frame.
+    reference: Vec<i16>,
+    previous: Vec<i16>,
+    current: Vec<i16>,
+    points: Vec<u32>,
+    size: (usize, usize),
+}
+
+impl ImprintTracker {
+    pub fn reset(&mut self) {
+        self.reference.clear();
+    }
+
+    /// Takes the next frame; returns the imprint's shift since the last one, full-resolution px,
+    /// or None without a reference, without an imprint or without a clear best match.
+    pub fn push(&mut self, frame: &Frame) -> Option<[f32; 2]> {
+        let (w, h) = (frame.width as usize / 2, frame.height as usize / 2);
+        let len = w * h;
+        for v in [&mut self.reference, &mut self.previous, &mut self.current] {
+            crate::frame_arena::reserve_lasting(v, len);
+        }
+        crate::frame_arena::reserve_lasting(&mut self.points, MAX_IMPRINT_PIXELS);
+        self.current.clear();
+        let row = frame.width as usize * 3;
+        for y in 0..h {
+            let (top, bottom) = (&frame.rgb[2 * y * row..][..row], &frame.rgb[(2 * y + 1) * row..][..row]);
+            self.current.extend((0..w).map(|x| {
+                let luma = |px: &[u8]| px[0] as u32 * 77 + px[1] as u32 * 150 + px[2] as u32 * 29;
+                let i = 6 * x;
+                let four = [
+                    luma(&top[i..i + 3]),
+                    luma(&top[i + 3..i + 6]),
+                    luma(&bottom[i..i + 3]),
+                    luma(&bottom[i + 3..i + 6]),
+                ];
+                if four.iter().any(|&l| l < IMPRINT_DARK << 8) {
+                    MARKED
+                } else {
+                    (four.iter().sum::<u32>() >> 10) as i16
+                }
+            }));
+        }
+        let fresh = self.reference.len() != len || self.size != (w, h);
+        self.size = (w, h);
+        if fresh {
+            self.reference.clear();
+            self.reference.extend_from_slice(&self.current);
+        }
+        let shift = if fresh || self.previous.len() != len { None } else { self.shift() };
+        std::mem::swap(&mut self.previous, &mut self.current);
+        shift
+    }
+
+    /// The best shift from `previous` to `current`, full-resolution px.
+    fn shift(&mut self) -> Option<[f32; 2]> {
+        let (w, h) = self.size;
+        let reach = IMPRINT_REACH as usize;
+        if w <= 2 * reach || h <= 2 * reach {
+            return None;
+        }
+        let (reference, previous) = (&self.reference, &self.previous);
+        let imprint = |i: usize| {
+            reference[i] != MARKED && previous[i] != MARKED && (previous[i] - reference[i]).abs() >= IMPRINT_DELTA
+        };
+        let inner = || (reach..h - reach).flat_map(move |y| (reach..w - reach).map(move |x| y * w + x));
+        let count = inner().filter(|&i| imprint(i)).count();
+        if count < MIN_IMPRINT_PIXELS {
+            return None;
+        }
+        let stride = count.div_ceil(MAX_IMPRINT_PIXELS);
+        self.points.clear();
+        self.points.extend(inner().filter(|&i| imprint(i)).step_by(stride).map(|i| i as u32));
+        // Mean absolute difference of the imprint at each shift, over the points whose shifted
+        // place is no marker either.
+        let side = 2 * IMPRINT_REACH + 1;
+        let mut costs = [f32::INFINITY; (2 * IMPRINT_REACH as usize + 1) * (2 * IMPRINT_REACH as usize + 1)];
+        for dy in -IMPRINT_REACH..=IMPRINT_REACH {
+            for dx in -IMPRINT_REACH..=IMPRINT_REACH {
+                let offset = dy as isize * w as isize + dx as isize;
+                let (mut sum, mut n) = (0u32, 0u32);
+                for &p in &self.points {
+                    let (p, q) = (p as usize, (p as isize + offset) as usize);
+                    let (c, r) = (self.current[q], self.reference[q]);
+                    if c != MARKED && r != MARKED {
+                        sum += ((c - r) - (self.previous[p] - self.reference[p])).unsigned_abs() as u32;
+                        n += 1;
+                    }
+                }
+                if 2 * n as usize >= self.points.len() {
+                    costs[((dy + IMPRINT_REACH) * side + dx + IMPRINT_REACH) as usize] = sum as f32 / n as f32;
+                }
+            }
+        }
+        let cost = |dx: i32, dy: i32| costs[((dy + IMPRINT_REACH) * side + dx + IMPRINT_REACH) as usize];
+        let (mut bx, mut by) = (0, 0);
+        for dy in -IMPRINT_REACH..=IMPRINT_REACH {
+            for dx in -IMPRINT_REACH..=IMPRINT_REACH {
+                if cost(dx, dy) < cost(bx, by) {
+                    (bx, by) = (dx, dy);
+                }
+            }
+        }
+        // A flat imprint (no texture, no edge in reach) matches everywhere alike: a shift must
+        // match clearly better than none, or the imprint stayed within a pixel.
+        let still = cost(0, 0);
+        if !(cost(bx, by) < 0.8 * still && still - cost(bx, by) > 0.5) {
+            (bx, by) = (0, 0);
+        }
+        // Sub-pixel: the vertex of the parabola through the best cost and its two neighbours.
+        let refine = |lo: f32, mid: f32, hi: f32| {
+            let curve = lo - 2.0 * mid + hi;
+            if curve.is_finite() && curve > 0.0 {
+                (0.5 * (lo - hi) / curve).clamp(-0.5, 0.5)
+            } else {
+                0.0
+            }
+        };
+        let at = |dx: i32, dy: i32| {
+            if dx.abs() <= IMPRINT_REACH && dy.abs() <= IMPRINT_REACH {
+                cost(dx, dy)
+            } else {
+                f32::INFINITY
+            }
+        };
+        let fx = bx as f32 + refine(at(bx - 1, by), at(bx, by), at(bx + 1, by));
+        let fy = by as f32 + refine(at(bx, by - 1), at(bx, by), at(bx, by + 1));
+        Some([2.0 * fx, 2.0 * fy])
     }
 }
 
@@ -278,8 +455,54 @@ mod tests {
             .collect();
         let mut s = MarkerFlowSlip::new();
         let probs: Vec<f32> = frames(&states).iter().map(|f| s.slip_probability(f)).collect();
-        let firing = probs.iter().filter(|p| **p > 0.5).count();
-        assert!(firing >= 15, "slip rated {probs:?} {:?}", s.last_score);
+        let mut gates = crate::perception::Gates::new(s.sure_level());
+        let decided: Vec<bool> = probs.iter().map(|p| gates.update(0.9, *p, 0.5, 0.5).1).collect();
+        assert!(decided[3..].iter().all(|d| *d), "slip decided from the third frame on and all along: rated {probs:?}");
+    }
+
+    /// A grip that holds while the load on it rises: the shear drags the markers and the imprint
+    /// together, and nothing slides.
+    #[test]
+    fn a_rising_load_on_a_grip_that_holds_is_not_slip() {
+        let states: Vec<_> = (0..20)
+            .map(|i| ContactState { normal_n: 3.0, shear_n: 0.1 * i as f64, stick_ratio: 0.8, ..Default::default() })
+            .collect();
+        let mut s = MarkerFlowSlip::new();
+        let f = frames(&states);
+        let worst = f.iter().map(|f| s.slip_probability(f)).fold(0f32, f32::max);
+        assert!(worst < 0.2, "a held object under a rising load rated {worst} (imprint {})", s.last_imprint);
+    }
+
+    /// The first frame of a slow slide (0.15 mm, 2.4 px) carries the imprint past the markers,
+    /// and the baseline is sure of it at once, before the markers' own flow says anything.
+    #[test]
+    fn a_slide_is_sure_from_its_first_frame() {
+        let held = ContactState { normal_n: 3.0, shear_n: 2.3, stick_ratio: 0.1, ..Default::default() };
+        let sliding = |mm: f64| ContactState {
+            normal_n: 3.0,
+            shear_n: 1.9,
+            stick_ratio: 0.0,
+            slipping: true,
+            slip_disp_m: mm / 1000.0,
+        };
+        let f = frames(&[ContactState::default(), held, held, held, sliding(0.15), sliding(0.3)]);
+        let mut s = MarkerFlowSlip::new();
+        let rated: Vec<f32> = f.iter().map(|f| s.slip_probability(f)).collect();
+        assert!(rated[2..4].iter().all(|p| *p < 0.2), "held: {rated:?}");
+        assert!(rated[4] >= s.sure_level().unwrap(), "the slide's first frame: {rated:?}, imprint {}", s.last_imprint);
+        let mut gates = crate::perception::Gates::new(s.sure_level());
+        let decided: Vec<bool> = rated.iter().map(|p| gates.update(0.9, *p, 0.5, 0.5).1).collect();
+        assert_eq!(decided[2..], [false, false, true, true], "slip decided on the slide's first frame");
+    }
+
+    #[test]
+    fn the_imprint_of_a_frameless_gel_follows_nothing() {
+        let f = frames(&[ContactState::default(); 3]);
+        let mut t = ImprintTracker::default();
+        assert_eq!(t.push(&f[0]), None, "the first frame is the reference");
+        assert_eq!(t.push(&f[1]), None, "no imprint on the untouched gel");
+        t.reset();
+        assert_eq!(t.push(&f[2]), None, "a reset takes a new reference");
     }
 
     #[test]

@@ -4,6 +4,10 @@
 //!
 //! A gate is a hysteresis: a decision turns on after `on_frames` consecutive frames at or above
 //! the threshold and off after `off_frames` consecutive frames below `off_ratio` × threshold.
+//! A slip detector may name a level it is sure of in one frame
+//! ([`SlipDetector::sure_level`](super::SlipDetector::sure_level)): a frame at or above it (and
+//! the threshold) turns slip on at once. The learned detectors name none; their rule is the one
+//! the training scores with.
 
 /// How a gate debounces one probability.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -23,15 +27,23 @@ pub const SLIP: GateRule = GateRule { on_frames: 2, off_frames: 3, off_ratio: 0.
 pub struct Gates {
     contact: Hysteresis,
     slip: Hysteresis,
+    slip_sure: Option<f32>,
+    /// The last frame was in contact and at the sure level.
+    sure: bool,
 }
 
 impl Default for Gates {
     fn default() -> Self {
-        Gates { contact: Hysteresis::of(CONTACT), slip: Hysteresis::of(SLIP) }
+        Gates::new(None)
     }
 }
 
 impl Gates {
+    /// Gates whose slip turns on in one frame at `slip_sure` or above (see the module's doc).
+    pub fn new(slip_sure: Option<f32>) -> Gates {
+        Gates { contact: Hysteresis::of(CONTACT), slip: Hysteresis::of(SLIP), slip_sure, sure: false }
+    }
+
     /// Both decisions start over (a new grasp).
     pub fn reset(&mut self) {
         self.contact.reset();
@@ -46,18 +58,20 @@ impl Gates {
     /// One frame's probabilities; returns (in contact, slipping).
     pub fn update(&mut self, touch: f32, slip: f32, touch_threshold: f32, slip_threshold: f32) -> (bool, bool) {
         let (in_contact, _) = self.contact.feed(CONTACT, touch, touch_threshold);
+        self.sure = false;
         if !in_contact {
             self.slip.reset();
             return (false, false);
         }
-        let (slipping, _) = self.slip.feed(SLIP, slip, slip_threshold);
+        self.sure = self.slip_sure.is_some_and(|sure| slip >= sure.max(slip_threshold));
+        let (slipping, _) = if self.sure { self.slip.turn_on() } else { self.slip.feed(SLIP, slip, slip_threshold) };
         (true, slipping)
     }
 
     /// One frame's probabilities as a [`Percept`](super::Percept).
     pub fn decide(&mut self, touch: f32, slip: f32, touch_threshold: f32, slip_threshold: f32) -> super::Percept {
         let (in_contact, slipping) = self.update(touch, slip, touch_threshold, slip_threshold);
-        super::Percept { touch, slip, in_contact, slipping }
+        super::Percept { touch, slip, in_contact, slipping, sure: self.sure }
     }
 }
 
@@ -111,6 +125,14 @@ impl Hysteresis {
         self.update(p >= threshold, p < rule.off_ratio * threshold)
     }
 
+    /// Turns on now, whatever the run so far; returns (active, turned_on_now).
+    fn turn_on(&mut self) -> (bool, bool) {
+        let was = self.active;
+        self.active = true;
+        self.run = 0;
+        (true, !was)
+    }
+
     /// Feeds one frame's comparison results; returns (active, turned_on_now).
     pub fn update(&mut self, above_on: bool, below_off: bool) -> (bool, bool) {
         let towards_change = if self.active { below_off } else { above_on };
@@ -156,6 +178,30 @@ mod tests {
         assert_eq!(g.update(0.1, 0.9, 0.5, 0.5), (false, false), "out of contact: slip starts over");
         g.update(0.9, 0.9, 0.5, 0.5);
         assert_eq!(g.update(0.9, 0.9, 0.5, 0.5), (true, false), "two frames again before slip");
+    }
+
+    #[test]
+    fn a_sure_frame_turns_slip_on_at_once() {
+        let mut g = Gates::new(Some(0.95));
+        for _ in 0..2 {
+            g.update(0.9, 0.0, 0.5, 0.5);
+        }
+        assert_eq!(g.update(0.9, 0.9, 0.5, 0.5), (true, false), "0.9 is not sure: two frames");
+        assert_eq!(g.update(0.9, 0.2, 0.5, 0.5), (true, false));
+        assert_eq!(g.update(0.9, 0.96, 0.5, 0.5), (true, true), "sure: one frame");
+        for _ in 0..2 {
+            assert_eq!(g.update(0.9, 0.96, 0.5, 0.5), (true, true));
+        }
+        for _ in 0..3 {
+            g.update(0.9, 0.1, 0.5, 0.5);
+        }
+        assert_eq!(g.update(0.9, 0.1, 0.5, 0.5), (true, false), "three quiet frames end it as before");
+        assert_eq!(g.update(0.9, 0.96, 0.98, 0.98), (true, false), "a threshold over the sure level rules");
+        let mut plain = Gates::default();
+        for _ in 0..2 {
+            plain.update(0.9, 0.0, 0.5, 0.5);
+        }
+        assert_eq!(plain.update(0.9, 0.99, 0.5, 0.5), (true, false), "without a sure level: two frames");
     }
 
     /// `models/slip_gate.json` is what the Python training reads: it must say what this file does.

@@ -41,6 +41,12 @@ pub trait SlipDetector: Send {
     fn reset(&mut self);
     /// Probability (0–1) that the object slips at `frame`.
     fn slip_probability(&mut self, frame: &Frame) -> f32;
+    /// A probability this detector is sure of in one frame: at or above it (and the grasp's
+    /// threshold) the slip gate turns on at once, without waiting for a second frame. None: the
+    /// gate's [`SLIP`](gate::SLIP) rule alone.
+    fn sure_level(&self) -> Option<f32> {
+        None
+    }
     /// As [`TouchDetector::warm_up`].
     fn warm_up(&mut self) {}
 }
@@ -53,6 +59,8 @@ pub struct Percept {
     pub in_contact: bool,
     /// Slip is going on (debounced).
     pub slipping: bool,
+    /// This frame's slip probability reached the slip detector's sure level (see [`gate`]).
+    pub sure: bool,
 }
 
 /// The touch and slip detectors: frames in, probabilities out, with the history a slip
@@ -104,7 +112,8 @@ pub struct Perception {
 
 impl Perception {
     pub fn new(touch: Box<dyn TouchDetector>, slip: Box<dyn SlipDetector>) -> Perception {
-        Perception { detectors: Detectors { touch, slip }, gates: Gates::default() }
+        let gates = Gates::new(slip.sure_level());
+        Perception { detectors: Detectors { touch, slip }, gates }
     }
 
     /// The non-learned baselines.
