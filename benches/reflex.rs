@@ -5,7 +5,8 @@
 //!
 //! Run: `cargo bench --bench reflex` (release build, about a minute). The comparison rows, from
 //! the same run: capture → grip written (`servo_ms`, the finger's own delay without the detector)
-//! and one frame period (the slip gate fires on its second frame over the threshold). For scale,
+//! and one frame period (a frame the detector is sure of decides at once, any other on the second
+//! frame over the threshold). For scale,
 //! not measured here: the human slip reflex, 74 ± 9 ms (Johansson & Westling 1987).
 
 #[path = "../tests/common/mod.rs"]
@@ -63,7 +64,7 @@ async fn main() {
         f("servo_ms_median"),
         f("servo_ms_p99")
     );
-    println!("  one frame period (the slip gate's second frame): 40.0 ms");
+    println!("  one frame period (the wait for a frame; an unsure slip waits for a second): 40.0 ms");
     println!(
         "  reaction − servo path = {:.1} ms ≈ {:.2} frame periods of detection",
         f("slip_reaction_ms_median") - f("servo_ms_median"),

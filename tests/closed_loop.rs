@@ -75,6 +75,23 @@ fn on_a_pure_clock_the_same_seed_gives_the_same_run() {
     assert_ne!(other.outcomes[0].grasp_time_s, None);
 }
 
+/// On a pure clock the answer to a slip depends only on the frames, the gate and the loop: the
+/// baseline decides most slips on their first frame, so half of them are answered within 50 ms,
+/// and none waits for more than three frames.
+#[test]
+fn slips_are_answered_within_a_frame_or_two_of_their_onset() {
+    let o = Options {
+        deterministic: true,
+        objects: vec!["drink can".into(), "ceramic mug".into(), "paper cup".into()],
+        ..options(4, 3)
+    };
+    let r = closed_loop::run(&o, |_| {}).unwrap();
+    assert!(r.slips_answered >= 5 && r.slips_unanswered == 0, "{} / {}", r.slips_answered, r.slips_unanswered);
+    assert!(r.latency_ms_median <= 50.0, "median {} ms", r.latency_ms_median);
+    let slowest = r.outcomes.iter().flat_map(|o| o.latencies_ms.iter().copied()).fold(0.0, f64::max);
+    assert!(slowest <= 130.0, "slowest {slowest} ms");
+}
+
 #[test]
 fn every_injected_fault_ends_in_its_documented_safe_state() {
     let n = std::env::var("SIXTHFINGER_FAULT_GRASPS").ok().and_then(|v| v.parse().ok()).unwrap_or(160);

@@ -67,12 +67,13 @@ async fn pouring_into_a_held_cup_raises_the_grip_until_it_holds() {
     assert!(latency["grip_changes"].as_u64().unwrap() >= 3, "the touch and two force steps at least: {latency}");
     let servo = latency["servo_ms_median"].as_f64().unwrap();
     assert!(servo > 0.0 && servo < 100.0, "capture → servo write within a few ticks: {latency}");
-    // The whole reflex, from the simulator's true slip onset to the raised grip on the servo: the
-    // slip gate's two frames (40 ms) at least, and the detector's own delay.
+    // The whole reflex, from the simulator's true slip onset to the raised grip on the servo: a
+    // pour's load surge can decide it on the frame the slide begins in (docs/evaluation.md), an
+    // unsure slip waits for a second frame; never as long as half a second.
     eprintln!("slip reaction: {latency}");
     assert!(latency["slips_answered"].as_u64().unwrap() >= 1, "the pouring slip was answered: {latency}");
     let reaction = latency["slip_reaction_ms_median"].as_f64().unwrap();
-    assert!((40.0..500.0).contains(&reaction), "true slip onset → grip raised: {latency}");
+    assert!(reaction > 0.0 && reaction < 500.0, "true slip onset → grip raised: {latency}");
 
     let (code, _) = s.press("/api/v1/grasp/release").await;
     assert_eq!(code, 200);

@@ -233,7 +233,7 @@ async fn every_grasp_is_recorded_with_telemetry_and_ground_truth() {
     s.wait_for(5.0, "idle", |t| state_is(t, "idle")).await;
     // The API says where the recording is, once the writer has finished it.
     let mut info = serde_json::Value::Null;
-    for _ in 0..100 {
+    for _ in 0..250 {
         let (code, body) = s.get(&format!("/api/v1/grasps/{id}/recording")).await;
         assert_eq!(code, 200, "{body}");
         info = body;

@@ -304,6 +304,12 @@ impl Rng {
     }
 }
 
+/// Whether a slip that begins in `state` is one the grip must answer: the finger is on the object.
+fn watched(state: crate::control::grasp::GraspState) -> bool {
+    use crate::control::grasp::GraspState;
+    matches!(state, GraspState::Touching | GraspState::Holding | GraspState::Regrip)
+}
+
 /// How a slip onset and the grip's answer to it are matched.
 #[derive(Default)]
 struct SlipWatch {
@@ -333,7 +339,6 @@ impl SlipWatch {
 
 /// Runs one grasp (or pour) of `object` on `rig`.
 fn grasp(rig: &mut Rig, object: &ObjectSpec, pour: bool, rng: &mut Rng) -> GraspOutcome {
-    use crate::control::grasp::GraspState;
     let mass_g = if pour { objects::POUR_START_G } else { object.mass_g };
     rig.place(object, mass_g, rng);
     let mut cap_violations = 0;
@@ -370,7 +375,7 @@ fn grasp(rig: &mut Rig, object: &ObjectSpec, pour: bool, rng: &mut Rng) -> Grasp
     rig.run_until(t_start + 6.0, &mut cap_violations, |r| {
         let state = r.state();
         r.world(|w| {
-            watch.look(w, state == GraspState::Holding);
+            watch.look(w, watched(state));
             dropped |= w.object.dropped;
             if let Some(t0) = w.object.contact_since {
                 if w.t >= t0 + w.params.lift_time_s {
@@ -406,7 +411,7 @@ fn grasp(rig: &mut Rig, object: &ObjectSpec, pour: bool, rng: &mut Rng) -> Grasp
             let state = r.state();
             r.world(|w| {
                 w.object.mass_kg += add / 1000.0;
-                watch.look(w, state == GraspState::Holding);
+                watch.look(w, watched(state));
                 dropped |= w.object.dropped;
             });
             poured >= total || dropped || !state.is_grasping()
@@ -422,7 +427,7 @@ fn grasp(rig: &mut Rig, object: &ObjectSpec, pour: bool, rng: &mut Rng) -> Grasp
             let state = r.state();
             r.world(|w| {
                 w.object.disturbance_n = if t >= jerk_at && t < jerk_at + jerk_for { jerk_n } else { 0.0 };
-                watch.look(w, state == GraspState::Holding);
+                watch.look(w, watched(state));
                 dropped |= w.object.dropped;
             });
             dropped || !state.is_grasping()
@@ -433,7 +438,7 @@ fn grasp(rig: &mut Rig, object: &ObjectSpec, pour: bool, rng: &mut Rng) -> Grasp
     rig.run_until(hold_until, &mut cap_violations, |r| {
         let state = r.state();
         r.world(|w| {
-            watch.look(w, state == GraspState::Holding);
+            watch.look(w, watched(state));
             dropped |= w.object.dropped;
         });
         dropped || !state.is_grasping()

@@ -40,7 +40,7 @@ impl Default for GraspSettings {
             touch_threshold: 0.5,
             slip_threshold: 0.5,
             patient_button: true,
-            force_policy: StepRule::Scaled,
+            force_policy: StepRule::Fixed,
         }
     }
 }
