@@ -58,6 +58,8 @@ pub type MarkerPositions = [[f32; 2]; MARKER_COLS * MARKER_ROWS];
 /// The renderer; holds the precomputed illumination so a frame costs little more than a copy.
 pub struct GelRenderer {
     background: Vec<f32>,
+    /// The sensor's fixed-pattern noise, per pixel and channel: the same in every frame.
+    grain: Vec<i8>,
     rest: MarkerPositions,
     noise: Noise,
     /// Marker positions of the last rendered frame.
@@ -167,7 +169,8 @@ impl GelRenderer {
                 rest[r * MARKER_COLS + c] = [ox + MARKER_PITCH * c as f32, oy + MARKER_PITCH * r as f32];
             }
         }
-        GelRenderer { background, rest, noise: Noise::new(seed), markers: rest, indenter: Indenter::Sphere }
+        let grain = (0..W * H * 3).map(|_| (noise.next_u64() % 7) as i8 - 3).collect();
+        GelRenderer { background, grain, rest, noise: Noise::new(seed), markers: rest, indenter: Indenter::Sphere }
     }
 
     /// Marker positions without any contact.
@@ -201,11 +204,17 @@ impl GelRenderer {
             let [mx, my] = self.markers[m];
             draw_dot(out, mx, my, MARKER_RADIUS);
         }
-        for px in out.chunks_exact_mut(3) {
+        // Fixed-pattern noise, and a level of temporal noise on one channel in 16: the recordings'
+        // frames change by about 0.1 level a pixel from frame to frame where nothing moves.
+        for (px, grain) in out.chunks_exact_mut(3).zip(self.grain.chunks_exact(3)) {
             let r = self.noise.next_u64();
-            for (k, v) in px.iter_mut().enumerate() {
-                let d = ((r >> (k * 8)) & 7) as i16 - 3;
-                *v = (*v as i16 + d).clamp(0, 255) as u8;
+            for (k, (v, g)) in px.iter_mut().zip(grain).enumerate() {
+                let d = match (r >> (k * 8)) & 31 {
+                    0 => -1,
+                    1 => 1,
+                    _ => 0,
+                };
+                *v = (*v as i16 + *g as i16 + d).clamp(0, 255) as u8;
             }
         }
     }
