@@ -393,7 +393,12 @@ impl GraspMachine {
             // The refractory time runs on the frames' clock: the next step waits for a frame
             // captured that long after the one that prompted the last step. Between frames
             // the slip state is the newest frame's, which cannot show what the last step did.
-            if let Some(next) = self.policy.on_slip(self.goal.current, obs.slip, self.last_raise, obs.seen_at) {
+            // A step answers a frame that shows slip itself. The gate stays on through a few
+            // quiet frames so that one slip counts once; those frames are no reason to squeeze.
+            let shows_slip = obs.slip >= self.policy.threshold;
+            let raised =
+                shows_slip.then(|| self.policy.on_slip(self.goal.current, obs.slip, self.last_raise, obs.seen_at));
+            if let Some(next) = raised.flatten() {
                 self.goal.current = next;
                 self.last_raise = Some(obs.seen_at);
                 self.emit(EventKind::ForceStep, format!("grip raised to {next}"));
@@ -437,10 +442,12 @@ mod tests {
 
     const MS: Duration = Duration::from_millis(1);
 
-    /// The settings these tests were written for: 500 mA on touch, a fixed 100 mA step.
+    /// The settings these tests were written for: 500 mA on touch, a fixed 100 mA step, 150 ms
+    /// between steps.
     fn settings() -> GraspSettings {
         GraspSettings {
             initial_current_ma: Milliamps(500),
+            refractory_ms: 150,
             force_policy: crate::control::force::StepRule::Fixed,
             ..GraspSettings::default()
         }
@@ -503,6 +510,11 @@ mod tests {
                 self.m.tick(&self.obs);
             }
         }
+        /// The frames show slip (probability 1, the gate on) or none.
+        fn slipping(&mut self, on: bool) {
+            self.obs.slipping = on;
+            self.obs.slip = if on { 1.0 } else { 0.0 };
+        }
         fn kinds(&mut self) -> Vec<EventKind> {
             self.m.drain_events().map(|e| e.kind).collect()
         }
@@ -521,7 +533,7 @@ mod tests {
         assert_eq!(r.m.goal().current, Milliamps(500), "initial grip on touch");
         r.run(200);
         assert_eq!(r.m.state(), GraspState::Holding);
-        r.obs.slipping = true;
+        r.slipping(true);
         r.run(10);
         assert_eq!(r.m.state(), GraspState::Regrip);
         assert_eq!(r.m.goal().current, Milliamps(600));
@@ -529,7 +541,7 @@ mod tests {
         assert_eq!(r.m.goal().current, Milliamps(600), "refractory: no second step within 150 ms");
         r.run(60);
         assert_eq!(r.m.goal().current, Milliamps(700));
-        r.obs.slipping = false;
+        r.slipping(false);
         r.run(200);
         assert_eq!(r.m.state(), GraspState::Holding);
         assert_eq!(r.m.slip_count(), 1);
@@ -554,7 +566,7 @@ mod tests {
         r.obs.in_contact = true;
         r.run(10);
         // The slip starts while the grip settles: its onset comes in Touching.
-        r.obs.slipping = true;
+        r.slipping(true);
         r.run(10);
         assert_eq!(r.m.state(), GraspState::Touching);
         r.run(200);
@@ -576,7 +588,7 @@ mod tests {
         r.run(10);
         assert_eq!(r.m.state(), GraspState::Touching);
         let initial = r.m.goal().current;
-        r.obs.slipping = true;
+        r.slipping(true);
         r.obs.slip = 0.99;
         r.obs.slip_sure = true;
         r.run(10);
@@ -597,7 +609,7 @@ mod tests {
         r.run(200);
         assert_eq!(r.m.state(), GraspState::Holding);
         r.run(30);
-        r.obs.slipping = true;
+        r.slipping(true);
         r.run(10); // a frame tick
         assert_eq!(r.m.goal().current, Milliamps(600), "the first step at once");
         // 150 ms later the newest frame was captured 120 ms after the one that prompted the step.
@@ -611,6 +623,22 @@ mod tests {
         r.run(400);
         assert_eq!(r.m.goal().current, Milliamps(900));
         assert_eq!(r.kinds().into_iter().filter(|k| *k == EventKind::State).count(), 0, "after {states} changes");
+    }
+
+    #[test]
+    fn quiet_frames_while_the_slip_gate_turns_off_raise_nothing() {
+        let mut r = Rig::holding();
+        r.slipping(true);
+        r.run(10);
+        assert_eq!(r.m.goal().current, Milliamps(600), "the step");
+        // The gate stays on through quiet frames (it needs three to turn off) past the
+        // refractory interval: the frames themselves show no slip.
+        r.obs.slip = 0.1;
+        r.run(300);
+        assert_eq!(r.m.goal().current, Milliamps(600), "no second step on quiet frames");
+        r.obs.slip = 0.8;
+        r.run(10);
+        assert_eq!(r.m.goal().current, Milliamps(700), "a frame that shows slip again is answered");
     }
 
     #[test]
@@ -638,13 +666,13 @@ mod tests {
         r.obs.in_contact = true;
         r.obs.closure = Closure(0.6);
         r.run(300);
-        r.obs.slipping = true;
+        r.slipping(true);
         r.obs.slip = 1.0;
         r.run(10);
         r.run(150);
         r.run(10);
         assert_eq!(r.m.goal().current, Milliamps(700), "two steps from 500");
-        r.obs.slipping = false;
+        r.slipping(false);
         r.run(900);
         assert_eq!(r.m.goal().current, Milliamps(700), "no easing within a second of the slip");
         r.run(3000);
@@ -760,8 +788,8 @@ mod tests {
                     0 => { let _ = r.m.start(r.now); }
                     1 => r.m.release(r.now),
                     2 => { r.obs.in_contact = !r.obs.in_contact; }
-                    3 => { r.obs.slipping = true; }
-                    4 => { r.obs.slipping = false; }
+                    3 => { r.slipping(true); }
+                    4 => { r.slipping(false); }
                     5 => {
                         let s = GraspSettings {
                             max_current_ma: Milliamps(value),

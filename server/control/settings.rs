@@ -36,7 +36,7 @@ impl Default for GraspSettings {
             initial_current_ma: Milliamps(300),
             force_step_ma: Milliamps(100),
             max_current_ma: Milliamps(1500),
-            refractory_ms: 150,
+            refractory_ms: 120,
             touch_threshold: 0.5,
             slip_threshold: 0.5,
             patient_button: true,
