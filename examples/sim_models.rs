@@ -4,8 +4,9 @@
 //! the models, which learned real frames, read the renderer's frames differently
 //! (docs/evaluation.md, "The learned detectors on simulated gel").
 //!
-//! Run: `cargo run --release --example sim_models [NORMAL_N [SLIDE_MM_PER_FRAME]]` (defaults 4 N,
-//! 0.1 mm a frame).
+//! Run: `cargo run --release --example sim_models [NORMAL_N [SLIDE_MM_PER_FRAME [TREMOR_N]]]`
+//! (defaults 4 N, 0.1 mm a frame, no tremor: the amplitude of a 9 Hz shear oscillation added
+//! while the object is held, the shake of an arm).
 
 use sixthfinger::perception::baseline::{DiffTouch, MarkerFlowSlip};
 use sixthfinger::perception::features::SlipFeatures;
@@ -23,11 +24,12 @@ const PHASES: [&str; 5] = ["untouched", "pressing", "load < 0.4 Î¼N", "load 0.4â
 const STARTS: [u32; 6] = [1, 5, 15, 27, 40, 70];
 
 /// The contact at frame `f` of the script.
-fn script(f: u32, normal_n: f64, slide_m: f64) -> ContactState {
+fn script(f: u32, normal_n: f64, slide_m: f64, tremor_n: f64) -> ContactState {
+    let shake = tremor_n * (f as f64 / 25.0 * 9.0 * std::f64::consts::TAU).sin();
     let stuck = |q: f64| ContactState {
         normal_n,
-        shear_n: q,
-        stick_ratio: (1.0 - q / (MU * normal_n)).cbrt(),
+        shear_n: (q + shake).max(0.0),
+        stick_ratio: (1.0 - (q + shake).max(0.0) / (MU * normal_n)).min(1.0).cbrt(),
         ..Default::default()
     };
     match f {
@@ -51,10 +53,10 @@ fn median(v: &mut [f32]) -> f32 {
 
 fn main() {
     let arg = |k: usize, default: f64| std::env::args().nth(k).map_or(default, |s| s.parse().expect("a number"));
-    let (normal_n, slide_m) = (arg(1, 4.0), arg(2, 0.1) * 1e-3);
+    let (normal_n, slide_m, tremor_n) = (arg(1, 4.0), arg(2, 0.1) * 1e-3, arg(3, 0.0));
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
     let load = |e: sixthfinger::perception::model::ModelError| -> ! { panic!("{e}") };
-    println!("{normal_n} N, sliding {} mm a frame; medians per phase", slide_m * 1e3);
+    println!("{normal_n} N, sliding {} mm a frame, tremor {tremor_n} N; medians per phase", slide_m * 1e3);
     println!("| indenter | phase | touch CNN | touch baseline | GRU | clip transformer | fused | slip baseline | frame change |");
     println!("|---|---|---|---|---|---|---|---|---|");
     for (k, indenter) in
@@ -70,7 +72,7 @@ fn main() {
         let mut rows = vec![vec![Vec::new(); 7]; PHASES.len()];
         for f in 0..STARTS[PHASES.len()] {
             let mut rgb = vec![0u8; 320 * 240 * 3];
-            renderer.render(&script(f, normal_n, slide_m), f as f64 / 25.0, &mut rgb);
+            renderer.render(&script(f, normal_n, slide_m, tremor_n), f as f64 / 25.0, &mut rgb);
             let frame = Frame { seq: f as u64, captured: Instant::now(), width: 320, height: 240, rgb, truth: None };
             // Frame 1 is the untouched reference, as the controller takes it at Start.
             if f == 1 {
