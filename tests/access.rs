@@ -437,9 +437,13 @@ async fn hostile_input_on_the_account_routes_gets_the_json_error() {
     let raw = |body: &'static str| {
         reqwest::Client::new().post(s.url("/api/v1/session")).header("content-type", "application/json").body(body)
     };
-    for (body, want) in
-        [("{", 422), ("[]", 422), (r#"{"username": "a"}"#, 422), (r#"{"username":"a","password":"b","x":1}"#, 422)]
-    {
+    for (body, want) in [
+        ("{", 400),
+        ("not json", 400),
+        ("[]", 422),
+        (r#"{"username": "a"}"#, 422),
+        (r#"{"username":"a","password":"b","x":1}"#, 422),
+    ] {
         let r = raw(body).send().await.unwrap();
         assert_eq!(r.status().as_u16(), want, "{body}");
         let v: Value = r.json().await.unwrap();

@@ -127,6 +127,22 @@ async fn every_rejection_is_the_json_error_naming_its_field() {
     assert!(error_of(&body).0.contains("/api/v1/state does not take DELETE"), "the whole path: {body}");
     let (code, body) = s.post("/api/v1/grasp/start", json!({"object_id": "abc"})).await;
     assert_eq!((code, error_of(&body).1), (422, Some("object_id")), "{body}");
+    // A body that is not JSON is a bad request on every route, whichever way it is parsed.
+    for path in ["/api/v1/grasp/start", "/api/v1/settings"] {
+        let method = if path.ends_with("settings") { reqwest::Method::PUT } else { reqwest::Method::POST };
+        let r = s
+            .http
+            .request(method, s.url(path))
+            .header("content-type", "application/json")
+            .body("{")
+            .send()
+            .await
+            .unwrap();
+        let code = r.status().as_u16();
+        let body: serde_json::Value = r.json().await.unwrap();
+        assert_eq!(code, 400, "{path}: {body}");
+        assert!(!error_of(&body).0.is_empty(), "{path}: {body}");
+    }
     s.stop().await;
 }
 

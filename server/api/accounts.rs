@@ -51,9 +51,9 @@ pub async fn sign_in(State(s): State<AppState>, request: Request) -> Response {
             return AppError::new(StatusCode::PAYLOAD_TOO_LARGE, "too_large", message).into_response();
         }
     };
-    let b: SignIn = match serde_path_to_error::deserialize(&mut serde_json::Deserializer::from_slice(&body)) {
+    let b: SignIn = match super::json_body(&body) {
         Ok(b) => b,
-        Err(e) => return AppError::bad_body(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()).into_response(),
+        Err(e) => return e.into_response(),
     };
     let username = b.username.trim().to_string();
     let note = |detail: String| AuditNote { actor: Some((username.clone(), Role::Observer)), detail };

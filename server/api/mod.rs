@@ -155,8 +155,20 @@ pub(crate) fn optional_body<T: serde::de::DeserializeOwned + Default>(body: &Byt
     if body.iter().all(u8::is_ascii_whitespace) {
         return Ok(T::default());
     }
-    serde_path_to_error::deserialize(&mut serde_json::Deserializer::from_slice(body))
-        .map_err(|e| AppError::bad_body(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()))
+    json_body(body)
+}
+
+/// Parses a JSON body as the `Json` extractor would answer it: a body that is not JSON at all is
+/// a bad request (400); JSON of the wrong shape is 422, with the field it names.
+pub(crate) fn json_body<T: serde::de::DeserializeOwned>(body: &[u8]) -> ApiResult<T> {
+    use serde_json::error::Category;
+    serde_path_to_error::deserialize(&mut serde_json::Deserializer::from_slice(body)).map_err(|e| {
+        let status = match e.inner().classify() {
+            Category::Data => StatusCode::UNPROCESSABLE_ENTITY,
+            Category::Syntax | Category::Eof | Category::Io => StatusCode::BAD_REQUEST,
+        };
+        AppError::bad_body(status, e.to_string())
+    })
 }
 
 async fn start_grasp(State(s): State<AppState>, ApiBody(body): ApiBody) -> ApiResult<axum::response::Response> {
