@@ -301,7 +301,7 @@ impl ImprintTracker {
         for y in 0..h {
             let (top, bottom) = (&frame.rgb[2 * y * row..][..row], &frame.rgb[(2 * y + 1) * row..][..row]);
             self.current.extend((0..w).map(|x| {
-                let luma = |px: &[u8]| px[0] as u32 * 77 + px[1] as u32 * 150 + px[2] as u32 * 29;
+                let luma = crate::sensor::luma_x256;
                 let i = 6 * x;
                 let four = [
                     luma(&top[i..i + 3]),

@@ -57,9 +57,14 @@ impl Frame {
     /// Luma (0–255) at (x, y), integer Rec. 601 weights.
     #[inline]
     pub fn luma(&self, x: u32, y: u32) -> u8 {
-        let [r, g, b] = self.pixel(x, y);
-        ((r as u32 * 77 + g as u32 * 150 + b as u32 * 29) >> 8) as u8
+        (luma_x256(&self.pixel(x, y)) >> 8) as u8
     }
+}
+
+/// 256 × the luma of the RGB pixel `px` starts with (integer Rec. 601 weights, 0–65 280).
+#[inline]
+pub fn luma_x256(px: &[u8]) -> u32 {
+    px[0] as u32 * 77 + px[1] as u32 * 150 + px[2] as u32 * 29
 }
 
 /// A sensor failure the control thread must react to.
