@@ -5,6 +5,20 @@
 use sixthfinger::closed_loop::{self, faults, Options};
 use sixthfinger::control::settings::GraspSettings;
 use sixthfinger::units::Milliamps;
+use std::sync::{RwLock, RwLockReadGuard, RwLockWriteGuard};
+
+/// The rig charges the wall time of its work to the virtual clock, so runs side by side on two
+/// cores slow each other's simulated computer. The real-path run, the heaviest, faulted under a
+/// loaded CI machine; it runs alone, the others side by side.
+static CORES: RwLock<()> = RwLock::new(());
+
+fn shared() -> RwLockReadGuard<'static, ()> {
+    CORES.read().unwrap_or_else(|e| e.into_inner())
+}
+
+fn alone() -> RwLockWriteGuard<'static, ()> {
+    CORES.write().unwrap_or_else(|e| e.into_inner())
+}
 
 fn options(grasps: usize, pours: usize) -> Options {
     Options { grasps_per_object: grasps, pours, threads: 2, ..Options::default() }
@@ -12,6 +26,7 @@ fn options(grasps: usize, pours: usize) -> Options {
 
 #[test]
 fn a_short_experiment_holds_every_object_and_pour_without_crushing_or_passing_the_cap() {
+    let _cores = shared();
     let r = closed_loop::run(&options(2, 3), |_| {}).unwrap();
     assert_eq!((r.grasps, r.pours), (28, 3));
     assert_eq!(r.per_object.len(), 14, "the paper's nine and five more");
@@ -48,6 +63,7 @@ fn a_short_experiment_holds_every_object_and_pour_without_crushing_or_passing_th
 
 #[test]
 fn a_grip_that_starts_too_hard_is_counted_as_crushing_the_bread() {
+    let _cores = shared();
     let settings = GraspSettings { initial_current_ma: Milliamps(500), ..GraspSettings::default() };
     let o = Options { settings, objects: vec!["bread roll".into()], pours: 0, ..options(2, 0) };
     let r = closed_loop::run(&o, |_| {}).unwrap();
@@ -58,6 +74,7 @@ fn a_grip_that_starts_too_hard_is_counted_as_crushing_the_bread() {
 
 #[test]
 fn on_a_pure_clock_the_same_seed_gives_the_same_run() {
+    let _cores = shared();
     let o = Options {
         deterministic: true,
         objects: vec!["ceramic mug".into(), "paper cup".into()],
@@ -80,6 +97,7 @@ fn on_a_pure_clock_the_same_seed_gives_the_same_run() {
 /// and none waits for more than three frames.
 #[test]
 fn slips_are_answered_within_a_frame_or_two_of_their_onset() {
+    let _cores = shared();
     let o = Options {
         deterministic: true,
         objects: vec!["drink can".into(), "ceramic mug".into(), "paper cup".into()],
@@ -94,6 +112,7 @@ fn slips_are_answered_within_a_frame_or_two_of_their_onset() {
 
 #[test]
 fn every_injected_fault_ends_in_its_documented_safe_state() {
+    let _cores = shared();
     let n = std::env::var("SIXTHFINGER_FAULT_GRASPS").ok().and_then(|v| v.parse().ok()).unwrap_or(160);
     let r = faults::run(&options(0, 0), n, |_| {}).unwrap();
     assert_eq!(r.fault_grasps, n);
@@ -104,6 +123,7 @@ fn every_injected_fault_ends_in_its_documented_safe_state() {
 
 #[test]
 fn an_unknown_object_is_named_with_the_ones_there_are() {
+    let _cores = shared();
     let o = Options { objects: vec!["anvil".into()], ..options(1, 0) };
     let e = closed_loop::run(&o, |_| {}).unwrap_err().to_string();
     assert!(e.contains("anvil") && e.contains("tomato"), "{e}");
@@ -111,6 +131,7 @@ fn an_unknown_object_is_named_with_the_ones_there_are() {
 
 #[test]
 fn a_grasp_on_the_real_sensor_path_holds_and_says_where_the_time_went() {
+    let _cores = alone();
     let o = Options { objects: vec!["drink can".into()], real_path: true, ..options(1, 0) };
     let r = closed_loop::run(&o, |_| {}).unwrap();
     assert_eq!(r.grasp_success_rate, 1.0, "{:#?}", r.failures);

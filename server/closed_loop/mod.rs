@@ -228,6 +228,15 @@ impl Rig {
         self.control.handle.telemetry.borrow().state
     }
 
+    /// The grasp state, and the fault's words where there is one.
+    pub fn state_said(&self) -> String {
+        let t = self.control.handle.telemetry.borrow();
+        match &t.fault {
+            Some(why) => format!("state {}: {why}", t.state.as_str()),
+            None => format!("state {}", t.state.as_str()),
+        }
+    }
+
     /// One control tick and the wait for the next; counts a goal current over the cap.
     pub fn tick(&mut self, violations: &mut usize) {
         self.control.cycle();
@@ -392,7 +401,7 @@ fn grasp(rig: &mut Rig, object: &ObjectSpec, pour: bool, rng: &mut Rng) -> Grasp
     });
     let Some(secured_at) = secured else {
         let why = if dropped { "dropped while lifting" } else { "never held" };
-        fail(&mut out, format!("{why} (state {})", rig.state().as_str()));
+        fail(&mut out, format!("{why} ({})", rig.state_said()));
         return finish(rig, out, watch, cap_violations);
     };
     out.grasp_time_s = Some(secured_at - t_start);
@@ -455,9 +464,9 @@ fn grasp(rig: &mut Rig, object: &ObjectSpec, pour: bool, rng: &mut Rng) -> Grasp
         }
     }
     if dropped {
-        fail(&mut out, format!("dropped while held (state {})", rig.state().as_str()));
+        fail(&mut out, format!("dropped while held ({})", rig.state_said()));
     } else if !rig.state().is_grasping() {
-        fail(&mut out, format!("the grasp ended by itself (state {})", rig.state().as_str()));
+        fail(&mut out, format!("the grasp ended by itself ({})", rig.state_said()));
     }
     finish(rig, out, watch, cap_violations)
 }
