@@ -204,8 +204,8 @@ impl GelRenderer {
             let [mx, my] = self.markers[m];
             draw_dot(out, mx, my, MARKER_RADIUS);
         }
-        // Fixed-pattern noise, and a level of temporal noise on one channel in 16: the recordings'
-        // frames change by about 0.1 level a pixel from frame to frame where nothing moves.
+        // Fixed-pattern noise, and a level of temporal noise on one channel in 16: the real
+        // sensor's frames barely change from frame to frame where nothing moves (simulator.md).
         for (px, grain) in out.chunks_exact_mut(3).zip(self.grain.chunks_exact(3)) {
             let r = self.noise.next_u64();
             for (k, (v, g)) in px.iter_mut().zip(grain).enumerate() {
