@@ -142,6 +142,12 @@ struct ClosedLoopArgs {
     /// each frame's encoding takes wall time.
     #[arg(long)]
     real_path: bool,
+    /// Record every grasp's frames, as rendered and with their ground truth, under DIR (new or
+    /// empty), as a labelled dataset laid out like the real recordings: `grasps.csv` and one
+    /// video per grasp, labelled `slip` if the object slid. `eval features` and the training
+    /// scripts read it (models/README.md).
+    #[arg(long, value_name = "DIR")]
+    record: Option<PathBuf>,
     /// Instead of the experiment: this many grasps with a fault injected at a random moment,
     /// each checked against the fault's documented safe state.
     #[arg(long, value_name = "N")]
@@ -462,6 +468,7 @@ fn closed_loop(args: ClosedLoopArgs) -> anyhow::Result<()> {
         threads: args.threads.max(1),
         objects: args.objects,
         real_path: args.real_path,
+        record: args.record,
     };
     if let Some(n) = args.faults {
         let r = closed_loop::faults::run(&options, n, |g| {

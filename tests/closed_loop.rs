@@ -148,3 +148,35 @@ fn a_grasp_on_the_real_sensor_path_holds_and_says_where_the_time_went() {
     let plain = serde_json::to_value(closed_loop::run(&options(1, 0), |_| {}).unwrap()).unwrap();
     assert!(plain.get("real_path").is_none());
 }
+
+#[test]
+fn a_recorded_run_is_a_dataset_that_eval_slip_scores_by_its_truth() {
+    let _cores = shared();
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("grasps");
+    let o = Options {
+        objects: vec!["drink can".into(), "bread roll".into()],
+        deterministic: true,
+        record: Some(root.clone()),
+        ..options(1, 0)
+    };
+    let r = closed_loop::run(&o, |_| {}).unwrap();
+    let labels = std::fs::read_to_string(root.join("grasps.csv")).unwrap();
+    let rows: Vec<&str> = labels.lines().collect();
+    assert_eq!(rows[0], "object,grasp,label,camera_0");
+    // The heavy can slips as it is lifted at the initial grip; the light roll does not.
+    assert_eq!(r.outcomes.iter().map(|g| !g.latencies_ms.is_empty()).collect::<Vec<_>>(), [true, false]);
+    assert_eq!(
+        rows[1..],
+        [
+            "sim_drink_can,s1-g001,slip,sim_drink_can/s1-g001.avi",
+            "sim_bread_roll,s1-g001,stable,sim_bread_roll/s1-g001.avi"
+        ]
+    );
+    let models = sixthfinger::eval::default_models_dir();
+    let scored = sixthfinger::eval::eval_slip(&root, "baseline", &models, |_| {}).unwrap();
+    assert_eq!((scored.slip_videos, scored.stable_videos), (1, 1));
+    assert_eq!(scored.slip_recall, 1.0, "the baseline answered the can's slip in the run, so it finds it again");
+    let again = closed_loop::run(&o, |_| {}).unwrap_err().to_string();
+    assert!(again.contains("not empty"), "a second run does not mix into the first's recordings: {again}");
+}

@@ -12,6 +12,7 @@
 
 pub mod faults;
 pub mod objects;
+mod record;
 
 use crate::clock::{Clock, VirtualClock};
 use crate::control::settings::GraspSettings;
@@ -52,6 +53,9 @@ pub struct Options {
     /// Frames take the real sensor's path: the camera's 3280×2464 MJPEG, its USB transfer and
     /// the decode (`sim::tactile::VirtualCamera::real_path`).
     pub real_path: bool,
+    /// Record every grasp's frames (as rendered, with their ground truth) under this folder, as
+    /// a labelled dataset for training ([`record`]).
+    pub record: Option<PathBuf>,
 }
 
 impl Default for Options {
@@ -67,6 +71,7 @@ impl Default for Options {
             threads: 1,
             objects: Vec::new(),
             real_path: false,
+            record: None,
         }
     }
 }
@@ -170,6 +175,8 @@ pub(crate) struct Rig {
     pub ended: Vec<EndReason>,
     /// The real sensor path's costs, where the frames take it.
     path: Option<Arc<Mutex<PathStats>>>,
+    /// Every exposed frame since it was last emptied, when the grasps are recorded.
+    tap: Option<Arc<Mutex<Vec<crate::sensor::Frame>>>>,
 }
 
 /// The bus's USB latency: a U2D2 with its latency timer at 1 ms (`docs/architecture.md`).
@@ -183,6 +190,7 @@ impl Rig {
         let sim = Sim::new(&sim_config, clock.now());
         let mut camera = VirtualCamera::new(sim.clone(), clock.clone(), sim_config.fps, seed);
         let path = options.real_path.then(|| camera.real_path());
+        let tap = options.record.is_some().then(|| camera.tap());
         let device = VirtualMx64::new(sim.clone(), 1, TendonRange::default());
         let port = InProcessServo::new(device, sim.clone(), clock.clone(), BAUD, USB_LATENCY);
         let port_fault = port.fault();
@@ -212,7 +220,13 @@ impl Rig {
             cap: options.settings.max_current_ma,
             ended: Vec::new(),
             path,
+            tap,
         })
+    }
+
+    /// The frames exposed since the last call (none when the grasps are not recorded).
+    fn take_frames(&mut self) -> Vec<crate::sensor::Frame> {
+        self.tap.as_ref().map(|t| std::mem::take(&mut *t.lock().unwrap_or_else(|e| e.into_inner()))).unwrap_or_default()
     }
 
     /// Simulated seconds.
@@ -533,8 +547,21 @@ fn object_series(options: &Options, index: usize, pours: usize) -> Result<Series
     let mut rig = Rig::new(options, options.seed.wrapping_add(index as u64))?;
     let mut rng = Rng::new(options.seed, index as u64 + 1);
     let (mut out, mut path) = (Vec::new(), PathSample::default());
+    let mut recorded = Vec::new();
     for k in 0..options.grasps_per_object + pours {
-        out.push(grasp(&mut rig, object, k >= options.grasps_per_object, &mut rng));
+        let pour = k >= options.grasps_per_object;
+        rig.take_frames();
+        out.push(grasp(&mut rig, object, pour, &mut rng));
+        if let Some(root) = &options.record {
+            // The seed in the name keeps the grasps of several runs apart in one training set.
+            let seed = options.seed;
+            let name = if pour {
+                format!("s{seed}-pour{:03}", k - options.grasps_per_object + 1)
+            } else {
+                format!("s{seed}-g{:03}", k + 1)
+            };
+            recorded.push(record::grasp(root, object.name, &name, &rig.take_frames())?);
+        }
         let latency = rig.control.handle.telemetry.borrow().latency;
         if latency.frames > 0 {
             path.rating_ms.push(latency.perception_ms_median);
@@ -545,7 +572,7 @@ fn object_series(options: &Options, index: usize, pours: usize) -> Result<Series
     if let Some(stats) = &rig.path {
         path.stats = stats.lock().unwrap_or_else(|e| e.into_inner()).clone();
     }
-    Ok(Series { outcomes: out, simulated_s: rig.t(), path })
+    Ok(Series { outcomes: out, simulated_s: rig.t(), path, recorded })
 }
 
 /// One object's series: its grasps, the simulated seconds they took, the real path's costs.
@@ -553,6 +580,8 @@ struct Series {
     outcomes: Vec<GraspOutcome>,
     simulated_s: f64,
     path: PathSample,
+    /// The rows of the recorded dataset's `grasps.csv`.
+    recorded: Vec<record::Row>,
 }
 
 /// Runs the whole evaluation; `progress` hears of each grasp as it ends.
@@ -564,6 +593,9 @@ pub fn run(options: &Options, progress: impl Fn(&GraspOutcome) + Sync) -> Result
             let known: Vec<&str> = OBJECTS.iter().map(|o| o.name).collect();
             return Err(EvalError::Dataset(format!("no object \"{name}\": the objects are {}", known.join(", "))));
         }
+    }
+    if let Some(root) = &options.record {
+        record::check_empty(root)?;
     }
     let chosen: Vec<usize> = (0..OBJECTS.len())
         .filter(|&i| options.objects.is_empty() || options.objects.iter().any(|n| n == OBJECTS[i].name))
@@ -598,9 +630,11 @@ pub fn run(options: &Options, progress: impl Fn(&GraspOutcome) + Sync) -> Result
         }
     });
     let (mut all, mut simulated_s, mut path) = (Vec::new(), 0.0, PathSample::default());
+    let mut recorded = Vec::new();
     for r in results.into_iter().flatten() {
         let series = r?;
         all.extend(series.outcomes);
+        recorded.extend(series.recorded);
         simulated_s += series.simulated_s;
         let (p, s) = (&mut path, series.path);
         p.stats.jpeg_bytes.extend(s.stats.jpeg_bytes);
@@ -609,6 +643,9 @@ pub fn run(options: &Options, progress: impl Fn(&GraspOutcome) + Sync) -> Result
         p.rating_ms.extend(s.rating_ms);
         p.rating_ms_p99.extend(s.rating_ms_p99);
         p.decision_ms.extend(s.decision_ms);
+    }
+    if let Some(root) = &options.record {
+        record::labels(root, &recorded)?;
     }
     let mut report = report(options, &all, simulated_s / started.elapsed().as_secs_f64());
     report.capture_to_decision_ms_median = median(&mut path.decision_ms);

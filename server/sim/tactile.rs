@@ -113,6 +113,8 @@ pub struct VirtualCamera {
     was_slipping: bool,
     /// The real sensor's path, where the frames take it.
     path: Option<CameraPath>,
+    /// Where a copy of each exposed frame goes, when someone records them.
+    tap: Option<Arc<Mutex<Vec<Frame>>>>,
 }
 
 /// The GelSight Mini's own frame size.
@@ -155,7 +157,16 @@ impl VirtualCamera {
             seq: 0,
             was_slipping: false,
             path: None,
+            tap: None,
         }
+    }
+
+    /// Keeps a copy of every exposed frame, with its ground truth, as rendered (before the real
+    /// path, if the frames take it); returns where they gather. The taker empties it.
+    pub fn tap(&mut self) -> Arc<Mutex<Vec<Frame>>> {
+        let frames = Arc::new(Mutex::new(Vec::new()));
+        self.tap = Some(frames.clone());
+        frames
     }
 
     /// Sends the frames the real sensor's way (see [`CameraPath`]); returns where their costs
@@ -268,6 +279,9 @@ impl TactileSource for VirtualCamera {
         let seq = self.seq;
         self.seq += 1;
         let frame = Frame { seq, captured, width: FRAME_WIDTH, height: FRAME_HEIGHT, rgb, truth: Some(truth) };
+        if let Some(tap) = &self.tap {
+            self.clock.excluding(|| tap.lock().unwrap_or_else(|e| e.into_inner()).push(frame.clone()));
+        }
         let Some(path) = self.path.as_mut() else { return Ok(Some(frame)) };
         let jpeg = self.clock.excluding(|| camera_mjpeg(&frame.rgb));
         let arrives = captured + Duration::from_secs_f64(jpeg.len() as f64 / USB_BYTES_PER_S);
