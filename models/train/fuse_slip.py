@@ -23,8 +23,9 @@ import sys
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(__file__))
-from train_slip import (contact_gate, first_alarm, fit, load, member_seed, object_folds,  # noqa: E402
-                        probabilities, result_row, scored, seed_everything, target)
+from train_slip import (add_truth_argument, by_domain, contact_gate, first_alarm, fit, load,  # noqa: E402
+                        load_truth, member_seed, object_folds, probabilities, result_row, scored,
+                        seed_everything, target)
 import train_timesformer as tsf  # noqa: E402
 
 FUSIONS = {
@@ -74,7 +75,7 @@ def save_probabilities(path, videos, fold_of, gru, clip):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--clips", required=True)
+    ap.add_argument("--clips")
     ap.add_argument("--features", required=True)
     ap.add_argument("--config", default="short-window", choices=sorted(tsf.CONFIGS))
     ap.add_argument("--folds", type=int, default=4)
@@ -83,15 +84,27 @@ def main():
     ap.add_argument("--gru-seeds", type=int, default=1, help="an ensemble of GRUs (train_slip.py --seeds)")
     ap.add_argument("--clip-seeds", type=int, default=1, help="the mean of this many clip transformers")
     ap.add_argument("--json")
+    ap.add_argument("--from", dest="from_npz", nargs=2, metavar=("GRU_NPZ", "CLIP_NPZ"),
+                    help="fuse the held-out probabilities of train_slip.py --probabilities and "
+                         "train_timesformer.py --probabilities instead of training both models here")
     ap.add_argument("--probabilities", metavar="NPZ",
                     help="also keep both models' held-out per-frame probabilities here (for calibrate_slip.py)")
+    add_truth_argument(ap)
     args = ap.parse_args()
     seed_everything(2)
     names, videos = load(args.features)
+    load_truth(args.truth)
     fold_of = object_folds([k[0] for k, _, _ in videos], args.folds)
-    gru = gru_probabilities(names, videos, fold_of, args.folds, args.gru_hidden, args.gru_seeds)
-    clips = tsf.load_clips(args.clips, [k for k, _, _ in videos])
-    clip = clip_probabilities(videos, clips, fold_of, args.folds, tsf.CONFIGS[args.config], args.clip_seeds)
+    if args.from_npz:
+        # Held-out probabilities saved by train_slip.py and train_timesformer.py on the same folds
+        # (run side by side, one core each), instead of training both here.
+        gru_saved, clip_saved = (np.load(f) for f in args.from_npz)
+        gru = {k: gru_saved["/".join(k) + "/gru"] for k, _, _ in videos}
+        clip = {k: clip_saved["/".join(k) + "/" + args.config] for k, _, _ in videos}
+    else:
+        gru = gru_probabilities(names, videos, fold_of, args.folds, args.gru_hidden, args.gru_seeds)
+        clips = tsf.load_clips(args.clips, [k for k, _, _ in videos])
+        clip = clip_probabilities(videos, clips, fold_of, args.folds, tsf.CONFIGS[args.config], args.clip_seeds)
     if args.probabilities:
         save_probabilities(args.probabilities, videos, fold_of, gru, clip)
     results = []
@@ -100,7 +113,8 @@ def main():
         for k, label, x in videos:
             alarm = first_alarm(fuse(gru[k], clip[k]), contact_gate(x[:, 0]), args.threshold)
             rows.append(result_row(k, label, alarm))
-        r = {"fusion": name, **scored(rows)}
+        report = {domain: scored(part) for domain, part in by_domain(rows)}
+        r = {"fusion": name, **report.get("real", {}), "by_domain": report}
         print(json.dumps(r), flush=True)
         results.append(r)
     if args.json:

@@ -4,7 +4,11 @@ over 5x5 pixel blocks, per channel, giving 48x64x3. Stored exactly, as block sum
 .npy per video plus an index.json, so that training reads 300 videos in seconds.
 
 Usage:
-  python models/train/prepare_clips.py --dataset ../shared/data/gelsight-mini-slip --out target/train/clips
+  python models/train/prepare_clips.py --dataset ../shared/data/gelsight-mini-slip [--dataset DIR ...] --out target/train/clips
+
+Several datasets (the real recordings and the simulator's, `eval closed-loop --record`) go into one
+index; their object names must differ. Every column of grasps.csv besides object, grasp and label is
+a camera; an empty cell is a camera that did not record that grasp.
 """
 
 import argparse
@@ -35,20 +39,23 @@ def block_sums(frames):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--dataset", required=True)
+    ap.add_argument("--dataset", required=True, action="append")
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
     os.makedirs(args.out, exist_ok=True)
     index = []
-    with open(os.path.join(args.dataset, "grasps.csv")) as f:
-        for row in csv.DictReader(f):
-            for camera in ("camera_0", "camera_2"):
-                name = f"{row['object']}__{row['grasp']}__{camera}.npy"
-                out = os.path.join(args.out, name)
-                if not os.path.exists(out):
-                    np.save(out, block_sums(decode(os.path.join(args.dataset, row[camera]))))
-                index.append({"object": row["object"], "grasp": row["grasp"], "camera": camera,
-                              "label": row["label"], "file": name})
+    for dataset in args.dataset:
+        with open(os.path.join(dataset, "grasps.csv")) as f:
+            for row in csv.DictReader(f):
+                for camera in [c for c in row if c not in ("object", "grasp", "label")]:
+                    if not row[camera]:
+                        continue
+                    name = f"{row['object']}__{row['grasp']}__{camera}.npy"
+                    out = os.path.join(args.out, name)
+                    if not os.path.exists(out):
+                        np.save(out, block_sums(decode(os.path.join(dataset, row[camera]))))
+                    index.append({"object": row["object"], "grasp": row["grasp"], "camera": camera,
+                                  "label": row["label"], "file": name})
     with open(os.path.join(args.out, "index.json"), "w") as f:
         json.dump(index, f, indent=1)
     print(f"{len(index)} videos in {args.out}")

@@ -4,11 +4,21 @@
 # object-held-out cross-validation and writes the ONNX files the server loads into models/.
 #
 #   models/train/retrain.sh [DATASET]          (default ../shared/data/gelsight-mini-slip)
+#   RETRAIN_SIM=1 models/train/retrain.sh ...  (the candidate with simulated grasps, see below)
 #
 # Needs python3 (venv) and ffmpeg. Seeded: a rerun on the same data gives the same numbers.
 # The cross-validation results go to target/train/*.json; the model card quotes them.
 # CPU only; the transformer ablation takes most of the time (drop --ablation below to skip it;
 # TRAIN_THREADS=2 gives the transformer both cores). models/README.md says how long a run takes.
+#
+# RETRAIN_SIM=1 adds grasps recorded on the simulator (not in the shipped models: the candidate
+# of models/EXPERIMENTS.md, "simulated grasps in training"). Two closed-loop runs over the nine
+# objects the force policy was tuned on (the five others stay unseen by the models too),
+# recorded losslessly with their ground truth (`eval closed-loop --record`): seed 101 at the
+# default 300 mA start, where most grasps slip as they are lifted, and seed 102 at 700 mA, where
+# most hold still; the evaluation itself runs seed 1. Their videos learn from the per-frame truth
+# (`--truth`), and every figure is reported for the real recordings and the simulated grasps apart.
+# They are recorded once into target/train/sim-*; delete those folders to record anew.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 dataset=${1:-../shared/data/gelsight-mini-slip}
@@ -19,10 +29,34 @@ if [ ! -x target/train-venv/bin/python ]; then
     target/train-venv/bin/pip install -q -r models/train/requirements.txt
 fi
 py=target/train-venv/bin/python
-cargo run --release -- eval features --dataset "$dataset" --out "$out/features.csv"
-"$py" models/train/prepare_clips.py --dataset "$dataset" --out "$out/clips"
+cargo build --release
+datasets=(real:"$dataset")
+truth=()
+if [ "${RETRAIN_SIM:-0}" = 1 ]; then
+    tuned=(--object "paper cup" --object "plastic bottle" --object "ceramic mug" --object "drink can"
+           --object tomato --object "bread roll" --object apple --object "tennis ball" --object "remote control")
+    record() {  # SEED POURS SETTINGS
+        [ -f "$out/sim-$1/grasps.csv" ] && return
+        rm -rf "$out/sim-$1"
+        target/release/sixthfinger eval closed-loop --deterministic --seed "$1" --grasps-per-object 12 \
+            --pours "$2" --threads 2 --settings "$3" "${tuned[@]}" --record "$out/sim-$1"
+    }
+    record 101 20 '{}'
+    record 102 10 '{"initial_current_ma": 700}'
+    datasets+=(sim-101:"$out/sim-101" sim-102:"$out/sim-102")
+    truth=(--truth "$out/sim-101" --truth "$out/sim-102")
+fi
+clip_sets=()
+for d in "${datasets[@]}"; do
+    target/release/sixthfinger eval features --dataset "${d#*:}" --out "$out/features-${d%%:*}.csv"
+    clip_sets+=(--dataset "${d#*:}")
+done
+{ head -1 "$out/features-real.csv"; for d in "${datasets[@]}"; do tail -n +2 "$out/features-${d%%:*}.csv"; done; } \
+    > "$out/features.csv"
+"$py" models/train/prepare_clips.py "${clip_sets[@]}" --out "$out/clips"
 "$py" models/train/train_touch.py --clips "$out/clips" --export models/touch.onnx --json "$out/touch_cv.json"
-"$py" models/train/train_slip.py --features "$out/features.csv" --seeds 3 --export models/slip.onnx --json "$out/cv.json"
-"$py" models/train/train_timesformer.py --clips "$out/clips" --features "$out/features.csv" \
+"$py" models/train/train_slip.py --features "$out/features.csv" --seeds 3 "${truth[@]}" \
+    --export models/slip.onnx --json "$out/cv.json"
+"$py" models/train/train_timesformer.py --clips "$out/clips" --features "$out/features.csv" "${truth[@]}" \
     --config short-window --export models/slip_timesformer.onnx --json "$out/timesformer_cv.json" --ablation
 echo "models written to models/; cross-validation in $out/*.json"

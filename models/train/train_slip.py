@@ -19,6 +19,7 @@ Seeded; prints per-fold and pooled metrics with bootstrap 95 % intervals.
 import argparse
 import csv
 import json
+import os
 import random
 from collections import defaultdict
 
@@ -60,11 +61,74 @@ def seed_everything(threads):
     torch.set_num_threads(threads)
 
 
+SIM_PREFIX = "sim_"
+
+
+def simulated(obj):
+    """Whether an object comes from the simulator's recordings (`eval closed-loop --record`)."""
+    return obj.startswith(SIM_PREFIX)
+
+
+# Per-frame ground truth of the simulated grasps, by video key: 1 where the object slid over the
+# gel. Filled by `load_truth`; a video without it (every real one) trains by its grasp label alone.
+TRUTH = {}
+
+
+def load_truth(datasets):
+    """Reads the ground truth of every recorded grasp of `datasets` (folders written by `eval
+    closed-loop --record`: beside each video, `<grasp>.truth.csv`, whose `slipping` column is the
+    simulator's truth) into TRUTH."""
+    for dataset in datasets or []:
+        with open(os.path.join(dataset, "grasps.csv")) as f:
+            for row in csv.DictReader(f):
+                for camera in [c for c in row if c not in ("object", "grasp", "label") and row[c]]:
+                    with open(os.path.join(dataset, os.path.splitext(row[camera])[0] + ".truth.csv")) as g:
+                        slipping = [float(r["slipping"] == "1") for r in csv.DictReader(g)]
+                    TRUTH[(row["object"], row["grasp"], camera)] = np.asarray(slipping, dtype=np.float32)
+
+
+def add_truth_argument(ap):
+    """`--truth DATASET` (repeatable), which every training script takes alike."""
+    ap.add_argument("--truth", action="append", metavar="DATASET",
+                    help="a folder of simulated grasps (eval closed-loop --record): its videos learn from "
+                         "their per-frame ground truth")
+
+
+def truth_of(key, n):
+    """The per-frame truth of video `key` with `n` frames, or None where there is none."""
+    t = TRUTH.get(key)
+    if t is not None and len(t) != n:
+        raise SystemExit(f"{'/'.join(key)}: {len(t)} frames of ground truth for {n} frames of features")
+    return t
+
+
+def framewise_loss(logits, truth, contact):
+    """A video with per-frame truth: the mean cross-entropy of its slipping frames in contact and
+    that of its other frames in contact, averaged, so that the few slipping frames weigh as much
+    as the many still ones."""
+    bce = nn.functional.binary_cross_entropy_with_logits
+    pos, neg = contact & (truth > 0.5), contact & (truth <= 0.5)
+    parts = [bce(logits[m], truth[m]) for m in (pos, neg) if m.any()]
+    return sum(parts) / len(parts)
+
+
 def object_folds(objects, folds):
-    """Object -> fold, the same for every script: the sorted objects shuffled with the seed."""
-    order = sorted(set(objects))
-    random.Random(SEED).shuffle(order)
-    return {o: i % folds for i, o in enumerate(order)}
+    """Object -> fold, the same for every script: the sorted real objects shuffled with the seed,
+    and the simulated ones the same way on their own, so that adding simulated grasps leaves the
+    real objects' folds as they were."""
+    fold_of = {}
+    for part in (sorted({o for o in objects if not simulated(o)}), sorted({o for o in objects if simulated(o)})):
+        random.Random(SEED).shuffle(part)
+        fold_of.update({o: i % folds for i, o in enumerate(part)})
+    return fold_of
+
+
+def by_domain(rows):
+    """Result rows split into the real recordings' and the simulator's: every figure is reported
+    for each on its own (`real` first; a set without simulated grasps has only `real`)."""
+    real = [r for r in rows if not simulated(r["object"])]
+    sim = [r for r in rows if simulated(r["object"])]
+    return [(name, part) for name, part in (("real", real), ("sim", sim)) if part]
 
 
 def contact_gate(share):
@@ -130,18 +194,28 @@ def train(model, data, epochs=60, lr=5e-3, batch=32, seed=SEED):
         rng.shuffle(data)
         for i in range(0, len(data), batch):
             chunk = data[i:i + batch]
-            t = max(len(x) for x, _, _ in chunk)
+            t = max(len(x) for x, _, _, _ in chunk)
             x = np.zeros((len(chunk), t, chunk[0][0].shape[1]), dtype=np.float32)
             mask = np.zeros((len(chunk), t), dtype=bool)
-            for k, (xi, _, ci) in enumerate(chunk):
+            for k, (xi, _, ci, _) in enumerate(chunk):
                 x[k, :len(xi)] = xi
                 mask[k, :len(xi)] = ci
             logits, _ = model(torch.from_numpy(x))
             z = torch.where(torch.from_numpy(mask), logits * 4.0, torch.tensor(-1e4))
             counts = torch.from_numpy(mask.sum(1).astype(np.float32))
             video = (torch.logsumexp(z, 1) - torch.log(counts)) / 4.0
-            y = torch.tensor([yi for _, yi, _ in chunk], dtype=torch.float32)
-            loss = bce(video, y)
+            y = torch.tensor([yi for _, yi, _, _ in chunk], dtype=torch.float32)
+            # Videos with per-frame truth learn frame by frame; the others by their label.
+            framed = [k for k, (_, _, _, ti) in enumerate(chunk) if ti is not None]
+            if not framed:
+                loss = bce(video, y)
+            else:
+                labelled = [k for k in range(len(chunk)) if k not in framed]
+                losses = [bce(video[labelled], y[labelled]) * len(labelled)] if labelled else []
+                for k in framed:
+                    xi, _, ci, ti = chunk[k]
+                    losses.append(framewise_loss(logits[k, :len(xi)], torch.from_numpy(ti), torch.from_numpy(ci)))
+                loss = sum(losses) / len(chunk)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -153,7 +227,7 @@ def fit(n_features, videos, hidden=16, seeds=1):
     the first exactly the single GRU that `seeds` = 1 gives (the others draw from their own seeds
     and leave the global generators where they were)."""
     allx = np.concatenate([x for _, _, x in videos])
-    data = [(x, *target(label, x)) for _, label, x in videos]
+    data = [(x, *target(label, x), truth_of(key, len(x))) for key, label, x in videos]
 
     def member(seed):
         model = SlipGRU(n_features, hidden)
@@ -235,12 +309,18 @@ def main():
     ap.add_argument("--hidden", type=int, default=16, help="each GRU's width")
     ap.add_argument("--seeds", type=int, default=1,
                     help="an ensemble of this many GRUs from different seeds, their probabilities averaged")
+    ap.add_argument("--skip-cv", action="store_true", help="export without cross-validating first")
+    ap.add_argument("--probabilities", metavar="NPZ",
+                    help="keep the held-out per-frame probabilities here, keyed object/grasp/camera/gru, with "
+                         "each video's fold (fuse_slip.py --from reads them)")
+    add_truth_argument(ap)
     args = ap.parse_args()
     seed_everything(2)
     names, videos = load(args.features)
+    load_truth(args.truth)
     fold_of = object_folds([k[0] for k, _, _ in videos], args.folds)
-    rows = []
-    for fold in range(args.folds):
+    rows, held_out = [], {}
+    for fold in range(0 if args.skip_cv else args.folds):
         tr = [v for v in videos if fold_of[v[0][0]] != fold]
         te = [v for v in videos if fold_of[v[0][0]] == fold]
         model = fit(len(names), tr, args.hidden, args.seeds)
@@ -252,15 +332,22 @@ def main():
         print(f"fold {fold}: {len(te)} videos, held-out objects {sorted({r['object'] for r in fold_rows})}")
         print(f"  balanced {m['balanced_accuracy']:.3f} recall {m['slip_recall']:.3f} false alarms {m['false_alarm_rate']:.3f}")
         rows += fold_rows
-    m = metrics(rows)
-    lo, hi = bootstrap(rows)
-    g = grasp_metrics(rows)
-    print(f"pooled: balanced {m['balanced_accuracy']:.3f} [{lo:.3f}, {hi:.3f}] recall {m['slip_recall']:.3f} "
-          f"false alarms {m['false_alarm_rate']:.3f} grasp balanced {g:.3f}")
+        for key, _, x in te:
+            held_out["/".join(key) + "/gru"] = probabilities(model, x)
+            held_out["/".join(key) + "/fold"] = np.asarray(fold)
+    if args.probabilities:
+        np.savez_compressed(args.probabilities, **held_out)
+    report = {}
+    for domain, part in by_domain(rows):
+        d = scored(part)
+        report[domain] = d
+        print(f"pooled, {domain} ({len(part)} videos): balanced {d['balanced_accuracy']:.3f} "
+              f"[{d['balanced_accuracy_ci95'][0]:.3f}, {d['balanced_accuracy_ci95'][1]:.3f}] recall "
+              f"{d['slip_recall']:.3f} false alarms {d['false_alarm_rate']:.3f} "
+              f"grasp balanced {d['grasp_balanced_accuracy']:.3f}")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({**{k: float(v) for k, v in m.items()}, "grasp_balanced_accuracy": float(g),
-                       "balanced_accuracy_ci95": [float(lo), float(hi)], "results": rows}, f, indent=1, default=str)
+            json.dump({**report.get("real", {}), "by_domain": report, "results": rows}, f, indent=1, default=str)
     if args.export:
         model = fit(len(names), videos, args.hidden, args.seeds)
         model.eval()

@@ -29,8 +29,8 @@ from torch import nn
 
 sys.path.insert(0, os.path.dirname(__file__))
 from small_matmuls import unbatch_small_matmuls  # noqa: E402
-from train_slip import (SEED, bootstrap, contact_gate, first_alarm, grasp_metrics, load, metrics,  # noqa: E402
-                        object_folds, result_row, seed_everything, target)
+from train_slip import (SEED, add_truth_argument, by_domain, contact_gate, first_alarm, framewise_loss, load,  # noqa: E402
+                        load_truth, object_folds, result_row, scored, seed_everything, target, truth_of)
 
 CONFIGS = {
     # name: frames, stride, patch, dim, depth, heads
@@ -181,12 +181,25 @@ def train(cfg, data, clips, seed=SEED):
         rng.shuffle(data)
         for key, y, contact in data:
             frames_in = np.nonzero(contact)[0]
-            ends = np.sort(rng.sample(list(frames_in), min(WINDOWS_PER_VIDEO, len(frames_in))))
+            truth = truth_of(key, len(contact))
+            if truth is None:
+                ends = np.sort(rng.sample(list(frames_in), min(WINDOWS_PER_VIDEO, len(frames_in))))
+            else:
+                # Per-frame truth: up to half the windows end on a frame that slides.
+                sliding = [int(f) for f in frames_in if truth[f] > 0.5]
+                picked = rng.sample(sliding, min(WINDOWS_PER_VIDEO // 2, len(sliding)))
+                rest = [int(f) for f in frames_in if truth[f] <= 0.5]
+                picked += rng.sample(rest, min(WINDOWS_PER_VIDEO - len(picked), len(rest)))
+                ends = np.sort(np.asarray(picked))
             x = windows(clips[key], ends, cfg)
             x = x * (1 + 0.2 * (torch.rand(1, 1, 3, 1, 1) - 0.5))  # sensor gain jitter
-            z = model(x)[:, 0] * 4.0
-            video = (torch.logsumexp(z, 0) - math.log(len(z))) / 4.0
-            loss = bce(video[None], torch.tensor([y]))
+            logits = model(x)[:, 0]
+            if truth is None:
+                z = logits * 4.0
+                video = (torch.logsumexp(z, 0) - math.log(len(z))) / 4.0
+                loss = bce(video[None], torch.tensor([y]))
+            else:
+                loss = framewise_loss(logits, torch.from_numpy(truth[ends]), torch.ones(len(ends), dtype=torch.bool))
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -210,12 +223,9 @@ def cross_validate(name, cfg, videos, clips, fold_of, threshold, held_out=None):
                 held_out[k] = p
             alarm = first_alarm(p, contact_gate(x[:, 0]), threshold)
             rows.append(result_row(k, label, alarm))
-    m = metrics(rows)
-    lo, hi = bootstrap(rows)
-    g = grasp_metrics(rows)
+    report = {domain: scored(part) for domain, part in by_domain(rows)}
     params = sum(p.numel() for p in build(cfg).parameters())
-    result = {"config": name, **cfg, "params": params, **{k: float(v) for k, v in m.items()},
-              "balanced_accuracy_ci95": [float(lo), float(hi)], "grasp_balanced_accuracy": float(g),
+    result = {"config": name, **cfg, "params": params, **report.get("real", {}), "by_domain": report,
               "train_s": time.time() - t0}
     print(json.dumps(result), flush=True)
     return result, rows
@@ -238,9 +248,11 @@ def main():
     ap.add_argument("--probabilities", metavar="NPZ",
                     help="keep each configuration's held-out per-frame probabilities here, keyed "
                          "object/grasp/camera/CONFIG, with each video's fold (to rescore without retraining)")
+    add_truth_argument(ap)
     args = ap.parse_args()
     seed_everything(int(os.environ.get("TRAIN_THREADS", "1")))
     _, videos = load(args.features)
+    load_truth(args.truth)
     clips = load_clips(args.clips, [k for k, _, _ in videos])
     names = [args.config] if args.ablation is None else (args.ablation or sorted(CONFIGS))
     if args.skip_cv and args.ablation is None:
