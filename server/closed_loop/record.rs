@@ -69,13 +69,17 @@ pub fn grasp(root: &Path, object: &str, grasp: &str, frames: &[Frame]) -> Result
         .spawn()
         .map_err(|e| fail(format!("ffmpeg did not start ({e}): install ffmpeg to record grasps")))?;
     let mut stdin = ffmpeg.stdin.take().expect("piped");
-    for frame in frames {
-        stdin.write_all(&frame.rgb).map_err(|e| fail(format!("writing to ffmpeg: {e}")))?;
-    }
+    // A write fails when ffmpeg has stopped reading: it is reaped either way, and what it said
+    // (a full disk, a path it cannot write) is the reason given.
+    let written = frames.iter().try_for_each(|frame| stdin.write_all(&frame.rgb));
     drop(stdin);
     let out = ffmpeg.wait_with_output().map_err(|e| fail(e.to_string()))?;
-    if !out.status.success() {
-        return Err(fail(format!("ffmpeg failed: {}", String::from_utf8_lossy(&out.stderr).trim())));
+    let said = String::from_utf8_lossy(&out.stderr).trim().to_string();
+    match written {
+        Err(e) if said.is_empty() => return Err(fail(format!("writing to ffmpeg: {e}"))),
+        Err(_) => return Err(fail(format!("ffmpeg failed: {said}"))),
+        Ok(()) if !out.status.success() => return Err(fail(format!("ffmpeg failed ({}): {said}", out.status))),
+        Ok(()) => {}
     }
     let mut truth = String::from("frame,contact,slipping,slip_onset,stick_ratio,normal_n\n");
     for (k, f) in frames.iter().enumerate() {
@@ -143,5 +147,16 @@ mod tests {
         let err = check_empty(root.path()).unwrap_err().to_string();
         assert!(err.contains("not empty"), "{err}");
         check_empty(&root.path().join("new")).unwrap();
+    }
+
+    #[test]
+    fn a_video_ffmpeg_cannot_write_fails_with_ffmpeg_s_reason() {
+        let root = tempfile::tempdir().unwrap();
+        // A folder where the video should go: ffmpeg stops reading, the frames meet a closed pipe.
+        std::fs::create_dir_all(root.path().join("sim_paper_cup/g001.avi/in-the-way")).unwrap();
+        let frames: Vec<Frame> = (0..200).map(|k| frame(k, true, false)).collect();
+        let err = grasp(root.path(), "paper cup", "g001", &frames).unwrap_err().to_string();
+        assert!(err.contains("g001.avi") && err.contains("ffmpeg failed"), "{err}");
+        assert!(err.to_lowercase().contains("directory"), "ffmpeg's own reason is kept: {err}");
     }
 }
