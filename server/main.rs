@@ -403,6 +403,43 @@ fn import(dataset: &std::path::Path, out: &std::path::Path) -> anyhow::Result<()
     Ok(())
 }
 
+/// The one-line summary of a closed-loop run; a figure with nothing to measure says so.
+fn closed_loop_summary(r: &sixthfinger::closed_loop::Report) -> String {
+    let held = |n: usize, rate: f64, what: &str| match n {
+        0 => format!("no {what}"),
+        n => format!("{n} {what} {:.1} % held", rate * 100.0),
+    };
+    let reaction = match r.slips_answered {
+        0 => format!("no slip answered ({} unanswered)", r.slips_unanswered),
+        n => format!(
+            "median {:.1} ms, p99 {:.1} ms ({n} slips, {} unanswered)",
+            r.latency_ms_median, r.latency_ms_p99, r.slips_unanswered
+        ),
+    };
+    let measured = |v: f64, text: String, none: &str| if v.is_finite() { text } else { none.to_string() };
+    format!(
+        "{}, {}, {} crushes, {} cap violations; slip onset → grip raised {reaction}; {}; {}; detector {}, \
+         force policy {}, {:.0}× real time",
+        held(r.grasps, r.grasp_success_rate, "grasps"),
+        held(r.pours, r.pouring_success_rate, "pours"),
+        r.crushes,
+        r.cap_violations,
+        measured(
+            r.peak_grip_ratio_median,
+            format!("peak grip {:.2}× the least that holds (median)", r.peak_grip_ratio_median),
+            "no peak grip ratio"
+        ),
+        measured(
+            r.grasp_time_s_median,
+            format!("grasp time median {:.2} s", r.grasp_time_s_median),
+            "no grasp got to holding"
+        ),
+        r.detector,
+        r.force_policy,
+        r.speed_vs_real_time
+    )
+}
+
 fn write_json(report: &impl serde::Serialize, json: &Option<PathBuf>) -> anyhow::Result<()> {
     let text = serde_json::to_string_pretty(report)?;
     match json {
@@ -490,26 +527,7 @@ fn closed_loop(args: ClosedLoopArgs) -> anyhow::Result<()> {
         let verdict = if g.success { "held".to_string() } else { g.failure.clone().unwrap_or_default() };
         eprintln!("{}{}: {verdict}", g.object, if g.pour { " (pour)" } else { "" });
     })?;
-    eprintln!(
-        "{} grasps {:.1} % held, {} pours {:.1} % held, {} crushes, {} cap violations; slip onset → grip raised \
-         median {:.1} ms, p99 {:.1} ms ({} slips, {} unanswered); peak grip {:.2}× the least that holds (median); \
-         grasp time median {:.2} s; detector {}, force policy {}, {:.0}× real time",
-        r.grasps,
-        r.grasp_success_rate * 100.0,
-        r.pours,
-        r.pouring_success_rate * 100.0,
-        r.crushes,
-        r.cap_violations,
-        r.latency_ms_median,
-        r.latency_ms_p99,
-        r.slips_answered,
-        r.slips_unanswered,
-        r.peak_grip_ratio_median,
-        r.grasp_time_s_median,
-        r.detector,
-        r.force_policy,
-        r.speed_vs_real_time
-    );
+    eprintln!("{}", closed_loop_summary(&r));
     if let Some(p) = &r.real_path {
         eprintln!(
             "real sensor path over {} frames: {:.0} kB MJPEG, transfer {:.1} ms, decode {:.1} ms (p99 {:.1}), \
