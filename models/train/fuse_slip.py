@@ -93,7 +93,7 @@ def main():
     args = ap.parse_args()
     seed_everything(2)
     names, videos = load(args.features)
-    load_truth(args.truth)
+    load_truth(args.truth, args.truth_weight)
     fold_of = object_folds([k[0] for k, _, _ in videos], args.folds)
     if args.from_npz:
         # Held-out probabilities saved by train_slip.py and train_timesformer.py on the same folds

@@ -72,12 +72,16 @@ def simulated(obj):
 # Per-frame ground truth of the simulated grasps, by video key: 1 where the object slid over the
 # gel. Filled by `load_truth`; a video without it (every real one) trains by its grasp label alone.
 TRUTH = {}
+# What a video with per-frame truth weighs in the loss against a labelled one (`--truth-weight`).
+TRUTH_WEIGHT = 1.0
 
 
-def load_truth(datasets):
+def load_truth(datasets, weight=1.0):
     """Reads the ground truth of every recorded grasp of `datasets` (folders written by `eval
     closed-loop --record`: beside each video, `<grasp>.truth.csv`, whose `slipping` column is the
-    simulator's truth) into TRUTH."""
+    simulator's truth) into TRUTH; those videos weigh `weight` in the loss."""
+    global TRUTH_WEIGHT
+    TRUTH_WEIGHT = weight
     for dataset in datasets or []:
         with open(os.path.join(dataset, "grasps.csv")) as f:
             for row in csv.DictReader(f):
@@ -92,6 +96,8 @@ def add_truth_argument(ap):
     ap.add_argument("--truth", action="append", metavar="DATASET",
                     help="a folder of simulated grasps (eval closed-loop --record): its videos learn from "
                          "their per-frame ground truth")
+    ap.add_argument("--truth-weight", type=float, default=1.0, metavar="W",
+                    help="what each of those videos weighs in the loss against a real, labelled one")
 
 
 def truth_of(key, n):
@@ -105,11 +111,11 @@ def truth_of(key, n):
 def framewise_loss(logits, truth, contact):
     """A video with per-frame truth: the mean cross-entropy of its slipping frames in contact and
     that of its other frames in contact, averaged, so that the few slipping frames weigh as much
-    as the many still ones."""
+    as the many still ones; times TRUTH_WEIGHT."""
     bce = nn.functional.binary_cross_entropy_with_logits
     pos, neg = contact & (truth > 0.5), contact & (truth <= 0.5)
     parts = [bce(logits[m], truth[m]) for m in (pos, neg) if m.any()]
-    return sum(parts) / len(parts)
+    return TRUTH_WEIGHT * sum(parts) / len(parts)
 
 
 def object_folds(objects, folds):
@@ -315,9 +321,11 @@ def main():
                          "each video's fold (fuse_slip.py --from reads them)")
     add_truth_argument(ap)
     args = ap.parse_args()
-    seed_everything(2)
+    # Two threads made the shipped models; beside another training, TRAIN_THREADS=1 is faster
+    # (the matrices are tiny: the threads mostly wait on each other; models/README.md).
+    seed_everything(int(os.environ.get("TRAIN_THREADS", "2")))
     names, videos = load(args.features)
-    load_truth(args.truth)
+    load_truth(args.truth, args.truth_weight)
     fold_of = object_folds([k[0] for k, _, _ in videos], args.folds)
     rows, held_out = [], {}
     for fold in range(0 if args.skip_cv else args.folds):

@@ -252,7 +252,7 @@ def main():
     args = ap.parse_args()
     seed_everything(int(os.environ.get("TRAIN_THREADS", "1")))
     _, videos = load(args.features)
-    load_truth(args.truth)
+    load_truth(args.truth, args.truth_weight)
     clips = load_clips(args.clips, [k for k, _, _ in videos])
     names = [args.config] if args.ablation is None else (args.ablation or sorted(CONFIGS))
     if args.skip_cv and args.ablation is None:

@@ -1,4 +1,5 @@
-"""Trains the single-frame touch model (models/touch.onnx) on the real GelSight Mini recordings.
+"""Trains the single-frame touch model (models/touch.onnx) on the real GelSight Mini recordings
+(and on simulated grasps where their clips are there too: the figures come for each apart).
 
 Labels (the recordings carry no touch labels; see models/MODEL_CARD.md, "Touch labels"):
 for each video, frame 1 is the candidate reference (frame 0 is often a camera start-up frame).
@@ -29,7 +30,7 @@ import torch
 from torch import nn
 
 sys.path.insert(0, os.path.dirname(__file__))
-from train_slip import SEED, object_folds, seed_everything  # noqa: E402
+from train_slip import SEED, object_folds, seed_everything, simulated  # noqa: E402
 
 STEADY, PRESSED = 6.0, 30.0
 NONE_FRAMES = 5
@@ -113,6 +114,21 @@ def scores(pred, y):
             "none": tn + fp, "contact": tp + fn}
 
 
+def scored(pred, ys, objs):
+    """The pooled scores of held-out frames, with the accuracy's 95 % interval over objects."""
+    rng = np.random.default_rng(SEED)
+    by_obj = defaultdict(list)
+    for i, o in enumerate(objs):
+        by_obj[o].append(i)
+    keys = sorted(by_obj)
+    boot = []
+    for _ in range(1000):
+        idx = np.concatenate([by_obj[keys[k]] for k in rng.choice(len(keys), len(keys))])
+        boot.append(scores(pred[idx], ys[idx])["accuracy"])
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    return {**scores(pred, ys), "accuracy_ci95": [float(lo), float(hi)]}
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--clips", required=True)
@@ -137,21 +153,15 @@ def main():
         pred.append(p)
         ys.append(y)
         objs += [f[0] for f in te]
-    pred, ys = np.concatenate(pred), np.concatenate(ys)
-    pooled = scores(pred, ys)
-    rng = np.random.default_rng(SEED)
-    by_obj = defaultdict(list)
-    for i, o in enumerate(objs):
-        by_obj[o].append(i)
-    keys = sorted(by_obj)
-    boot = []
-    for _ in range(1000):
-        idx = np.concatenate([by_obj[keys[k]] for k in rng.choice(len(keys), len(keys))])
-        boot.append(scores(pred[idx], ys[idx])["accuracy"])
-    lo, hi = np.percentile(boot, [2.5, 97.5])
-    print(f"pooled: {pooled} accuracy 95% CI [{lo:.4f}, {hi:.4f}]")
+    pred, ys, objs = np.concatenate(pred), np.concatenate(ys), np.array(objs)
+    report = {}
+    for domain in ("real", "sim"):
+        part = np.array([simulated(o) == (domain == "sim") for o in objs])
+        if part.any():
+            report[domain] = scored(pred[part], ys[part], objs[part])
+            print(f"pooled, {domain}: {report[domain]}")
     if args.json:
-        json.dump({**pooled, "accuracy_ci95": [lo, hi], "videos": used}, open(args.json, "w"), indent=1)
+        json.dump({**report.get("real", {}), "by_domain": report, "videos": used}, open(args.json, "w"), indent=1)
     if args.export:
         model = train(frames)
         z = torch.zeros(1, 3, 48, 64)
