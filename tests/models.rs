@@ -37,15 +37,18 @@ fn tract_reproduces_pytorch_frame_by_frame() {
     let mut model = LearnedSlip::load(&models().join("slip.onnx")).unwrap();
     let csv = std::fs::read_to_string(models().join("slip.reference.csv")).unwrap();
     let mut lines = csv.lines();
-    assert_eq!(lines.next().unwrap().split(',').count(), FEATURES + 1);
+    // The model reads the first `k` features the service computes; the reference holds those and
+    // PyTorch's probability.
+    let k = model.inputs();
+    assert!(k <= FEATURES);
+    assert_eq!(lines.next().unwrap().split(',').count(), k + 1);
     let mut n = 0;
     for line in lines {
         let v: Vec<f32> = line.split(',').map(|x| x.parse().unwrap()).collect();
-        let features: [f32; FEATURES] = v[..FEATURES].try_into().unwrap();
-        let logit = model.step(&features).unwrap();
+        let logit = model.step(&v[..k]).unwrap();
         assert!(!model.state().is_empty() && model.state().len() % 16 == 0, "{} wide", model.state().len());
         let p = 1.0 / (1.0 + (-logit).exp());
-        assert!((p - v[FEATURES]).abs() < 1e-3, "frame {n}: tract {p}, PyTorch {}", v[FEATURES]);
+        assert!((p - v[k]).abs() < 1e-3, "frame {n}: tract {p}, PyTorch {}", v[k]);
         n += 1;
     }
     assert_eq!(n, 60);

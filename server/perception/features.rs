@@ -5,14 +5,16 @@
 //! moves every track to the nearest dot within reach. From the frame-to-frame displacements `d`
 //! and the displacements since the reference `D` come: the common translation, the mean
 //! magnitude, what a rigid motion (translation + rotation) cannot explain, divergence and curl
-//! around the contact, the spread of motion directions (entropy, as in Hu et al. 2023), and from
-//! the colours the share of the gel in contact and how fast the image changes.
+//! around the contact, the spread of motion directions (entropy, as in Hu et al. 2023), from the
+//! colours the share of the gel in contact and how fast the image changes, and last how far the
+//! object's imprint moved over the markers ([`ImprintTracker`]: together under a grip that holds,
+//! apart in a slide). A model trained on fewer features reads the first ones, in this order.
 
-use super::baseline::MarkerFinder;
+use super::baseline::{ImprintTracker, MarkerFinder};
 use crate::sensor::Frame;
 
 /// Length of the feature vector.
-pub const FEATURES: usize = 12;
+pub const FEATURES: usize = 13;
 
 /// Names of the features, in order (the columns of `eval features`).
 pub const NAMES: [&str; FEATURES] = [
@@ -28,6 +30,7 @@ pub const NAMES: [&str; FEATURES] = [
     "direction_entropy",
     "tracked_share",
     "image_change",
+    "imprint_motion",
 ];
 
 const STRIDE: u32 = 4;
@@ -47,6 +50,7 @@ struct Track {
 /// Computes [`FEATURES`] numbers per frame; keeps its buffers between frames.
 pub struct SlipFeatures {
     finder: MarkerFinder,
+    imprint: ImprintTracker,
     tracks: Vec<Track>,
     reference: Vec<[u8; 3]>,
     previous: Vec<[u8; 3]>,
@@ -103,6 +107,7 @@ impl SlipFeatures {
     pub fn new() -> SlipFeatures {
         SlipFeatures {
             finder: MarkerFinder::new(),
+            imprint: ImprintTracker::default(),
             tracks: Vec::with_capacity(256),
             reference: Vec::new(),
             previous: Vec::new(),
@@ -124,6 +129,8 @@ impl SlipFeatures {
             self.tracks.push(Track { origin: m, pos: m, last_step: None });
         }
         self.last_contact = 0.0;
+        self.imprint.reset();
+        self.imprint.push(reference);
     }
 
     /// The features of `frame`, which follows the frames seen since [`reset`](Self::reset).
@@ -189,19 +196,25 @@ impl SlipFeatures {
             curl += (d[1] * rx - d[0] * ry) / r / m;
         }
         let mut bins = [0f32; 8];
-        let mut moving = 0f32;
+        let (mut moving, mut movers) = (0f32, [0f32; 2]);
         for s in steps.iter() {
             if s[0].hypot(s[1]) >= MOVING_PX {
                 let a = s[1].atan2(s[0]) + std::f32::consts::PI;
                 bins[((a / std::f32::consts::TAU * 8.0) as usize).min(7)] += 1.0;
                 moving += 1.0;
+                movers = [movers[0] + s[0], movers[1] + s[1]];
             }
         }
+        // The markers that moved carry the gel; fewer than four moving is noise, as for the
+        // baseline's marker flow.
+        let carried = if moving >= 4.0 { [movers[0] / moving, movers[1] / moving] } else { [0.0, 0.0] };
         let entropy = if moving > 0.0 {
             -bins.iter().filter(|b| **b > 0.0).map(|b| (b / moving) * (b / moving).ln()).sum::<f32>() / 8f32.ln()
         } else {
             0.0
         };
+        // The imprint's step less the moving markers' step, px/frame; 0 without an imprint to follow.
+        let imprint = self.imprint.push(frame).map_or(0.0, |[x, y]| (x - carried[0]).hypot(y - carried[1]));
         let f = [
             contact,
             contact - self.last_contact,
@@ -215,6 +228,7 @@ impl SlipFeatures {
             entropy,
             matched as f32 / self.tracks.len().max(1) as f32,
             change / n,
+            imprint,
         ];
         self.last_contact = contact;
         f
@@ -224,6 +238,40 @@ impl SlipFeatures {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::sim::physics::ContactState;
+
+    /// The last feature of every frame of `states`, rendered, after the untouched gel.
+    fn imprint_motion(states: &[ContactState]) -> Vec<f32> {
+        let mut all = vec![ContactState::default()];
+        all.extend_from_slice(states);
+        let frames = crate::sim::gel::rendered_frames(&all);
+        let mut features = SlipFeatures::new();
+        features.reset(&frames[0]);
+        frames[1..].iter().map(|f| features.push(f)[NAMES.len() - 1]).collect()
+    }
+
+    #[test]
+    fn the_imprint_moves_over_the_markers_in_a_slide_and_with_them_under_a_rising_load() {
+        assert_eq!(NAMES[FEATURES - 1], "imprint_motion");
+        let held: Vec<_> = (0..15)
+            .map(|i| ContactState { normal_n: 3.0, shear_n: 0.1 * i as f64, stick_ratio: 0.8, ..Default::default() })
+            .collect();
+        let sliding: Vec<_> = (0..15)
+            .map(|i| ContactState {
+                normal_n: 4.0,
+                shear_n: 1.9,
+                stick_ratio: 0.0,
+                slipping: true,
+                slip_disp_m: i as f64 * 0.00015,
+            })
+            .collect();
+        let (held, sliding) = (imprint_motion(&held), imprint_motion(&sliding));
+        let worst_held = held.iter().copied().fold(0f32, f32::max);
+        let mut slid = sliding[2..].to_vec();
+        slid.sort_by(f32::total_cmp);
+        assert!(worst_held < 0.6, "held: {held:?}");
+        assert!(slid[slid.len() / 2] > 1.5, "a 0.15 mm/frame slide (2.4 px): {sliding:?}");
+    }
 
     #[test]
     fn a_rigid_motion_has_no_nonrigid_part() {

@@ -8,7 +8,7 @@
 //! as wide as the file declares.
 
 use super::{load_parsed, parse, ModelError, Plan, Signature};
-use crate::perception::features::{SlipFeatures, FEATURES};
+use crate::perception::features::{SlipFeatures, FEATURES, NAMES};
 use crate::perception::{sigmoid, SlipDetector};
 use crate::sensor::Frame;
 use std::path::Path;
@@ -22,7 +22,31 @@ pub struct LearnedSlip {
     /// the one and copies `next_state` into the other.
     pub(super) input: Arc<Tensor>,
     pub(super) state: Arc<Tensor>,
+    /// How many of the features the model reads (the first ones of [`NAMES`]).
+    inputs: usize,
     fresh: bool,
+}
+
+/// How many features `model` (the ONNX file `path`) reads: its `features` input, [1, 1, n],
+/// n at most [`FEATURES`]. A model trained before a feature was added reads the first n.
+fn declared_features(model: &InferenceModel, path: &Path) -> Result<usize, ModelError> {
+    let shape = model
+        .input_fact(0)
+        .map_err(|e| ModelError::new(path, format!("{e:#}")))?
+        .shape
+        .as_concrete_finite()
+        .map_err(|e| ModelError::new(path, format!("{e:#}")))?;
+    match shape.as_deref() {
+        Some(&[1, 1, n]) if (1..=FEATURES).contains(&n) => Ok(n),
+        other => Err(ModelError::new(
+            path,
+            format!(
+                "its first input is declared as {other:?}; expected the GRU's `features`, shape [1, 1, n] \
+                 with n at most {FEATURES} (the features this service computes: {})",
+                NAMES.join(", ")
+            ),
+        )),
+    }
 }
 
 /// The width of the `state` input that `model` (the ONNX file `path`) declares ([1, 1, width]).
@@ -41,24 +65,34 @@ fn declared_state_width(model: &InferenceModel, path: &Path) -> Result<usize, Mo
 }
 
 impl LearnedSlip {
-    /// Loads and optimises `path` (inputs `features` [1,1,12] and `state` [1,1,W], W as the file
-    /// declares; outputs `logit` [1,1] and `next_state` [1,1,W]).
+    /// Loads and optimises `path` (inputs `features` [1,1,N], N ≤ [`FEATURES`], and `state`
+    /// [1,1,W], N and W as the file declares; outputs `logit` [1,1] and `next_state` [1,1,W]).
     pub fn load(path: &Path) -> Result<LearnedSlip, ModelError> {
         let model = parse(path)?;
         let width = declared_state_width(&model, path)?;
+        let inputs = declared_features(&model, path)?;
         let zeros = |shape: &[usize]| Tensor::zero::<f32>(shape).map(Arc::new).map_err(|e| ModelError::new(path, e));
-        let (input, state) = (zeros(&[1, 1, FEATURES])?, zeros(&[1, 1, width])?);
+        let (input, state) = (zeros(&[1, 1, inputs])?, zeros(&[1, 1, width])?);
         // One step on zeros checks the declared output shapes now, not at the first grasp.
         let check = |plan: &Plan, _| run_step(plan, &input, &state).map(drop);
-        let signature: Signature = &[("features", &[1, 1, FEATURES]), ("state", &[1, 1, width])];
+        let signature: Signature = &[("features", &[1, 1, inputs]), ("state", &[1, 1, width])];
         let (plan, _) = load_parsed(model, path, &[signature], check)?;
-        Ok(LearnedSlip { plan, features: SlipFeatures::new(), input, state, fresh: true })
+        Ok(LearnedSlip { plan, features: SlipFeatures::new(), input, state, inputs, fresh: true })
     }
 
-    /// One GRU step on `features`: this frame's slip logit. The hidden state moves on.
-    pub fn step(&mut self, features: &[f32; FEATURES]) -> TractResult<f32> {
+    /// How many features the model reads: the first ones of [`NAMES`].
+    pub fn inputs(&self) -> usize {
+        self.inputs
+    }
+
+    /// One GRU step on `features` (at least [`inputs`](Self::inputs) of them; the model reads the
+    /// first ones): this frame's slip logit. The hidden state moves on.
+    pub fn step(&mut self, features: &[f32]) -> TractResult<f32> {
+        let Some(read) = features.get(..self.inputs) else {
+            return Err(TractError::msg(format!("{} features given; the model reads {}", features.len(), self.inputs)));
+        };
         // Both are unique again after every run, so neither copies.
-        Arc::make_mut(&mut self.input).as_slice_mut::<f32>()?.copy_from_slice(features);
+        Arc::make_mut(&mut self.input).as_slice_mut::<f32>()?.copy_from_slice(read);
         let (logit, next) = run_step(&self.plan, &self.input, &self.state)?;
         Arc::make_mut(&mut self.state).as_slice_mut::<f32>()?.copy_from_slice(next.as_slice::<f32>()?);
         Ok(logit)
