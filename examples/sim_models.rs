@@ -1,8 +1,7 @@
 //! How each detector rates simulated gel, phase by phase: a scripted grasp (untouched, pressing,
 //! held under a light and then a heavy load, sliding) for every indenter, rendered by the gel
-//! simulator and rated by the shipped models and the baselines. The medians per phase say where
-//! the models, which learned real frames, read the renderer's frames differently
-//! (docs/evaluation.md, "The learned detectors on simulated gel").
+//! simulator and rated by the shipped models and the baselines. The medians per phase say how
+//! each reads the renderer's frames (docs/evaluation.md, "The learned detectors on simulated gel").
 //!
 //! Run: `cargo run --release --example sim_models [NORMAL_N [SLIDE_MM_PER_FRAME [TREMOR_N]]]`
 //! (defaults 4 N, 0.1 mm a frame, no tremor: the amplitude of a 9 Hz shear oscillation added

@@ -4,21 +4,21 @@
 # object-held-out cross-validation and writes the ONNX files the server loads into models/.
 #
 #   models/train/retrain.sh [DATASET]          (default ../shared/data/gelsight-mini-slip)
-#   RETRAIN_SIM=1 models/train/retrain.sh ...  (the candidate with simulated grasps, see below)
+#   RETRAIN_SIM=0 models/train/retrain.sh ...  (the real recordings alone, see below)
 #
 # Needs python3 (venv) and ffmpeg. Seeded: a rerun on the same data gives the same numbers.
 # The cross-validation results go to target/train/*.json; the model card quotes them.
 # CPU only; the transformer ablation takes most of the time (drop --ablation below to skip it;
 # TRAIN_THREADS=2 gives the transformer both cores). models/README.md says how long a run takes.
 #
-# RETRAIN_SIM=1 adds grasps recorded on the simulator (not in the shipped models: the candidate
-# of models/EXPERIMENTS.md, "simulated grasps in training"). Two closed-loop runs over the nine
-# objects the force policy was tuned on (the five others stay unseen by the models too),
-# recorded losslessly with their ground truth (`eval closed-loop --record`): seed 101 at the
-# default 300 mA start, where most grasps slip as they are lifted, and seed 102 at 700 mA, where
-# most hold still; the evaluation itself runs seed 1. Their videos learn from the per-frame truth
-# (`--truth`), and every figure is reported for the real recordings and the simulated grasps apart.
-# They are recorded once into target/train/sim-*; delete those folders to record anew.
+# Beside the recordings, the shipped models learn grasps recorded on the simulator: two
+# closed-loop runs over the nine objects the force policy was tuned on (the five others stay
+# unseen by the models too), recorded losslessly with their ground truth (`eval closed-loop
+# --record`): seed 101 at the default 300 mA start, where most grasps slip as they are lifted, and
+# seed 102 at 700 mA, where most hold still; the evaluation itself runs seed 1. Their videos learn
+# from the per-frame truth (`--truth`), and every figure is reported for the real recordings and
+# the simulated grasps apart. They are recorded once into target/train/sim-*; delete those folders
+# to record anew. RETRAIN_SIM=0 leaves them out (models/EXPERIMENTS.md has what that gave).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 dataset=${1:-../shared/data/gelsight-mini-slip}
@@ -32,7 +32,7 @@ py=target/train-venv/bin/python
 cargo build --release
 datasets=(real:"$dataset")
 truth=()
-if [ "${RETRAIN_SIM:-0}" = 1 ]; then
+if [ "${RETRAIN_SIM:-1}" = 1 ]; then
     tuned=(--object "paper cup" --object "plastic bottle" --object "ceramic mug" --object "drink can"
            --object tomato --object "bread roll" --object apple --object "tennis ball" --object "remote control")
     record() {  # SEED POURS SETTINGS

@@ -323,7 +323,8 @@ def main():
     args = ap.parse_args()
     # Two threads made the shipped models; beside another training, TRAIN_THREADS=1 is faster
     # (the matrices are tiny: the threads mostly wait on each other; models/README.md).
-    seed_everything(int(os.environ.get("TRAIN_THREADS", "2")))
+    threads = int(os.environ.get("TRAIN_THREADS", "2"))
+    seed_everything(threads)
     names, videos = load(args.features)
     load_truth(args.truth, args.truth_weight)
     fold_of = object_folds([k[0] for k, _, _ in videos], args.folds)
@@ -357,6 +358,8 @@ def main():
         with open(args.json, "w") as f:
             json.dump({**report.get("real", {}), "by_domain": report, "results": rows}, f, indent=1, default=str)
     if args.export:
+        # Seeded again, so that the exported model is the same with or without the folds first.
+        seed_everything(threads)
         model = fit(len(names), videos, args.hidden, args.seeds)
         model.eval()
         x = torch.zeros(1, 1, len(names))

@@ -141,9 +141,9 @@ impl std::fmt::Display for Fallback {
 #[serde(try_from = "String", into = "String")]
 pub enum DetectorChoice {
     /// The baselines with the simulated sensor, `fused` with real gel (a GelSight Mini or a
-    /// replayed recording): the models were trained on real GelSight frames, not on the
-    /// simulator's renderings, and the simulated closed-loop tests are tuned to the baselines. Of
-    /// the learned sets, `fused` scores best in the model card.
+    /// replayed recording): on simulated gel the baseline answers a slip sooner, and the
+    /// simulated closed-loop tests are tuned to it; on real gel it is at chance, and of the
+    /// learned sets `fused` scores best in the model card.
     #[default]
     Auto,
     Fixed(DetectorSet),
