@@ -279,8 +279,15 @@ pub struct ImprintTracker {
     previous: Vec<i16>,
     current: Vec<i16>,
     points: Vec<u32>,
+    /// This frame's change from the untouched gel per pixel, [`NO_CHANGE`] on a marker.
+    changed: Vec<i16>,
     size: (usize, usize),
 }
+
+/// The shifts searched, (2 × [`IMPRINT_REACH`] + 1)².
+const SHIFTS: usize = (2 * IMPRINT_REACH as usize + 1) * (2 * IMPRINT_REACH as usize + 1);
+/// A change that no two lumas (0–255) make: a marker on either image.
+const NO_CHANGE: i16 = i16::MIN;
 
 impl ImprintTracker {
     pub fn reset(&mut self) {
@@ -292,7 +299,7 @@ impl ImprintTracker {
     pub fn push(&mut self, frame: &Frame) -> Option<[f32; 2]> {
         let (w, h) = (frame.width as usize / 2, frame.height as usize / 2);
         let len = w * h;
-        for v in [&mut self.reference, &mut self.previous, &mut self.current] {
+        for v in [&mut self.reference, &mut self.previous, &mut self.current, &mut self.changed] {
             crate::frame_arena::reserve_lasting(v, len);
         }
         crate::frame_arena::reserve_lasting(&mut self.points, MAX_IMPRINT_PIXELS);
@@ -347,26 +354,41 @@ impl ImprintTracker {
         self.points.clear();
         self.points.extend(inner().filter(|&i| imprint(i)).step_by(stride).map(|i| i as u32));
         // Mean absolute difference of the imprint at each shift, over the points whose shifted
-        // place is no marker either.
-        let side = 2 * IMPRINT_REACH + 1;
-        let mut costs = [f32::INFINITY; (2 * IMPRINT_REACH as usize + 1) * (2 * IMPRINT_REACH as usize + 1)];
-        for dy in -IMPRINT_REACH..=IMPRINT_REACH {
-            for dx in -IMPRINT_REACH..=IMPRINT_REACH {
-                let offset = dy as isize * w as isize + dx as isize;
-                let (mut sum, mut n) = (0u32, 0u32);
-                for &p in &self.points {
-                    let (p, q) = (p as usize, (p as isize + offset) as usize);
-                    let (c, r) = (self.current[q], self.reference[q]);
-                    if c != MARKED && r != MARKED {
-                        sum += ((c - r) - (self.previous[p] - self.reference[p])).unsigned_abs() as u32;
-                        n += 1;
-                    }
-                }
-                if 2 * n as usize >= self.points.len() {
-                    costs[((dy + IMPRINT_REACH) * side + dx + IMPRINT_REACH) as usize] = sum as f32 / n as f32;
+        // place is no marker either. Point by point, the shifts' places are rows of the window
+        // around it, which the compiler runs in vector lanes; the sums are whole numbers, so the
+        // order they are added in changes nothing.
+        let side = 2 * IMPRINT_REACH as usize + 1;
+        let changed = &mut self.changed;
+        changed.clear();
+        changed.extend(self.current.iter().zip(&self.reference).map(|(&c, &r)| {
+            if c == MARKED || r == MARKED {
+                NO_CHANGE
+            } else {
+                c - r
+            }
+        }));
+        let (mut sums, mut counts) = ([0u32; SHIFTS], [0u32; SHIFTS]);
+        for &p in &self.points {
+            let p = p as usize;
+            let was = (self.previous[p] - self.reference[p]) as i32;
+            let corner = p - reach * w - reach;
+            for dy in 0..side {
+                let row = &changed[corner + dy * w..][..side];
+                let (sums, counts) = (&mut sums[dy * side..][..side], &mut counts[dy * side..][..side]);
+                for ((s, n), &c) in sums.iter_mut().zip(counts.iter_mut()).zip(row) {
+                    let valid = (c != NO_CHANGE) as u32;
+                    *s += (c as i32 - was).unsigned_abs() * valid;
+                    *n += valid;
                 }
             }
         }
+        let mut costs = [f32::INFINITY; SHIFTS];
+        for ((cost, &sum), &n) in costs.iter_mut().zip(&sums).zip(&counts) {
+            if 2 * n as usize >= self.points.len() {
+                *cost = sum as f32 / n as f32;
+            }
+        }
+        let side = side as i32;
         let cost = |dx: i32, dy: i32| costs[((dy + IMPRINT_REACH) * side + dx + IMPRINT_REACH) as usize];
         let (mut bx, mut by) = (0, 0);
         for dy in -IMPRINT_REACH..=IMPRINT_REACH {
