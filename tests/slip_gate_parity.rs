@@ -1,11 +1,12 @@
 //! One slip-event rule: the service's gates and slip-event counter (`perception::gate`) and the
 //! training's (`models/train/slip_gate.py`, which reads `models/slip_gate.json`) decide the same on
-//! the same probability sequences, frame by frame.
+//! the same probability sequences, frame by frame, with frames the slip detector is sure of among
+//! them.
 //!
 //! Outside CI, no `python3` skips with a message; in CI it fails.
 
 use serde_json::{json, Value};
-use sixthfinger::perception::{Gates, SlipEvents};
+use sixthfinger::perception::{Gates, Ratings, SlipEvents};
 use std::io::Write;
 use std::process::{Command, Stdio};
 
@@ -27,29 +28,41 @@ fn sequence(seed: &mut u64, len: usize) -> Vec<f32> {
     out
 }
 
-/// The Rust rule over one sequence: (contact, slipping, events) per frame.
-fn rust_decisions(touch: &[f32], slip: &[f32], thresholds: (f32, f32), settle: u32) -> [Vec<u8>; 3] {
+/// One sequence: the touch and slip probabilities and where the slip detector is sure.
+struct Sequence {
+    touch: Vec<f32>,
+    slip: Vec<f32>,
+    sure: Vec<bool>,
+}
+
+/// The Rust rule over one sequence: (contact, slipping, events) per frame. Slip is watched as
+/// `sixthfinger eval slip` watches it: past the settle time, or from a sure slip on.
+fn rust_decisions(seq: &Sequence, thresholds: (f32, f32), settle: u32) -> [Vec<u8>; 3] {
     let (mut gates, mut events) = (Gates::default(), SlipEvents::default());
-    let mut contact_frames = 0;
+    let (mut contact_frames, mut watching) = (0, false);
     let mut out = [Vec::new(), Vec::new(), Vec::new()];
-    for (&t, &s) in touch.iter().zip(slip) {
-        let (in_contact, slipping) = gates.update(t, s, thresholds.0, thresholds.1);
-        contact_frames = if in_contact { contact_frames + 1 } else { 0 };
-        let counts = events.update(slipping, contact_frames > settle);
-        for (o, v) in out.iter_mut().zip([in_contact, slipping, counts]) {
+    for ((&touch, &slip), &slip_sure) in seq.touch.iter().zip(&seq.slip).zip(&seq.sure) {
+        let p = gates.decide(Ratings { touch, slip, slip_sure }, thresholds.0, thresholds.1);
+        contact_frames = if p.in_contact { contact_frames + 1 } else { 0 };
+        watching = p.in_contact && (watching || p.sure || contact_frames > settle);
+        let counts = events.update(p.slipping, watching);
+        for (o, v) in out.iter_mut().zip([p.in_contact, p.slipping, counts]) {
             o.push(v as u8);
         }
     }
     out
 }
 
-/// The Python rule over `sequences` (touch, slip), one answer per sequence.
-fn python_decisions(sequences: &[(Vec<f32>, Vec<f32>)], thresholds: (f32, f32), settle: u32) -> Option<Vec<Value>> {
+/// The Python rule over `sequences`, one answer per sequence.
+fn python_decisions(sequences: &[Sequence], thresholds: (f32, f32), settle: u32) -> Option<Vec<Value>> {
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/models/train/slip_gate.py");
     let mut child = Command::new("python3").arg(script).stdin(Stdio::piped()).stdout(Stdio::piped()).spawn().ok()?;
     let request = json!({
         "touch_threshold": thresholds.0, "slip_threshold": thresholds.1, "settle_frames": settle,
-        "sequences": sequences.iter().map(|(t, s)| json!({"touch": t, "slip": s})).collect::<Vec<_>>(),
+        "sequences": sequences
+            .iter()
+            .map(|s| json!({"touch": s.touch, "slip": s.slip, "sure": s.sure.iter().map(|&b| b as u8).collect::<Vec<_>>()}))
+            .collect::<Vec<_>>(),
     });
     child.stdin.take().unwrap().write_all(request.to_string().as_bytes()).unwrap();
     let out = child.wait_with_output().unwrap();
@@ -61,12 +74,16 @@ fn python_decisions(sequences: &[(Vec<f32>, Vec<f32>)], thresholds: (f32, f32), 
 fn the_service_and_the_training_count_the_same_slip_events() {
     let mut seed = 7u64;
     let settle = 5;
-    let mut events = 0;
+    let (mut events, mut sure_onsets) = (0, 0);
     for thresholds in [(0.5, 0.5), (0.4, 0.6), (0.6, 0.4)] {
         let sequences: Vec<_> = (0..100)
             .map(|i| {
                 let len = 10 + i % 90;
-                (sequence(&mut seed, len), sequence(&mut seed, len))
+                let (touch, slip) = (sequence(&mut seed, len), sequence(&mut seed, len));
+                // Sure where another sequence is high, so that sure frames fall on low and high
+                // slip ratings alike; a third of the sequences have none.
+                let sure = sequence(&mut seed, len).iter().map(|&p| i % 3 != 0 && p > 0.8).collect();
+                Sequence { touch, slip, sure }
             })
             .collect();
         let Some(answers) = python_decisions(&sequences, thresholds, settle) else {
@@ -75,19 +92,26 @@ fn the_service_and_the_training_count_the_same_slip_events() {
             return;
         };
         assert_eq!(answers.len(), sequences.len());
-        for ((touch, slip), answer) in sequences.iter().zip(&answers) {
-            let [contact, slipping, counted] = rust_decisions(touch, slip, thresholds, settle);
+        for (seq, answer) in sequences.iter().zip(&answers) {
+            let [contact, slipping, counted] = rust_decisions(seq, thresholds, settle);
             let python = |key: &str| -> Vec<u8> {
                 answer[key].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as u8).collect()
             };
-            let case = format!("thresholds {thresholds:?}, touch {touch:?}, slip {slip:?}");
+            let case =
+                format!("thresholds {thresholds:?}, touch {:?}, slip {:?}, sure {:?}", seq.touch, seq.slip, seq.sure);
             assert_eq!(contact, python("contact"), "contact: {case}");
             assert_eq!(slipping, python("slipping"), "slipping: {case}");
             assert_eq!(counted, python("events"), "slip events: {case}");
             let first = counted.iter().position(|&e| e == 1);
             assert_eq!(answer["first_alarm"].as_u64().map(|f| f as usize), first, "first alarm: {case}");
             events += counted.iter().filter(|&&e| e == 1).count();
+            // Slip turned on in one frame: after a frame under the threshold, which two frames
+            // in a row would have needed.
+            sure_onsets += (1..slipping.len())
+                .filter(|&t| slipping[t] == 1 && slipping[t - 1] == 0 && seq.slip[t - 1] < thresholds.1)
+                .count();
         }
     }
     assert!(events > 50, "the sequences must make slip events for the comparison to mean anything: {events}");
+    assert!(sure_onsets > 20, "the sequences must turn slip on from sure frames: {sure_onsets}");
 }

@@ -30,7 +30,7 @@ import sys
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(__file__))
-from fuse_slip import FUSIONS  # noqa: E402
+from fuse_slip import FUSIONS, sureness  # noqa: E402
 from train_slip import contact_gate, first_alarm, load, metrics, result_row, scored  # noqa: E402
 
 THRESHOLDS = np.round(np.arange(0.20, 0.951, 0.05), 2)
@@ -44,10 +44,17 @@ STUDIES = {
 
 
 def rows_at(videos, setting):
-    """Result rows of `videos` ((key, label, probability, gate) tuples) at one (threshold,
-    on-frames) setting."""
+    """Result rows of `videos` ((key, label, probability, gate, sureness) tuples) at one
+    (threshold, on-frames) setting."""
     threshold, on = setting
-    return [result_row(k, label, first_alarm(p, gate, threshold, on)) for k, label, p, gate in videos]
+    return [result_row(k, label, first_alarm(p, gate, threshold, on, sure)) for k, label, p, gate, sure in videos]
+
+
+def mean_alarm(saved, k, gate):
+    """The first alarm of the mean of the two (the `fused` detector) on video `k` at the live setting."""
+    g, t = (saved["/".join(k) + "/" + m] for m in ("gru", "clip"))
+    name = "mean of the two"
+    return first_alarm(FUSIONS[name](g, t), gate, *LIVE, sure=sureness(name, g, t))
 
 
 def pick(table, rule):
@@ -81,8 +88,8 @@ def main():
     results = []
     settings = sorted(set(s for grid in STUDIES.values() for s in grid))
     for name, rate in FUSIONS.items():
-        rated = [(k, label, rate(saved["/".join(k) + "/gru"], saved["/".join(k) + "/clip"]), gates[k])
-                 for k, label, _ in videos]
+        pairs = {k: (saved["/".join(k) + "/gru"], saved["/".join(k) + "/clip"]) for k, _, _ in videos}
+        rated = [(k, label, rate(*pairs[k]), gates[k], sureness(name, *pairs[k])) for k, label, _ in videos]
         # Rows per fold and setting, computed once.
         by_fold = {f: {s: rows_at([v for v in rated if fold[v[0]] == f], s) for s in settings} for f in folds}
         pooled = {s: metrics([r for f in folds for r in by_fold[f][s]]) for s in settings}
@@ -116,9 +123,7 @@ def print_per_object(videos, saved, gates):
     stable videos that alarmed, the worst first."""
     errors = {}
     for k, label, _ in videos:
-        name = "/".join(k)
-        p = FUSIONS["mean of the two"](saved[name + "/gru"], saved[name + "/clip"])
-        alarmed = first_alarm(p, gates[k], *LIVE) is not None
+        alarmed = mean_alarm(saved, k, gates[k]) is not None
         e = errors.setdefault(k[0], {"slip": 0, "missed": 0, "stable": 0, "false_alarms": 0})
         e[label] += 1
         e["missed" if label == "slip" else "false_alarms"] += (label == "slip") != alarmed
@@ -138,8 +143,7 @@ def print_lead(videos, saved, gates, fps=25.0, gone_frames=5):
         last = int(np.nonzero(gate)[0][-1])
         if len(gate) - 1 - last < gone_frames:
             continue
-        name = "/".join(k)
-        alarm = first_alarm(FUSIONS["mean of the two"](saved[name + "/gru"], saved[name + "/clip"]), gate, *LIVE)
+        alarm = mean_alarm(saved, k, gate)
         if alarm is None:
             missed += 1
         elif alarm > last:

@@ -3,8 +3,13 @@ with their constants read from models/slip_gate.json. Pure Python, no dependenci
 scripts import it, and the service's parity test (tests/slip_gate_parity.rs) runs it as a script on
 the same probability sequences as the Rust rule.
 
+A slip detector may be sure of a frame on its own (SlipDetector::is_sure): the feature GRU of a
+rating of GATE["gru_sure"] or more (sure_frames), the fused detector when its GRU is. Such a frame
+at or over the threshold turns slip on at once, and starts slip being watched while the grip settles.
+
 As a script it reads from stdin
-  {"touch_threshold": T, "slip_threshold": S, "settle_frames": N, "sequences": [{"touch": [...], "slip": [...]}]}
+  {"touch_threshold": T, "slip_threshold": S, "settle_frames": N,
+   "sequences": [{"touch": [...], "slip": [...], "sure": [0/1...] (optional)}]}
 and writes one line of JSON per sequence: {"contact": [0/1...], "slipping": [...], "events": [...],
 "first_alarm": frame or null}.
 """
@@ -38,14 +43,23 @@ def settle_frames(fps=25.0):
 SETTLE_FRAMES = settle_frames()
 
 
-def hysteresis(above_on, below_off, on_frames, off_frames):
+def sure_frames(gru):
+    """Per frame, whether the feature GRU's rating `gru` is sure of the slip (slip_gru::SURE)."""
+    return [p >= GATE["gru_sure"] for p in gru]
+
+
+def hysteresis(above_on, below_off, on_frames, off_frames, turn_on=None):
     """Per frame, the debounced decision (Hysteresis in gate.rs): on after `on_frames` frames in a
-    row above the on level, off after `off_frames` in a row below the off level."""
+    row above the on level, off after `off_frames` in a row below the off level; on at once where
+    `turn_on` says so."""
     active, run, out = False, 0, []
-    for up, down in zip(above_on, below_off):
-        run = run + 1 if (down if active else up) else 0
-        if run >= (off_frames if active else on_frames):
-            active, run = not active, 0
+    for t, (up, down) in enumerate(zip(above_on, below_off)):
+        if turn_on is not None and turn_on[t]:
+            active, run = True, 0
+        else:
+            run = run + 1 if (down if active else up) else 0
+            if run >= (off_frames if active else on_frames):
+                active, run = not active, 0
         out.append(active)
     return out
 
@@ -62,19 +76,29 @@ def contact_from_probability(touch, threshold):
                       CONTACT["on_frames"], CONTACT["off_frames"])
 
 
-def slip_gate(prob, contact, threshold, on_frames=SLIP["on_frames"]):
-    """The live slip decision per frame: decided in contact only, starting over out of contact.
-    `on_frames` other than the live value is for calibrate_slip.py."""
-    out, start = [False] * len(prob), None
+def slip_decisions(prob, contact, threshold, on_frames=SLIP["on_frames"], sure=None):
+    """The live slip decision per frame, and where a sure frame turned it on (Percept::sure):
+    decided in contact only, starting over out of contact. `sure`: the detector's per-frame
+    sureness, None for a detector that is never sure. `on_frames` other than the live value is
+    for calibrate_slip.py."""
+    slipping, sure_on, start = [False] * len(prob), [False] * len(prob), None
     for t, c in enumerate(list(contact) + [False]):
         if c and start is None:
             start = t
         elif not c and start is not None:
             seg = prob[start:t]
-            out[start:t] = hysteresis([p >= threshold for p in seg], [p < SLIP["off_ratio"] * threshold for p in seg],
-                                      on_frames, SLIP["off_frames"])
+            if sure is not None:
+                sure_on[start:t] = [bool(s) and p >= threshold for p, s in zip(seg, sure[start:t])]
+            slipping[start:t] = hysteresis([p >= threshold for p in seg],
+                                           [p < SLIP["off_ratio"] * threshold for p in seg],
+                                           on_frames, SLIP["off_frames"], sure_on[start:t])
             start = None
-    return out
+    return slipping, sure_on
+
+
+def slip_gate(prob, contact, threshold, on_frames=SLIP["on_frames"], sure=None):
+    """The live slip decision per frame (slip_decisions without where sure frames were)."""
+    return slip_decisions(prob, contact, threshold, on_frames, sure)[0]
 
 
 def slip_events(slipping, watching):
@@ -88,19 +112,23 @@ def slip_events(slipping, watching):
     return out
 
 
-def watching(contact, settle=SETTLE_FRAMES):
-    """Slip is watched once contact has lasted past the settle time (the controller's Holding)."""
-    run, out = 0, []
-    for c in contact:
+def watching(contact, settle=SETTLE_FRAMES, sure_on=None):
+    """Slip is watched once contact has lasted past the settle time, or from a frame the detector
+    was sure of while it settled (`sure_on`), while contact lasts (the controller's Holding)."""
+    run, watched, out = 0, False, []
+    for t, c in enumerate(contact):
         run = run + 1 if c else 0
-        out.append(run > settle)
+        watched = bool(c) and (watched or run > settle or (sure_on is not None and sure_on[t]))
+        out.append(watched)
     return out
 
 
-def first_alarm(prob, contact, threshold, on_frames=SLIP["on_frames"]):
-    """The first frame where a counted slip event fires, or None (as `sixthfinger eval slip`)."""
+def first_alarm(prob, contact, threshold, on_frames=SLIP["on_frames"], sure=None):
+    """The first frame where a counted slip event fires, or None (as `sixthfinger eval slip`).
+    `sure`: as slip_decisions."""
     contact = [bool(c) for c in contact]
-    events = slip_events(slip_gate(prob, contact, threshold, on_frames), watching(contact))
+    slipping, sure_on = slip_decisions(prob, contact, threshold, on_frames, sure)
+    events = slip_events(slipping, watching(contact, sure_on=sure_on))
     return next((t for t, e in enumerate(events) if e), None)
 
 
@@ -108,8 +136,8 @@ def main():
     request = json.load(sys.stdin)
     for seq in request["sequences"]:
         contact = contact_from_probability(seq["touch"], request["touch_threshold"])
-        slipping = slip_gate(seq["slip"], contact, request["slip_threshold"])
-        events = slip_events(slipping, watching(contact, request["settle_frames"]))
+        slipping, sure_on = slip_decisions(seq["slip"], contact, request["slip_threshold"], sure=seq.get("sure"))
+        events = slip_events(slipping, watching(contact, request["settle_frames"], sure_on))
         print(json.dumps({
             "contact": [int(c) for c in contact],
             "slipping": [int(s) for s in slipping],

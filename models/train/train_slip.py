@@ -28,7 +28,7 @@ import torch
 from torch import nn
 
 import slip_gate
-from slip_gate import first_alarm
+from slip_gate import first_alarm, sure_frames
 
 SEED = 7
 
@@ -335,7 +335,8 @@ def main():
         model = fit(len(names), tr, args.hidden, args.seeds)
         fold_rows = []
         for key, label, x in te:
-            alarm = first_alarm(probabilities(model, x), contact_gate(x[:, 0]), args.threshold)
+            p = probabilities(model, x)
+            alarm = first_alarm(p, contact_gate(x[:, 0]), args.threshold, sure=sure_frames(p))
             fold_rows.append(result_row(key, label, alarm))
         m = metrics(fold_rows)
         print(f"fold {fold}: {len(te)} videos, held-out objects {sorted({r['object'] for r in fold_rows})}")

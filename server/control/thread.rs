@@ -273,7 +273,7 @@ impl Controller {
 
     /// One rated frame: the decision, the latency figures, the recording and the stream.
     fn perceive(&mut self, now: Instant, rated: Rated) {
-        let Rated { frame, touch, slip, epoch, rating } = rated;
+        let Rated { frame, ratings, epoch, rating } = rated;
         if let Some(gap) = self.sensor.frame(now) {
             self.sensor_back(now, gap);
         }
@@ -284,7 +284,7 @@ impl Controller {
         // (or the stretch before a gap) that is over: it decides nothing.
         if epoch == self.rating_epoch {
             let s = self.machine.settings();
-            self.percept = self.gates.decide(touch, slip, s.touch_threshold, s.slip_threshold);
+            self.percept = self.gates.decide(ratings, s.touch_threshold, s.slip_threshold);
             let done = self.clock.now();
             self.latency.frame(rating, done.saturating_duration_since(frame.captured));
         }

@@ -240,8 +240,8 @@ impl SlipDetector for MarkerFlowSlip {
         logistic(self.last_score, MARKER_SLIP_PX, 0.08).max(logistic(self.last_imprint, IMPRINT_SLIP_PX, 0.1))
     }
 
-    fn sure_level(&self) -> Option<f32> {
-        Some(SURE)
+    fn is_sure(&self, slip: f32) -> bool {
+        slip >= SURE
     }
 }
 
@@ -435,6 +435,13 @@ mod tests {
         crate::sim::gel::rendered_frames(states)
     }
 
+    /// The live slip decision over `slip` in firm contact, as the slip detector `s` is sure of it.
+    fn decide(s: &MarkerFlowSlip, slip: &[f32]) -> Vec<bool> {
+        let mut gates = crate::perception::Gates::default();
+        let rated = |&slip| crate::perception::Ratings { touch: 0.9, slip, slip_sure: s.is_sure(slip) };
+        slip.iter().map(|p| gates.update(rated(p), 0.5, 0.5).1).collect()
+    }
+
     fn pressed(n: f64) -> ContactState {
         ContactState { normal_n: n, stick_ratio: 1.0, ..Default::default() }
     }
@@ -477,8 +484,7 @@ mod tests {
             .collect();
         let mut s = MarkerFlowSlip::new();
         let probs: Vec<f32> = frames(&states).iter().map(|f| s.slip_probability(f)).collect();
-        let mut gates = crate::perception::Gates::new(s.sure_level());
-        let decided: Vec<bool> = probs.iter().map(|p| gates.update(0.9, *p, 0.5, 0.5).1).collect();
+        let decided = decide(&s, &probs);
         assert!(decided[3..].iter().all(|d| *d), "slip decided from the third frame on and all along: rated {probs:?}");
     }
 
@@ -511,9 +517,8 @@ mod tests {
         let mut s = MarkerFlowSlip::new();
         let rated: Vec<f32> = f.iter().map(|f| s.slip_probability(f)).collect();
         assert!(rated[2..4].iter().all(|p| *p < 0.2), "held: {rated:?}");
-        assert!(rated[4] >= s.sure_level().unwrap(), "the slide's first frame: {rated:?}, imprint {}", s.last_imprint);
-        let mut gates = crate::perception::Gates::new(s.sure_level());
-        let decided: Vec<bool> = rated.iter().map(|p| gates.update(0.9, *p, 0.5, 0.5).1).collect();
+        assert!(s.is_sure(rated[4]), "the slide's first frame: {rated:?}, imprint {}", s.last_imprint);
+        let decided = decide(&s, &rated);
         assert_eq!(decided[2..], [false, false, true, true], "slip decided on the slide's first frame");
     }
 

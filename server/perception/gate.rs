@@ -4,10 +4,11 @@
 //!
 //! A gate is a hysteresis: a decision turns on after `on_frames` consecutive frames at or above
 //! the threshold and off after `off_frames` consecutive frames below `off_ratio` × threshold.
-//! A slip detector may name a level it is sure of in one frame
-//! ([`SlipDetector::sure_level`](super::SlipDetector::sure_level)): a frame at or above it (and
-//! the threshold) turns slip on at once. The learned detectors name none; their rule is the one
-//! the training scores with.
+//! A slip detector may be sure of a frame on its own
+//! ([`SlipDetector::is_sure`](super::SlipDetector::is_sure)): such a frame at or above the
+//! threshold turns slip on at once. The training scores the learned detectors with the same rule.
+
+use super::Ratings;
 
 /// How a gate debounces one probability.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -27,23 +28,17 @@ pub const SLIP: GateRule = GateRule { on_frames: 2, off_frames: 3, off_ratio: 0.
 pub struct Gates {
     contact: Hysteresis,
     slip: Hysteresis,
-    slip_sure: Option<f32>,
-    /// The last frame was in contact and at the sure level.
+    /// The last frame was in contact and a sure slip at or above the threshold.
     sure: bool,
 }
 
 impl Default for Gates {
     fn default() -> Self {
-        Gates::new(None)
+        Gates { contact: Hysteresis::of(CONTACT), slip: Hysteresis::of(SLIP), sure: false }
     }
 }
 
 impl Gates {
-    /// Gates whose slip turns on in one frame at `slip_sure` or above (see the module's doc).
-    pub fn new(slip_sure: Option<f32>) -> Gates {
-        Gates { contact: Hysteresis::of(CONTACT), slip: Hysteresis::of(SLIP), slip_sure, sure: false }
-    }
-
     /// Both decisions start over (a new grasp).
     pub fn reset(&mut self) {
         self.contact.reset();
@@ -55,23 +50,23 @@ impl Gates {
         self.slip.reset();
     }
 
-    /// One frame's probabilities; returns (in contact, slipping).
-    pub fn update(&mut self, touch: f32, slip: f32, touch_threshold: f32, slip_threshold: f32) -> (bool, bool) {
-        let (in_contact, _) = self.contact.feed(CONTACT, touch, touch_threshold);
+    /// One frame's ratings; returns (in contact, slipping).
+    pub fn update(&mut self, r: Ratings, touch_threshold: f32, slip_threshold: f32) -> (bool, bool) {
+        let (in_contact, _) = self.contact.feed(CONTACT, r.touch, touch_threshold);
         self.sure = false;
         if !in_contact {
             self.slip.reset();
             return (false, false);
         }
-        self.sure = self.slip_sure.is_some_and(|sure| slip >= sure.max(slip_threshold));
-        let (slipping, _) = if self.sure { self.slip.turn_on() } else { self.slip.feed(SLIP, slip, slip_threshold) };
+        self.sure = r.slip_sure && r.slip >= slip_threshold;
+        let (slipping, _) = if self.sure { self.slip.turn_on() } else { self.slip.feed(SLIP, r.slip, slip_threshold) };
         (true, slipping)
     }
 
-    /// One frame's probabilities as a [`Percept`](super::Percept).
-    pub fn decide(&mut self, touch: f32, slip: f32, touch_threshold: f32, slip_threshold: f32) -> super::Percept {
-        let (in_contact, slipping) = self.update(touch, slip, touch_threshold, slip_threshold);
-        super::Percept { touch, slip, in_contact, slipping, sure: self.sure }
+    /// One frame's ratings as a [`Percept`](super::Percept).
+    pub fn decide(&mut self, r: Ratings, touch_threshold: f32, slip_threshold: f32) -> super::Percept {
+        let (in_contact, slipping) = self.update(r, touch_threshold, slip_threshold);
+        super::Percept { touch: r.touch, slip: r.slip, in_contact, slipping, sure: self.sure }
     }
 }
 
@@ -165,43 +160,51 @@ mod tests {
         assert!(!e.update(false, true));
     }
 
+    /// A frame's ratings, the slip detector not sure of it.
+    fn plain(touch: f32, slip: f32) -> Ratings {
+        Ratings { touch, slip, slip_sure: false }
+    }
+
+    /// A frame's ratings, the slip detector sure of it.
+    fn sure(touch: f32, slip: f32) -> Ratings {
+        Ratings { touch, slip, slip_sure: true }
+    }
+
     #[test]
     fn slip_is_only_decided_in_contact() {
         let mut g = Gates::default();
-        assert_eq!(g.update(0.9, 0.9, 0.5, 0.5), (false, false));
-        assert_eq!(g.update(0.9, 0.9, 0.5, 0.5), (true, false), "contact after two frames; slip's first");
-        assert_eq!(g.update(0.9, 0.9, 0.5, 0.5), (true, true));
-        assert_eq!(g.update(0.36, 0.9, 0.5, 0.5), (true, true), "0.36 is above the contact's off level 0.35");
+        assert_eq!(g.update(plain(0.9, 0.9), 0.5, 0.5), (false, false));
+        assert_eq!(g.update(plain(0.9, 0.9), 0.5, 0.5), (true, false), "contact after two frames; slip's first");
+        assert_eq!(g.update(plain(0.9, 0.9), 0.5, 0.5), (true, true));
+        assert_eq!(g.update(plain(0.36, 0.9), 0.5, 0.5), (true, true), "0.36 is above the contact's off level 0.35");
         for _ in 0..2 {
-            assert_eq!(g.update(0.1, 0.9, 0.5, 0.5), (true, true));
+            assert_eq!(g.update(plain(0.1, 0.9), 0.5, 0.5), (true, true));
         }
-        assert_eq!(g.update(0.1, 0.9, 0.5, 0.5), (false, false), "out of contact: slip starts over");
-        g.update(0.9, 0.9, 0.5, 0.5);
-        assert_eq!(g.update(0.9, 0.9, 0.5, 0.5), (true, false), "two frames again before slip");
+        assert_eq!(g.update(plain(0.1, 0.9), 0.5, 0.5), (false, false), "out of contact: slip starts over");
+        g.update(plain(0.9, 0.9), 0.5, 0.5);
+        assert_eq!(g.update(plain(0.9, 0.9), 0.5, 0.5), (true, false), "two frames again before slip");
     }
 
     #[test]
     fn a_sure_frame_turns_slip_on_at_once() {
-        let mut g = Gates::new(Some(0.95));
+        let mut g = Gates::default();
         for _ in 0..2 {
-            g.update(0.9, 0.0, 0.5, 0.5);
+            g.update(plain(0.9, 0.0), 0.5, 0.5);
         }
-        assert_eq!(g.update(0.9, 0.9, 0.5, 0.5), (true, false), "0.9 is not sure: two frames");
-        assert_eq!(g.update(0.9, 0.2, 0.5, 0.5), (true, false));
-        assert_eq!(g.update(0.9, 0.96, 0.5, 0.5), (true, true), "sure: one frame");
-        for _ in 0..2 {
-            assert_eq!(g.update(0.9, 0.96, 0.5, 0.5), (true, true));
-        }
+        assert_eq!(g.update(plain(0.9, 0.9), 0.5, 0.5), (true, false), "not sure: two frames");
+        assert_eq!(g.update(plain(0.9, 0.2), 0.5, 0.5), (true, false));
+        assert_eq!(g.update(sure(0.9, 0.6), 0.5, 0.5), (true, true), "sure: one frame");
+        assert!(g.decide(sure(0.9, 0.6), 0.5, 0.5).sure);
         for _ in 0..3 {
-            g.update(0.9, 0.1, 0.5, 0.5);
+            g.update(sure(0.9, 0.1), 0.5, 0.5);
         }
-        assert_eq!(g.update(0.9, 0.1, 0.5, 0.5), (true, false), "three quiet frames end it as before");
-        assert_eq!(g.update(0.9, 0.96, 0.98, 0.98), (true, false), "a threshold over the sure level rules");
-        let mut plain = Gates::default();
-        for _ in 0..2 {
-            plain.update(0.9, 0.0, 0.5, 0.5);
-        }
-        assert_eq!(plain.update(0.9, 0.99, 0.5, 0.5), (true, false), "without a sure level: two frames");
+        assert_eq!(g.update(plain(0.9, 0.1), 0.5, 0.5), (true, false), "three quiet frames end it as before");
+        let below = g.decide(sure(0.9, 0.45), 0.5, 0.5);
+        assert!(!below.slipping && !below.sure, "sure of a slip under the threshold: nothing");
+        assert_eq!(g.update(sure(0.9, 0.96), 0.98, 0.98), (true, false), "a threshold over the rating rules");
+        let mut out = Gates::default();
+        assert_eq!(out.update(sure(0.9, 0.99), 0.5, 0.5), (false, false), "not in contact yet: no slip");
+        assert!(!out.decide(sure(0.1, 0.99), 0.5, 0.5).sure);
     }
 
     /// `models/slip_gate.json` is what the Python training reads: it must say what this file does.
@@ -218,6 +221,8 @@ mod tests {
         let d = &v["difftouch"];
         assert_eq!(d["centre"].as_f64().map(|c| c as f32), Some(crate::perception::baseline::DIFF_TOUCH_CENTRE));
         assert_eq!(d["width"].as_f64().map(|w| w as f32), Some(crate::perception::baseline::DIFF_TOUCH_WIDTH));
+        let sure = v["gru_sure"].as_f64().map(|s| s as f32);
+        assert_eq!(sure, Some(crate::perception::model::GRU_SURE), "the GRU's sure level");
         let settle = crate::control::Config::default().settle_ms;
         assert_eq!(v["settle_ms"].as_u64(), Some(settle as u64), "the controller's default settle time");
     }

@@ -41,14 +41,26 @@ pub trait SlipDetector: Send {
     fn reset(&mut self);
     /// Probability (0–1) that the object slips at `frame`.
     fn slip_probability(&mut self, frame: &Frame) -> f32;
-    /// A probability this detector is sure of in one frame: at or above it (and the grasp's
-    /// threshold) the slip gate turns on at once, without waiting for a second frame. None: the
-    /// gate's [`SLIP`](gate::SLIP) rule alone.
-    fn sure_level(&self) -> Option<f32> {
-        None
+    /// Whether the detector is sure, from this one frame, of the slip it has just rated at
+    /// `slip` (the last [`slip_probability`](Self::slip_probability)): then, at or above the
+    /// grasp's threshold, the slip gate turns on at once, without waiting for a second frame.
+    /// False by default: the gate's [`SLIP`](gate::SLIP) rule alone.
+    fn is_sure(&self, _slip: f32) -> bool {
+        false
     }
     /// As [`TouchDetector::warm_up`].
     fn warm_up(&mut self) {}
+}
+
+/// One frame as the detectors rated it.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Ratings {
+    /// Probability that something touches the gel.
+    pub touch: f32,
+    /// Probability that the object slips.
+    pub slip: f32,
+    /// The slip detector is sure of `slip` from this frame alone (see [`SlipDetector::is_sure`]).
+    pub slip_sure: bool,
 }
 
 /// The perception result of one frame.
@@ -59,7 +71,7 @@ pub struct Percept {
     pub in_contact: bool,
     /// Slip is going on (debounced).
     pub slipping: bool,
-    /// This frame's slip probability reached the slip detector's sure level (see [`gate`]).
+    /// The slip detector was sure of this frame's slip, at or above the threshold (see [`gate`]).
     pub sure: bool,
 }
 
@@ -95,10 +107,15 @@ impl Detectors {
         self.slip.warm_up();
     }
 
-    /// Touch and slip probability of one frame. The detectors' allocations (tract allocates each
-    /// node's output) come from the frame arena, not the system allocator.
-    pub fn rate(&mut self, frame: &Frame) -> (f32, f32) {
-        crate::frame_arena::frame(|| (self.touch.touch_probability(frame), self.slip.slip_probability(frame)))
+    /// Touch and slip probability of one frame, and whether the slip detector is sure of it. The
+    /// detectors' allocations (tract allocates each node's output) come from the frame arena, not
+    /// the system allocator.
+    pub fn rate(&mut self, frame: &Frame) -> Ratings {
+        crate::frame_arena::frame(|| {
+            let touch = self.touch.touch_probability(frame);
+            let slip = self.slip.slip_probability(frame);
+            Ratings { touch, slip, slip_sure: self.slip.is_sure(slip) }
+        })
     }
 }
 
@@ -112,7 +129,7 @@ pub struct Perception {
 
 impl Perception {
     pub fn new(touch: Box<dyn TouchDetector>, slip: Box<dyn SlipDetector>) -> Perception {
-        let gates = Gates::new(slip.sure_level());
+        let gates = Gates::default();
         Perception { detectors: Detectors { touch, slip }, gates }
     }
 
@@ -161,8 +178,8 @@ impl Perception {
 
     /// Rates one frame and decides. Slip is only reported while in contact.
     pub fn process(&mut self, frame: &Frame, touch_threshold: f32, slip_threshold: f32) -> Percept {
-        let (touch, slip) = self.detectors.rate(frame);
-        self.gates.decide(touch, slip, touch_threshold, slip_threshold)
+        let ratings = self.detectors.rate(frame);
+        self.gates.decide(ratings, touch_threshold, slip_threshold)
     }
 }
 

@@ -13,7 +13,7 @@
 //! it was made with, so the control thread can set aside the one or two frames rated before the
 //! restart arrived.
 
-use super::Detectors;
+use super::{Detectors, Ratings};
 use crate::clock::Clock;
 use crate::sensor::{Frame, SensorError, TactileSource};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -24,8 +24,7 @@ use std::time::{Duration, Instant};
 /// One frame with its detectors' ratings.
 pub struct Rated {
     pub frame: Frame,
-    pub touch: f32,
-    pub slip: f32,
+    pub ratings: Ratings,
     /// The detectors' history the rating was made with (see [`Rating::restart`]).
     pub epoch: u64,
     /// How long the detectors took.
@@ -86,9 +85,9 @@ impl Rating for InlineRating {
     fn poll(&mut self, now: Instant) -> Result<Option<Rated>, SensorError> {
         let Some(frame) = self.source.poll_frame(now)? else { return Ok(None) };
         let started = self.clock.now();
-        let (touch, slip) = self.detectors.rate(&frame);
+        let ratings = self.detectors.rate(&frame);
         let rating = self.clock.now() - started;
-        Ok(Some(Rated { frame, touch, slip, epoch: self.epoch, rating }))
+        Ok(Some(Rated { frame, ratings, epoch: self.epoch, rating }))
     }
 
     fn wait_until(&mut self, deadline: Instant) -> bool {
@@ -184,8 +183,8 @@ fn rate_loop(
         let message = match source.poll_frame(Instant::now()) {
             Ok(Some(frame)) => {
                 let started = Instant::now();
-                let (touch, slip) = detectors.rate(&frame);
-                Message::Rated(Rated { frame, touch, slip, epoch, rating: started.elapsed() })
+                let ratings = detectors.rate(&frame);
+                Message::Rated(Rated { frame, ratings, epoch, rating: started.elapsed() })
             }
             Ok(None) => continue,
             Err(e) => Message::Lost(e),
@@ -316,14 +315,14 @@ mod tests {
                     break rated;
                 }
                 assert_eq!(rated.epoch, grasp - 1);
-                assert_eq!(rated.touch, (grasp - 1) as f32 / 10.0);
+                assert_eq!(rated.ratings.touch, (grasp - 1) as f32 / 10.0);
                 old += 1;
             };
             assert!(old <= QUEUE + 1, "{old} frames rated with the old history");
-            assert_eq!(first.touch, grasp as f32 / 10.0);
+            assert_eq!(first.ratings.touch, grasp as f32 / 10.0);
             for _ in 0..3 {
                 let rated = next(&mut r).unwrap();
-                assert_eq!((rated.epoch, rated.touch), (grasp, grasp as f32 / 10.0));
+                assert_eq!((rated.epoch, rated.ratings.touch), (grasp, grasp as f32 / 10.0));
             }
         }
         // A gap keeps the reference and moves the epoch on.
@@ -334,7 +333,7 @@ mod tests {
                 break rated;
             }
         };
-        assert_eq!(rated.touch, 0.3);
+        assert_eq!(rated.ratings.touch, 0.3);
     }
 
     #[test]

@@ -1,5 +1,8 @@
 //! The fused slip detector: the mean of the feature GRU's and the clip transformer's
-//! probabilities, frame by frame. Both see every frame, each with its own history.
+//! probabilities, frame by frame. Both see every frame, each with its own history. It is sure
+//! of a frame when the GRU is (see [`GRU_SURE`](super::GRU_SURE)): the clip transformer, which
+//! rates the first frames of a slide low, does not hold up a slip the GRU has no doubt of, once
+//! the mean reaches the threshold.
 //!
 //! Why the mean: of the fusions cross-validated on the same object-held-out folds
 //! (`models/train/fuse_slip.py`), it was chosen; `models/EXPERIMENTS.md` has the figures and
@@ -12,11 +15,13 @@ use crate::sensor::Frame;
 pub struct FusedSlip {
     gru: LearnedSlip,
     clip: WindowSlip,
+    /// The GRU's rating of the last frame.
+    last_gru: f32,
 }
 
 impl FusedSlip {
     pub fn new(gru: LearnedSlip, clip: WindowSlip) -> FusedSlip {
-        FusedSlip { gru, clip }
+        FusedSlip { gru, clip, last_gru: 0.0 }
     }
 }
 
@@ -28,6 +33,11 @@ impl SlipDetector for FusedSlip {
     fn reset(&mut self) {
         self.gru.reset();
         self.clip.reset();
+        self.last_gru = 0.0;
+    }
+
+    fn is_sure(&self, _slip: f32) -> bool {
+        self.gru.is_sure(self.last_gru)
     }
 
     fn warm_up(&mut self) {
@@ -36,6 +46,7 @@ impl SlipDetector for FusedSlip {
     }
 
     fn slip_probability(&mut self, frame: &Frame) -> f32 {
-        0.5 * (self.gru.slip_probability(frame) + self.clip.slip_probability(frame))
+        self.last_gru = self.gru.slip_probability(frame);
+        0.5 * (self.last_gru + self.clip.slip_probability(frame))
     }
 }

@@ -3,6 +3,11 @@
 //! frame at a time with its hidden state carried from frame to frame. The model is tiny (a few
 //! thousand weights): a frame costs little more than the feature extraction.
 //!
+//! A rating of [`SURE`] or more is sure of the slip in one frame (see
+//! [`gate`](crate::perception::gate)): the first frame of a slide on the simulated gel is rated so
+//! in most grasps, and on the real recordings held out by object the decisions do not change.
+//! `models/MODEL_CARD.md` has the figures.
+//!
 //! The file may hold one GRU or several run side by side (`train_slip.py --seeds`, whose `logit`
 //! is the logit of their mean probability); to the service both are one model whose `state` is
 //! as wide as the file declares.
@@ -14,6 +19,10 @@ use crate::sensor::Frame;
 use std::path::Path;
 use std::sync::Arc;
 use tract_onnx::prelude::*;
+
+/// A GRU rating this detector is sure of in one frame; `models/slip_gate.json` says the same
+/// to the training (`gru_sure`).
+pub const SURE: f32 = 0.97;
 
 pub struct LearnedSlip {
     pub(super) plan: Plan,
@@ -133,6 +142,10 @@ impl SlipDetector for LearnedSlip {
         if let Err(e) = run_step(&self.plan, &self.input, &self.state) {
             tracing::error!("slip GRU failed on its last input: {e:#}");
         }
+    }
+
+    fn is_sure(&self, slip: f32) -> bool {
+        slip >= SURE
     }
 
     fn reset(&mut self) {
