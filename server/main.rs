@@ -138,8 +138,9 @@ struct ClosedLoopArgs {
     #[arg(long = "object", value_name = "NAME")]
     objects: Vec<String>,
     /// Send the frames the real sensor's way: scaled up to the camera's 3280×2464 and encoded as
-    /// its MJPEG (off the clock), over USB, and decoded as a real frame is (on the clock). Slow:
-    /// each frame's encoding takes wall time.
+    /// its MJPEG (off the clock), over USB, and decoded as the capture thread decodes a real frame
+    /// (its wall time delays the frame, not the ticks). Slow: each frame's encoding takes wall
+    /// time.
     #[arg(long)]
     real_path: bool,
     /// Record every grasp's frames, as rendered and with their ground truth, under DIR (new or

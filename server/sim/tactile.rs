@@ -99,10 +99,11 @@ fn expose(renderer: &mut GelRenderer, contact: &ContactState, t: f64, was_slippi
 }
 
 /// The simulated camera without a thread, on a virtual clock, for the closed-loop evaluation:
-/// a frame is exposed every period of virtual time and is ready at its capture instant (the
-/// real sensor's transfer and decode are not simulated: `docs/evaluation.md`). Rendering costs
-/// no virtual time; it draws the indenter of the sim's state. Unplugged, it reports the loss as the capture thread does, and the frames
-/// resume where the period says once it is plugged back in.
+/// a frame is exposed every period of virtual time and is ready at its capture instant, or on
+/// the real sensor's path ([`VirtualCamera::real_path`]) once it has crossed USB and been
+/// decoded. Rendering costs no virtual time; it draws the indenter of the sim's state.
+/// Unplugged, it reports the loss as the capture thread does, and the frames resume where the
+/// period says once it is plugged back in.
 pub struct VirtualCamera {
     sim: Sim,
     clock: VirtualClock,
@@ -128,11 +129,16 @@ pub const MJPEG_QUALITY: u8 = 90;
 
 /// The real sensor's path for the closed loop: each exposure scaled up to the camera's
 /// 3280×2464 and JPEG-encoded (the camera's own work: off the clock), sent at
-/// [`USB_BYTES_PER_S`], then decoded to the working image as the capture thread decodes a real
-/// frame (on the clock).
+/// [`USB_BYTES_PER_S`], then decoded to the working image by the service's decoder as the
+/// capture thread decodes a real frame: beside the control loop, which ticks on meanwhile. A
+/// frame is ready its decode's wall time after its last byte arrived, or after the decoder
+/// finished the frame before; one that would wait longer than a frame period for the decoder is
+/// dropped, as a camera read too slowly drops frames.
 struct CameraPath {
-    /// Exposed frames on their way, with their JPEG and when the last byte arrives.
-    in_flight: std::collections::VecDeque<(Frame, Vec<u8>, Instant)>,
+    /// Decoded frames (or why one did not decode) on their way, with when each is ready.
+    in_flight: std::collections::VecDeque<(Result<Frame, SensorError>, Instant)>,
+    /// When the decoder is done with the frames it has been given.
+    decoder_free: Option<Instant>,
     stats: Arc<Mutex<PathStats>>,
 }
 
@@ -173,26 +179,46 @@ impl VirtualCamera {
     /// are counted.
     pub fn real_path(&mut self) -> Arc<Mutex<PathStats>> {
         let stats = Arc::new(Mutex::new(PathStats::default()));
-        self.path = Some(CameraPath { in_flight: Default::default(), stats: stats.clone() });
+        self.path = Some(CameraPath { in_flight: Default::default(), decoder_free: None, stats: stats.clone() });
         stats
     }
 
-    /// The frame in flight whose last byte has arrived by `now`, decoded.
+    /// The decoded frame in flight that is ready by `now`.
     fn deliver(&mut self, now: Instant) -> Result<Option<Frame>, SensorError> {
         let Some(path) = self.path.as_mut() else { return Ok(None) };
-        if path.in_flight.front().is_none_or(|f| f.2 > now) {
+        if path.in_flight.front().is_none_or(|f| f.1 > now) {
             return Ok(None);
         }
-        let (mut frame, jpeg, arrived) = path.in_flight.pop_front().expect("looked at");
-        let started = self.clock.now();
-        frame.rgb = vec![0u8; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
-        crate::sensor::decode::decode_frame(&jpeg, &mut frame.rgb)
-            .map_err(|e| SensorError::Lost(format!("the simulated camera's frame did not decode: {e}")))?;
+        path.in_flight.pop_front().expect("looked at").0.map(Some)
+    }
+
+    /// Puts `frame`, exposed and encoded as `jpeg`, on the real path: over the wire, then
+    /// through the decoder once it is free (see [`CameraPath`]).
+    fn send(&mut self, frame: Frame, jpeg: &[u8]) {
+        let (period, clock) = (self.period, &self.clock);
+        let Some(path) = self.path.as_mut() else { return };
+        let arrives = frame.captured + Duration::from_secs_f64(jpeg.len() as f64 / USB_BYTES_PER_S);
+        let starts = path.decoder_free.map_or(arrives, |free| free.max(arrives));
+        if starts > arrives + period {
+            return;
+        }
+        let (decoded, took) = clock.excluding(|| {
+            let wall = Instant::now();
+            let mut rgb = vec![0u8; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
+            let decoded = crate::sensor::decode::decode_frame(jpeg, &mut rgb).map(|()| rgb);
+            // On a pure clock work takes no time, the decode's included.
+            (decoded, if clock.counts_work() { wall.elapsed() } else { Duration::ZERO })
+        });
+        let ready = starts + took;
+        path.decoder_free = Some(ready);
         let mut stats = path.stats.lock().unwrap_or_else(|e| e.into_inner());
         stats.jpeg_bytes.push(jpeg.len() as f64);
-        stats.transfer_ms.push((arrived - frame.captured).as_secs_f64() * 1e3);
-        stats.decode_ms.push((self.clock.now() - started).as_secs_f64() * 1e3);
-        Ok(Some(frame))
+        stats.transfer_ms.push((arrives - frame.captured).as_secs_f64() * 1e3);
+        stats.decode_ms.push(took.as_secs_f64() * 1e3);
+        let frame = decoded
+            .map(|rgb| Frame { rgb, ..frame })
+            .map_err(|e| SensorError::Lost(format!("the simulated camera's frame did not decode: {e}")));
+        path.in_flight.push_back((frame, ready));
     }
 }
 
@@ -282,15 +308,16 @@ impl TactileSource for VirtualCamera {
         if let Some(tap) = &self.tap {
             self.clock.excluding(|| tap.lock().unwrap_or_else(|e| e.into_inner()).push(frame.clone()));
         }
-        let Some(path) = self.path.as_mut() else { return Ok(Some(frame)) };
+        if self.path.is_none() {
+            return Ok(Some(frame));
+        }
         let jpeg = self.clock.excluding(|| camera_mjpeg(&frame.rgb));
-        let arrives = captured + Duration::from_secs_f64(jpeg.len() as f64 / USB_BYTES_PER_S);
-        path.in_flight.push_back((Frame { rgb: Vec::new(), ..frame }, jpeg, arrives));
+        self.send(Frame { rgb: Vec::new(), ..frame }, &jpeg);
         self.deliver(now)
     }
 
     fn wait_until(&mut self, deadline: Instant) -> bool {
-        let arrival = self.path.as_ref().and_then(|p| p.in_flight.front().map(|f| f.2));
+        let arrival = self.path.as_ref().and_then(|p| p.in_flight.front().map(|f| f.1));
         let next = arrival.map_or(self.next, |a| a.min(self.next));
         let early = next < deadline;
         self.clock.sleep_until(if early { next } else { deadline });
@@ -330,19 +357,33 @@ mod tests {
         let sim = Sim::new(&SimConfig::default(), clock.now());
         let mut camera = VirtualCamera::new(sim, clock.clone(), 25.0, 1);
         let stats = camera.real_path();
-        // Exposed at once, but its bytes are still on the wire.
+        // Exposed at once, but its bytes are still on the wire, then in the decoder.
+        let before = clock.now();
         assert!(camera.poll_frame(clock.now()).unwrap().is_none());
-        let asked = clock.now();
-        assert!(camera.wait_until(asked + Duration::from_millis(39)), "wakes for the arrival, not the next exposure");
-        let frame = camera.poll_frame(clock.now()).unwrap().expect("arrived");
-        let exposed = frame.captured;
-        assert!(exposed <= asked && frame.seq == 0, "stamped at its exposure");
+        let polled = clock.now() - before;
         let s = stats.lock().unwrap().clone();
+        let decode = Duration::from_secs_f64(s.decode_ms[0] / 1e3);
+        assert!(polled < decode / 2, "the decode ({decode:?}) does not hold the caller ({polled:?})");
+        let frame = loop {
+            let asked = clock.now();
+            let early = camera.wait_until(asked + Duration::from_secs(1));
+            assert!(
+                early && clock.now() - asked <= Duration::from_millis(40),
+                "wakes for the frame or the next exposure"
+            );
+            if let Some(frame) = camera.poll_frame(clock.now()).unwrap() {
+                break frame;
+            }
+        };
+        let exposed = frame.captured;
+        assert!(frame.seq == 0 && exposed <= before, "stamped at its exposure");
         let kb = s.jpeg_bytes[0] / 1024.0;
         assert!((100.0..2000.0).contains(&kb), "an 8-megapixel MJPEG frame: {kb:.0} kB");
         let wire_ms = s.jpeg_bytes[0] / USB_BYTES_PER_S * 1e3;
         assert!((s.transfer_ms[0] - wire_ms).abs() < 0.01, "{} ms on the wire", s.transfer_ms[0]);
-        assert!(s.decode_ms[0] > 0.0 && clock.now() - exposed >= Duration::from_secs_f64(wire_ms / 1e3));
+        let ready = Duration::from_secs_f64(wire_ms / 1e3) + decode;
+        assert!(clock.now() - exposed >= ready, "ready after its transfer and its decode");
+        assert!(clock.now() - exposed < ready + Duration::from_millis(20), "and not much later");
         // The decoded frame is the rendered one, through the camera's size and back.
         let mut direct = VirtualCamera::new(Sim::new(&SimConfig::default(), exposed), VirtualClock::default(), 25.0, 1);
         let rendered = direct.poll_frame(direct.clock.now()).unwrap().unwrap();
