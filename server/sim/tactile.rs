@@ -193,8 +193,8 @@ impl VirtualCamera {
     }
 
     /// Puts `frame`, exposed and encoded as `jpeg`, on the real path: over the wire, then
-    /// through the decoder once it is free (see [`CameraPath`]).
-    fn send(&mut self, frame: Frame, jpeg: &[u8]) {
+    /// through the decoder once it is free (see [`CameraPath`]), which decodes over its pixels.
+    fn send(&mut self, mut frame: Frame, jpeg: &[u8]) {
         let (period, clock) = (self.period, &self.clock);
         let Some(path) = self.path.as_mut() else { return };
         let arrives = frame.captured + Duration::from_secs_f64(jpeg.len() as f64 / USB_BYTES_PER_S);
@@ -204,8 +204,7 @@ impl VirtualCamera {
         }
         let (decoded, took) = clock.excluding(|| {
             let wall = Instant::now();
-            let mut rgb = vec![0u8; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
-            let decoded = crate::sensor::decode::decode_frame(jpeg, &mut rgb).map(|()| rgb);
+            let decoded = crate::sensor::decode::decode_frame(jpeg, &mut frame.rgb);
             // On a pure clock work takes no time, the decode's included.
             (decoded, if clock.counts_work() { wall.elapsed() } else { Duration::ZERO })
         });
@@ -216,7 +215,7 @@ impl VirtualCamera {
         stats.transfer_ms.push((arrives - frame.captured).as_secs_f64() * 1e3);
         stats.decode_ms.push(took.as_secs_f64() * 1e3);
         let frame = decoded
-            .map(|rgb| Frame { rgb, ..frame })
+            .map(|()| frame)
             .map_err(|e| SensorError::Lost(format!("the simulated camera's frame did not decode: {e}")));
         path.in_flight.push_back((frame, ready));
     }
@@ -312,7 +311,7 @@ impl TactileSource for VirtualCamera {
             return Ok(Some(frame));
         }
         let jpeg = self.clock.excluding(|| camera_mjpeg(&frame.rgb));
-        self.send(Frame { rgb: Vec::new(), ..frame }, &jpeg);
+        self.send(frame, &jpeg);
         self.deliver(now)
     }
 

@@ -86,8 +86,7 @@ impl EvalOp for AxisReduce {
         let input = args_1!(inputs);
         let shape = input.shape();
         ensure!(self.axis < shape.len(), "AxisReduce over axis {} of shape {shape:?}", self.axis);
-        let (outer, n, inner): (usize, usize, usize) =
-            (shape[..self.axis].iter().product(), shape[self.axis], shape[self.axis + 1..].iter().product());
+        let (n, inner): (usize, usize) = (shape[self.axis], shape[self.axis + 1..].iter().product());
         let mut out_shape: TVec<usize> = shape.into();
         out_shape[self.axis] = 1;
         let mut out = Tensor::zero::<f32>(&out_shape)?;
@@ -95,34 +94,28 @@ impl EvalOp for AxisReduce {
         // Each kind has a loop of its own, so that its step inlines (through a function pointer
         // each value would be a call).
         match self.kind {
-            Reduction::Max => reduce_into(x, y, (outer, n, inner), f32::NAN, f32::max),
-            Reduction::Sum => reduce_into(x, y, (outer, n, inner), 0.0, |a, b| a + b),
+            Reduction::Max => reduce_into(x, y, (n, inner), f32::NAN, f32::max),
+            Reduction::Sum => reduce_into(x, y, (n, inner), 0.0, |a, b| a + b),
         }
         Ok(tvec!(out.into_tvalue()))
     }
 }
 
-/// `y` (`outer`×`inner`) ← `x` (`outer`×`n`×`inner`) folded over its middle axis from `start`,
+/// `y` (outer×`inner`) ← `x` (outer×`n`×`inner`) folded over its middle axis from `start`,
 /// the values in their order, as tract's reduction takes them.
-fn reduce_into(
-    x: &[f32],
-    y: &mut [f32],
-    (outer, n, inner): (usize, usize, usize),
-    start: f32,
-    step: impl Fn(f32, f32) -> f32,
-) {
+fn reduce_into(x: &[f32], y: &mut [f32], (n, inner): (usize, usize), start: f32, step: impl Fn(f32, f32) -> f32) {
     y.fill(start);
     if n == 0 || inner == 0 {
         return;
     }
     if inner == 1 {
         // Over the last axis (a softmax's row, a layer norm's features): one row a value.
-        for (acc, row) in y.iter_mut().zip(x.chunks_exact(n)).take(outer) {
+        for (acc, row) in y.iter_mut().zip(x.chunks_exact(n)) {
             *acc = row.iter().fold(*acc, |a, &v| step(a, v));
         }
         return;
     }
-    for (acc, block) in y.chunks_exact_mut(inner).zip(x.chunks_exact(n * inner)).take(outer) {
+    for (acc, block) in y.chunks_exact_mut(inner).zip(x.chunks_exact(n * inner)) {
         for row in block.chunks_exact(inner) {
             for (a, &v) in acc.iter_mut().zip(row) {
                 *a = step(*a, v);
