@@ -1,10 +1,11 @@
 //! One GelSight Mini frame (3280×2464 MJPEG, built from a real frame scaled up, quality 90) to the
 //! 320×240 working image: the quarter-size decoder (`sensor/quarter.rs`) on one core, and on two
-//! where the frame carries restart markers, against jpeg-decoder's 1/4 scaling and a full decode,
-//! crop and resize with the `image` crate, in the same run; with `--features bench-turbojpeg`
+//! (the frame cut into pieces, or at its restart markers where it carries them), against
+//! jpeg-decoder's 1/4 scaling and a full decode, crop and resize with the `image` crate, in the
+//! same run; with `--features bench-turbojpeg`
 //! (needs Debian's libturbojpeg0-dev) also libjpeg-turbo at 1/4 and 1/8, the floor of a serial
 //! decoder. Latency is one frame alone; throughput is frames per second with the two cores kept
-//! busy (two frames at once, or one frame's intervals on both).
+//! busy (two frames at once, or one frame's pieces or intervals on both).
 //!
 //! Run: `cargo bench --bench decode`. Targets: ≥ 25 fps with two cores, ≤ 20 ms latency (median).
 
@@ -62,7 +63,7 @@ fn main() {
     let mut buf = vec![0u8; 320 * 240 * 3];
     let q1 = row("quarter decoder, 1 thread", &times_ms(RUNS, || decode_frame_on(&plain, &mut buf, 1).unwrap()));
     let q1b = row(
-        "quarter decoder, no markers, 2 threads (planes and filter)",
+        "quarter decoder, no markers, cut in 2 pieces on 2 threads",
         &times_ms(RUNS, || decode_frame_on(&plain, &mut buf, 2).unwrap()),
     );
     let q2 = row(
@@ -88,16 +89,18 @@ fn main() {
         decode_frame_on(jpeg, &mut o, threads).unwrap();
     };
     let t_plain = throughput(2, || one(&plain, 1));
+    let t_pieces = throughput(1, || one(&plain, 2));
     let t_dri = throughput(1, || one(&restarts, 2));
     let t_before = throughput(2, || {
         let mut o = vec![0u8; 320 * 240 * 3];
         decode_scaled(&plain, &mut o).unwrap();
     });
     println!("  {:58} {t_plain:6.1} fps", "quarter decoder, two frames at once");
+    println!("  {:58} {t_pieces:6.1} fps", "quarter decoder, one frame's 2 pieces on 2 threads");
     println!("  {:58} {t_dri:6.1} fps", "quarter decoder, one frame's intervals on 2 threads");
     println!("  {:58} {t_before:6.1} fps", "jpeg-decoder at 1/4, two frames at once (before)");
     println!(
-        "speed-up over jpeg-decoder at 1/4: {:.2}× on one thread, {:.2}× on two without markers, {:.2}× with restart markers on two; full decode {:.1}× slower",
+        "speed-up over jpeg-decoder at 1/4: {:.2}× on one thread, {:.2}× in pieces on two, {:.2}× with restart markers on two; full decode {:.1}× slower",
         jd / q1,
         jd / q1b,
         jd / q2,

@@ -35,7 +35,7 @@ fn a_truncated_frame_is_an_error() {
 }
 
 #[test]
-fn restart_markers_and_threads_change_nothing_and_the_old_path_agrees() {
+fn restart_markers_pieces_and_threads_change_nothing_and_the_old_path_agrees() {
     let plain = camera_jpeg::camera_jpeg();
     let marked = camera_jpeg::camera_jpeg_with_restarts(205);
     let decode = |jpeg: &[u8], threads: usize| {
@@ -44,9 +44,11 @@ fn restart_markers_and_threads_change_nothing_and_the_old_path_agrees() {
         out
     };
     let one = decode(&plain, 1);
-    // The same coefficients, cut into intervals: the same image, however many threads.
+    // The same coefficients, cut into intervals: the same image, however many threads. Without
+    // markers, the frame cut into pieces decoded at once: the same image too.
     for threads in [1, 2, 4] {
         assert!(decode(&marked, threads) == one, "{threads} threads");
+        assert!(decode(&plain, threads) == one, "{threads} pieces");
     }
     let mut before = vec![0u8; 320 * 240 * 3];
     decode_scaled(&plain, &mut before).unwrap();

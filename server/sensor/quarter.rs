@@ -8,9 +8,13 @@
 //! entropy decoding of every coefficient, which no decoder can skip: it is the floor.
 //!
 //! Frames that carry restart markers (DRI) are cut at them and their intervals decoded on several
-//! threads at once; a frame without them decodes in one piece. Progressive, arithmetic-coded,
+//! threads at once; a frame without them is cut into pieces decoded at once from guessed starts
+//! ([`speculative`]). The planes are made only for the rows of MCUs a caller's boxes reach (the
+//! working image crops 15 % off each border). Progressive, arithmetic-coded,
 //! 12-bit and multi-scan frames are not handled here ([`QuarterError::Unsupported`]): the caller
 //! decodes them another way.
+
+mod speculative;
 
 const ZIGZAG: [u8; 64] = [
     0, 1, 8, 16, 9, 2, 3, 10, 17, 24, 32, 25, 18, 11, 4, 5, 12, 19, 26, 33, 40, 48, 41, 34, 27, 20, 13, 6, 7, 14, 21,
@@ -29,45 +33,73 @@ pub enum QuarterError {
 
 use QuarterError::{Corrupt, Unsupported};
 
-/// An image at a quarter of the frame's width and height (rounded up): its Y (or gray) plane
-/// and, for colour frames, its Cb and Cr planes upsampled to the same size.
+/// An image at a quarter of the frame's width and height (rounded up), as its MCUs' 2×2 values:
+/// its Y (or gray) plane and, for colour frames, its Cb and Cr planes upsampled to the same size
+/// are made for the rows asked for.
 pub struct Quarter {
     pub width: usize,
     pub height: usize,
-    /// Samples of each plane per row (the planes cover whole MCUs, so `stride` ≥ `width`).
-    stride: usize,
-    planes: Vec<Vec<u8>>,
+    frame: Frame,
+    /// Each MCU's blocks' 2×2 values, MCU after MCU.
+    coarse: Vec<u8>,
     /// The intervals between restart markers, decoded in parallel where more than one.
     pub intervals: usize,
-    /// Threads [`box_filter`](Self::box_filter) may share its rows between.
+    /// The pieces a lone interval was decoded in, in parallel where more than one.
+    pub pieces: usize,
+    /// Threads the planes and [`box_filter`](Self::box_filter) may be shared out between.
     threads: usize,
+}
+
+/// The planes of some rows of MCUs.
+struct Planes {
+    /// Samples of each plane per row (the planes cover whole MCUs, so `stride` ≥ the width).
+    stride: usize,
+    /// The image row of the planes' first row.
+    first_row: usize,
+    planes: Vec<Vec<u8>>,
+}
+
+impl Planes {
+    /// The row `y` of the image in plane `p`.
+    fn line(&self, p: usize, y: usize) -> &[u8] {
+        &self.planes[p][(y - self.first_row) * self.stride..][..self.stride]
+    }
 }
 
 impl Quarter {
     /// 3 for colour, 1 for grayscale.
     pub fn channels(&self) -> usize {
-        if self.planes.len() == 1 {
+        if self.frame.components.len() == 1 {
             1
         } else {
             3
         }
     }
 
+    /// The planes of the MCU rows `mcu_rows`.
+    fn planes(&self, mcu_rows: std::ops::Range<usize>) -> Planes {
+        let f = &self.frame;
+        let per_row = f.mcus_x * f.blocks_per_mcu * 4;
+        let coarse = &self.coarse[mcu_rows.start * per_row..mcu_rows.end * per_row];
+        Planes {
+            stride: f.mcus_x * 2 * f.h_max,
+            first_row: mcu_rows.start * 2 * f.v_max,
+            planes: f.assemble(coarse, mcu_rows.len(), self.threads),
+        }
+    }
+
     /// The whole image as RGB8 (or gray), row-major.
     pub fn pixels(&self) -> Vec<u8> {
         let c = self.channels();
+        let planes = self.planes(0..self.frame.mcus_y);
         let mut out = vec![0u8; self.width * self.height * c];
         for y in 0..self.height {
             for x in 0..self.width {
-                let i = y * self.stride + x;
                 let o = &mut out[(y * self.width + x) * c..][..c];
+                let at = |p: usize| planes.line(p, y)[x];
                 match c {
-                    1 => o[0] = self.planes[0][i],
-                    _ => o.copy_from_slice(&rgb(
-                        self.planes[0][i] as f32,
-                        self.planes[1][i] as f32,
-                        self.planes[2][i] as f32,
-                    )),
+                    1 => o[0] = at(0),
+                    _ => o.copy_from_slice(&rgb(at(0) as f32, at(1) as f32, at(2) as f32)),
                 }
             }
         }
@@ -76,44 +108,50 @@ impl Quarter {
 
     /// Box-filters the image into `out` (RGB8): output column `i` averages the columns
     /// `cols[i].0..cols[i].1`, row `j` the rows `rows[j].0..rows[j].1`; colour is converted after
-    /// the averaging (it is affine, so only clamping could tell the order apart).
+    /// the averaging (it is affine, so only clamping could tell the order apart). Only the rows
+    /// of MCUs the boxes reach are made into planes (with one more on each side, which the
+    /// chroma's upsampling reads).
     pub fn box_filter(&self, cols: &[(usize, usize)], rows: &[(usize, usize)], out: &mut [u8]) {
         assert_eq!(out.len(), cols.len() * rows.len() * 3);
         assert!(
             cols.iter().all(|c| c.0 < c.1 && c.1 <= self.width) && rows.iter().all(|r| r.0 < r.1 && r.1 <= self.height)
         );
-        let per_thread = rows.len().div_ceil(self.threads.max(1));
+        let per_mcu_row = 2 * self.frame.v_max;
+        let (top, bottom) = (rows.iter().map(|r| r.0).min().unwrap_or(0), rows.iter().map(|r| r.1).max().unwrap_or(0));
+        let mcu_rows = (top / per_mcu_row).saturating_sub(1)..(bottom.div_ceil(per_mcu_row) + 1).min(self.frame.mcus_y);
+        let planes = &self.planes(mcu_rows);
+        let per_thread = rows.len().div_ceil(self.threads.max(1)).max(1);
         if per_thread == rows.len() {
-            return self.box_filter_rows(cols, rows, out);
+            return box_filter_rows(planes, cols, rows, out);
         }
         std::thread::scope(|scope| {
             for (rows, out) in rows.chunks(per_thread).zip(out.chunks_mut(per_thread * cols.len() * 3)) {
-                scope.spawn(move || self.box_filter_rows(cols, rows, out));
+                scope.spawn(move || box_filter_rows(planes, cols, rows, out));
             }
         });
     }
+}
 
-    fn box_filter_rows(&self, cols: &[(usize, usize)], rows: &[(usize, usize)], out: &mut [u8]) {
-        let n_planes = self.planes.len();
-        let mut sums = vec![[0u32; 3]; cols.len()];
-        for (j, &(ya, yb)) in rows.iter().enumerate() {
-            sums.iter_mut().for_each(|s| *s = [0; 3]);
-            for y in ya..yb {
-                for (p, plane) in self.planes.iter().enumerate() {
-                    let line = &plane[y * self.stride..][..self.width];
-                    for (s, &(xa, xb)) in sums.iter_mut().zip(cols) {
-                        s[p] += line[xa..xb].iter().map(|&v| v as u32).sum::<u32>();
-                    }
+fn box_filter_rows(planes: &Planes, cols: &[(usize, usize)], rows: &[(usize, usize)], out: &mut [u8]) {
+    let n_planes = planes.planes.len();
+    let mut sums = vec![[0u32; 3]; cols.len()];
+    for (j, &(ya, yb)) in rows.iter().enumerate() {
+        sums.iter_mut().for_each(|s| *s = [0; 3]);
+        for y in ya..yb {
+            for p in 0..n_planes {
+                let line = planes.line(p, y);
+                for (s, &(xa, xb)) in sums.iter_mut().zip(cols) {
+                    s[p] += line[xa..xb].iter().map(|&v| v as u32).sum::<u32>();
                 }
             }
-            let line = &mut out[j * cols.len() * 3..][..cols.len() * 3];
-            for ((o, s), &(xa, xb)) in line.chunks_exact_mut(3).zip(&sums).zip(cols) {
-                let n = ((yb - ya) * (xb - xa)) as f32;
-                if n_planes == 1 {
-                    o.fill(clamp(s[0] as f32 / n));
-                } else {
-                    o.copy_from_slice(&rgb(s[0] as f32 / n, s[1] as f32 / n, s[2] as f32 / n));
-                }
+        }
+        let line = &mut out[j * cols.len() * 3..][..cols.len() * 3];
+        for ((o, s), &(xa, xb)) in line.chunks_exact_mut(3).zip(&sums).zip(cols) {
+            let n = ((yb - ya) * (xb - xa)) as f32;
+            if n_planes == 1 {
+                o.fill(clamp(s[0] as f32 / n));
+            } else {
+                o.copy_from_slice(&rgb(s[0] as f32 / n, s[1] as f32 / n, s[2] as f32 / n));
             }
         }
     }
@@ -139,12 +177,17 @@ pub fn decode(jpeg: &[u8], threads: usize, at_least: (usize, usize)) -> Result<Q
     let segments = segments(jpeg, frame.scan_start, &frame)?;
     let per_mcu = frame.blocks_per_mcu * 4;
     let mut coarse = vec![0u8; frame.mcus() * per_mcu];
-    let threads = threads.clamp(1, segments.len());
-    if threads == 1 {
+    let threads = threads.max(1);
+    let runs = threads.min(segments.len());
+    let mut pieces = 1;
+    if segments.len() == 1 && speculative::worth_splitting(segments[0], threads) {
+        let (start, end) = segments[0];
+        pieces = speculative::decode(&frame, &jpeg[start..end], threads, &mut coarse)?;
+    } else if runs == 1 {
         decode_segments(&frame, jpeg, &segments, 0, &mut coarse)?;
     } else {
         // Contiguous runs of intervals, one per thread, each writing its own MCUs.
-        let per_thread = segments.len().div_ceil(threads);
+        let per_thread = segments.len().div_ceil(runs);
         std::thread::scope(|scope| {
             let mut rest = coarse.as_mut_slice();
             let mut handles = Vec::new();
@@ -159,7 +202,15 @@ pub fn decode(jpeg: &[u8], threads: usize, at_least: (usize, usize)) -> Result<Q
             handles.into_iter().try_for_each(|h| h.join().unwrap_or(Err(Corrupt("a decoder thread panicked"))))
         })?;
     }
-    Ok(frame.assemble(&coarse, segments.len(), threads))
+    Ok(Quarter {
+        width: frame.width.div_ceil(4),
+        height: frame.height.div_ceil(4),
+        frame,
+        coarse,
+        intervals: segments.len(),
+        pieces,
+        threads,
+    })
 }
 
 /// MCUs in `intervals` restart intervals from `first` (the last may be short).
@@ -195,6 +246,10 @@ struct Frame {
     /// Per component, per zigzag index: the coefficient's weight in each of the 2×2 outputs
     /// (quantiser included); `None` where it adds nothing to a quadrant's mean.
     weights: Vec<[Option<[f32; 4]>; 64]>,
+    /// Per component, the DC coefficient's weights (always counted).
+    dc_weights: Vec<[f32; 4]>,
+    /// The component of each block in an MCU, in order.
+    plan: Vec<usize>,
     scan_start: usize,
 }
 
@@ -203,21 +258,33 @@ impl Frame {
         self.mcus_x * self.mcus_y
     }
 
-    /// The quarter-size planes from the MCUs' 2×2 values, subsampled chroma upsampled by the
-    /// triangle filter (¾ of the nearer sample, ¼ of the next, in each direction, as libjpeg's
-    /// "fancy" upsampling).
-    /// The planes are made on separate threads where `threads` allows.
-    fn assemble(&self, coarse: &[u8], intervals: usize, threads: usize) -> Quarter {
-        let stride = self.mcus_x * 2 * self.h_max;
+    /// Each component's DC and AC Huffman tables.
+    fn tables(&self) -> Result<Vec<(&Huffman, &Huffman)>, QuarterError> {
+        self.components
+            .iter()
+            .map(|c| {
+                Ok((
+                    self.dc[c.dc_table].as_ref().ok_or(Corrupt("a scan uses a missing Huffman table"))?,
+                    self.ac[c.ac_table].as_ref().ok_or(Corrupt("a scan uses a missing Huffman table"))?,
+                ))
+            })
+            .collect()
+    }
+
+    /// The quarter-size planes of `mcus_y` rows of MCUs from their 2×2 values, subsampled
+    /// chroma upsampled by the triangle filter (¾ of the nearer sample, ¼ of the next, in each
+    /// direction, as libjpeg's "fancy" upsampling). The planes are made on separate threads
+    /// where `threads` allows.
+    fn assemble(&self, coarse: &[u8], mcus_y: usize, threads: usize) -> Vec<Vec<u8>> {
         let make = |c: &Component| {
-            let own = self.plane(c, coarse);
+            let own = self.plane(c, coarse, mcus_y);
             if (c.h, c.v) == (self.h_max, self.v_max) {
                 own
             } else {
-                upsample(&own, self.mcus_x * 2 * c.h, self.mcus_y * 2 * c.v, c.h < self.h_max, c.v < self.v_max)
+                upsample(&own, self.mcus_x * 2 * c.h, mcus_y * 2 * c.v, c.h < self.h_max, c.v < self.v_max)
             }
         };
-        let planes = if threads > 1 && self.components.len() == 3 {
+        if threads > 1 && self.components.len() == 3 {
             // Luma on one thread, the two chroma planes (smaller, but upsampled) on another.
             std::thread::scope(|scope| {
                 let chroma = scope.spawn(|| [make(&self.components[1]), make(&self.components[2])]);
@@ -227,15 +294,14 @@ impl Frame {
             })
         } else {
             self.components.iter().map(make).collect()
-        };
-        Quarter { width: self.width.div_ceil(4), height: self.height.div_ceil(4), stride, planes, intervals, threads }
+        }
     }
 
     /// One component's quarter-size samples at its own resolution, out of the MCUs' values.
-    fn plane(&self, c: &Component, coarse: &[u8]) -> Vec<u8> {
+    fn plane(&self, c: &Component, coarse: &[u8], mcus_y: usize) -> Vec<u8> {
         let per_mcu = self.blocks_per_mcu * 4;
         let w = self.mcus_x * 2 * c.h;
-        let mut samples = vec![0u8; w * self.mcus_y * 2 * c.v];
+        let mut samples = vec![0u8; w * mcus_y * 2 * c.v];
         for (m, mcu) in coarse.chunks_exact(per_mcu).enumerate() {
             let (mx, my) = (m % self.mcus_x, m / self.mcus_x);
             for b in 0..c.h * c.v {
@@ -370,6 +436,9 @@ impl Huffman {
 struct Bits<'a> {
     data: &'a [u8],
     pos: usize,
+    /// Bytes of the interval (stuffing removed) before `data`, and those read from it since.
+    base: u64,
+    loaded: u64,
     /// The next bits, most significant first; `count` of them are valid.
     buf: u64,
     count: u32,
@@ -378,8 +447,22 @@ struct Bits<'a> {
 }
 
 impl<'a> Bits<'a> {
-    fn new(data: &'a [u8]) -> Bits<'a> {
-        Bits { data, pos: 0, buf: 0, count: 0, padding: 0 }
+    /// The bits of `data`, which starts `base` bytes (stuffing removed) into its interval.
+    fn new(data: &'a [u8], base: u64) -> Bits<'a> {
+        Bits { data, pos: 0, base, loaded: 0, buf: 0, count: 0, padding: 0 }
+    }
+
+    /// The next bit's place in the interval, stuffing removed (past its end where the padding
+    /// has been read).
+    fn position(&self) -> u64 {
+        (self.base + self.loaded) * 8 + self.padding as u64 - self.count as u64
+    }
+
+    fn skip_bit(&mut self) {
+        if self.count == 0 {
+            self.refill();
+        }
+        self.consume(1);
     }
 
     #[inline]
@@ -389,10 +472,12 @@ impl<'a> Bits<'a> {
                 Some(&0xFF) => {
                     // The interval's data ends before its marker; 0xFF 0x00 is a stuffed 0xFF.
                     self.pos += 2;
+                    self.loaded += 1;
                     0xFF
                 }
                 Some(&b) => {
                     self.pos += 1;
+                    self.loaded += 1;
                     b
                 }
                 None => {
@@ -476,63 +561,17 @@ fn decode_segments(
     let per_mcu = frame.blocks_per_mcu * 4;
     let mut mcu = first_mcu;
     let mut chunks = out.chunks_exact_mut(per_mcu);
-    let tables: Vec<(&Huffman, &Huffman)> = frame
-        .components
-        .iter()
-        .map(|c| {
-            Ok((
-                frame.dc[c.dc_table].as_ref().ok_or(Corrupt("a scan uses a missing Huffman table"))?,
-                frame.ac[c.ac_table].as_ref().ok_or(Corrupt("a scan uses a missing Huffman table"))?,
-            ))
-        })
-        .collect::<Result<_, QuarterError>>()?;
+    let tables = frame.tables()?;
     for &(start, end) in segments {
-        let mut bits = Bits::new(&jpeg[start..end]);
+        let mut bits = Bits::new(&jpeg[start..end], 0);
         let mut predictors = [0i32; 4];
         let last = (mcu + frame.restart_interval).min(frame.mcus());
         while mcu < last {
             let chunk = chunks.next().ok_or(Corrupt("more MCUs than the frame holds"))?;
-            for (ci, c) in frame.components.iter().enumerate() {
+            for (o, &ci) in chunk.chunks_exact_mut(4).zip(&frame.plan) {
                 let (dc, ac) = tables[ci];
-                let w = &frame.weights[ci];
-                for b in 0..c.h * c.v {
-                    let s = bits.symbol(dc)? as u32;
-                    if s > 11 {
-                        return Err(Corrupt("a DC difference longer than 11 bits"));
-                    }
-                    predictors[ci] = predictors[ci].wrapping_add(bits.value(s));
-                    let w0 = w[0].expect("the DC term always counts");
-                    let dcv = predictors[ci] as f32;
-                    let mut acc = [dcv * w0[0], dcv * w0[1], dcv * w0[2], dcv * w0[3]];
-                    let mut k = 1;
-                    while k < 64 {
-                        let rs = bits.symbol(ac)?;
-                        let (run, size) = ((rs >> 4) as usize, (rs & 15) as u32);
-                        if size == 0 {
-                            if run == 15 {
-                                k += 16;
-                                continue;
-                            }
-                            break;
-                        }
-                        k += run;
-                        if k > 63 {
-                            return Err(Corrupt("a coefficient run past the end of a block"));
-                        }
-                        let v = bits.value(size);
-                        if let Some(wk) = w[k] {
-                            let v = v as f32;
-                            for (a, x) in acc.iter_mut().zip(wk) {
-                                *a += v * x;
-                            }
-                        }
-                        k += 1;
-                    }
-                    let o = &mut chunk[(c.first_block + b) * 4..(c.first_block + b) * 4 + 4];
-                    for (o, a) in o.iter_mut().zip(acc) {
-                        *o = clamp(a + 128.0);
-                    }
-                }
+                let sums = block(&mut bits, dc, ac, &frame.weights[ci], &mut predictors[ci])?;
+                o.copy_from_slice(&outputs(predictors[ci], &frame.dc_weights[ci], sums));
             }
             mcu += 1;
         }
@@ -541,6 +580,62 @@ fn decode_segments(
         }
     }
     Ok(())
+}
+
+/// Decodes one block: returns what its AC coefficients add to each of its 2×2 outputs, and
+/// moves `predictor` on to the block's DC value. The DC term is left to [`outputs`], so that a
+/// decoder that learns its predictors late ([`speculative`]) gives the very same outputs.
+#[inline(always)]
+fn block(
+    bits: &mut Bits,
+    dc: &Huffman,
+    ac: &Huffman,
+    w: &[Option<[f32; 4]>; 64],
+    predictor: &mut i32,
+) -> Result<[f32; 4], QuarterError> {
+    let s = bits.symbol(dc)? as u32;
+    if s > 11 {
+        return Err(Corrupt("a DC difference longer than 11 bits"));
+    }
+    *predictor = predictor.wrapping_add(bits.value(s));
+    let mut acc = [0f32; 4];
+    let mut k = 1;
+    while k < 64 {
+        let rs = bits.symbol(ac)?;
+        let (run, size) = ((rs >> 4) as usize, (rs & 15) as u32);
+        if size == 0 {
+            if run == 15 {
+                k += 16;
+                continue;
+            }
+            break;
+        }
+        k += run;
+        if k > 63 {
+            return Err(Corrupt("a coefficient run past the end of a block"));
+        }
+        let v = bits.value(size);
+        if let Some(wk) = w[k] {
+            let v = v as f32;
+            for (a, x) in acc.iter_mut().zip(wk) {
+                *a += v * x;
+            }
+        }
+        k += 1;
+    }
+    Ok(acc)
+}
+
+/// A block's 2×2 outputs from its DC value, the DC term's weights and its AC sums.
+#[inline(always)]
+fn outputs(dc: i32, w0: &[f32; 4], ac: [f32; 4]) -> [u8; 4] {
+    let d = dc as f32;
+    [
+        clamp(d * w0[0] + ac[0] + 128.0),
+        clamp(d * w0[1] + ac[1] + 128.0),
+        clamp(d * w0[2] + ac[2] + 128.0),
+        clamp(d * w0[3] + ac[3] + 128.0),
+    ]
 }
 
 /// The scan's restart intervals as byte ranges, checked against the count the frame needs.
@@ -707,7 +802,10 @@ fn parse(jpeg: &[u8]) -> Result<Frame, QuarterError> {
                 }
                 let (mcus_x, mcus_y) = (width.div_ceil(8 * h_max), height.div_ceil(8 * v_max));
                 let mcus = mcus_x * mcus_y;
-                let weights = components.iter().map(|c| weights(&quant[c.quant])).collect();
+                let weights: Vec<_> = components.iter().map(|c| weights(&quant[c.quant])).collect();
+                let dc_weights = weights.iter().map(|w| w[0].expect("the DC term always counts")).collect();
+                let plan =
+                    components.iter().enumerate().flat_map(|(ci, c)| std::iter::repeat_n(ci, c.h * c.v)).collect();
                 return Ok(Frame {
                     width,
                     height,
@@ -721,6 +819,8 @@ fn parse(jpeg: &[u8]) -> Result<Frame, QuarterError> {
                     dc,
                     ac,
                     weights,
+                    dc_weights,
+                    plan,
                     scan_start: i + 2 + len,
                 });
             }
@@ -850,6 +950,64 @@ mod tests {
                 let q = decode(&jpeg, threads, (0, 0)).unwrap();
                 assert_eq!(q.intervals, (30 * 23usize).div_ceil(restart as usize));
                 assert!(q.pixels() == plain.pixels(), "restart {restart}, {threads} threads");
+            }
+        }
+    }
+
+    /// A frame large enough to be cut into pieces: `picture` with noise, which JPEG codes densely.
+    fn large(sampling: jpeg_encoder::SamplingFactor, gray: bool) -> Vec<u8> {
+        let (w, h) = (1200, 900);
+        let mut rgb = picture(w, h);
+        let mut rng = 7u32;
+        for v in &mut rgb {
+            rng = rng.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            *v = v.saturating_add((rng >> 28) as u8);
+        }
+        if !gray {
+            return encode(&rgb, w, h, sampling, 0);
+        }
+        let luma: Vec<u8> = rgb.chunks_exact(3).map(|p| p[1]).collect();
+        let mut jpeg = Vec::new();
+        jpeg_encoder::Encoder::new(&mut jpeg, 90)
+            .encode(&luma, w as u16, h as u16, jpeg_encoder::ColorType::Luma)
+            .unwrap();
+        jpeg
+    }
+
+    #[test]
+    fn a_frame_without_markers_decodes_in_pieces_exactly_as_in_one() {
+        use jpeg_encoder::SamplingFactor::*;
+        for (sampling, gray) in [(F_2_1, false), (F_2_2, false), (F_1_1, false), (F_1_1, true)] {
+            let jpeg = large(sampling, gray);
+            assert!(jpeg.len() > 4 * speculative::MIN_PIECE, "{} bytes: too few to cut", jpeg.len());
+            let serial = decode(&jpeg, 1, (0, 0)).unwrap();
+            assert_eq!((serial.intervals, serial.pieces), (1, 1));
+            for threads in [2, 3, 4] {
+                let q = decode(&jpeg, threads, (0, 0)).unwrap();
+                assert_eq!(q.pieces, threads, "{sampling:?} gray {gray}: every guess fell into step");
+                assert!(q.pixels() == serial.pixels(), "{sampling:?} gray {gray}, {threads} threads");
+            }
+        }
+    }
+
+    #[test]
+    fn a_damaged_frame_in_pieces_is_an_error_or_an_image_never_a_panic() {
+        let jpeg = large(jpeg_encoder::SamplingFactor::F_2_1, false);
+        for cut in (jpeg.len() / 3..jpeg.len() - 2).step_by(4999) {
+            let e = decode(&jpeg[..cut], 2, (0, 0)).err();
+            assert_eq!(e, decode(&jpeg[..cut], 1, (0, 0)).err(), "cut at {cut}: the serial decode's error");
+            assert!(e.is_some(), "cut at {cut}");
+        }
+        let mut rng = 99u64;
+        for _ in 0..40 {
+            let mut bad = jpeg.clone();
+            rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            let at = 700 + (rng >> 33) as usize % (bad.len() - 700);
+            bad[at] ^= 1 << ((rng >> 20) % 8);
+            let (pieces, serial) = (decode(&bad, 2, (0, 0)), decode(&bad, 1, (0, 0)));
+            match (pieces, serial) {
+                (Ok(p), Ok(s)) => assert!(p.pixels() == s.pixels(), "byte {at}: the same image"),
+                (p, s) => assert_eq!(p.err(), s.err(), "byte {at}: the same error"),
             }
         }
     }

@@ -1,0 +1,280 @@
+//! One restart interval (a frame without restart markers) decoded on several threads at once.
+//!
+//! The entropy-coded bits cannot be cut where a block starts without decoding all that comes
+//! before. But Huffman-coded JPEG data resynchronises: a decoder started at an arbitrary bit, as
+//! if an MCU began there, decodes garbage for a while and then falls into step with the true
+//! decode, at the same bit in the same place of an MCU, after which the two decode alike. So the
+//! interval is cut into equal pieces and each piece after the first is decoded from its start on
+//! its own thread, as a guess. Each thread notes where it believes every MCU starts (the bit, the
+//! blocks so far, its DC predictors), and the thread before it, once past that piece's start,
+//! stops at the first MCU start of its own that the guess shares: from there on the guess is the
+//! true decode, its blocks only misnumbered and its DC predictors off by a constant, both of which
+//! the meeting tells. (Weißenberger and Schmidt, "Massively Parallel Huffman Decoding on GPUs",
+//! ICPP 2018, show how soon this happens; here it is a few blocks.)
+//!
+//! The outputs are the serial decode's to the bit ([`super::block`] leaves the DC term to the
+//! end). Whatever does not fit — a guess that never falls into step, data that ends too soon, an
+//! error after a meeting — is decoded again serially, which also gives the error a corrupt frame
+//! deserves.
+
+use super::{block, decode_segments, outputs, Bits, Frame, Huffman, QuarterError};
+use std::sync::mpsc::{channel, Receiver, Sender};
+
+/// Pieces shorter than this are not worth a thread.
+pub(super) const MIN_PIECE: usize = 16 * 1024;
+
+/// Marks sent to the thread before at a time.
+const BATCH: usize = 32;
+
+/// Whether the interval `start..end` is decoded in pieces on `threads` threads.
+pub(super) fn worth_splitting((start, end): (usize, usize), threads: usize) -> bool {
+    threads > 1 && end - start >= MIN_PIECE * threads
+}
+
+/// Where a decoder stood where it believed an MCU started.
+#[derive(Clone, Copy, Debug)]
+struct Mark {
+    /// The interval's bit, stuffing removed.
+    bit: u64,
+    /// Blocks the decoder had decoded.
+    blocks: usize,
+    predictors: [i32; 4],
+}
+
+/// What one thread decoded.
+struct Piece {
+    /// Per block: what its AC coefficients add to its outputs, and its DC value.
+    blocks: Vec<([f32; 4], i32)>,
+    /// Its MCU starts, in order.
+    marks: Vec<Mark>,
+    /// The bits where it started over after an error.
+    restarts: Vec<u64>,
+    /// Where it fell into step with the next piece's decode: its own mark and the next one's.
+    met: Option<(Mark, Mark)>,
+}
+
+/// Decodes the interval `data` (a frame's whole scan) into `coarse`, as
+/// [`decode_segments`] would, on `threads` threads; returns how many pieces made it up (1 where
+/// it was decoded again serially).
+pub(super) fn decode(frame: &Frame, data: &[u8], threads: usize, coarse: &mut [u8]) -> Result<usize, QuarterError> {
+    let tables = frame.tables()?;
+    let total_bits = unstuffed(data) as u64 * 8;
+    let starts = piece_starts(data, threads);
+    // Piece i sends its marks to piece i - 1 over channel i - 1.
+    let (mut senders, mut receivers): (Vec<_>, Vec<_>) = (1..threads).map(|_| channel::<Vec<Mark>>()).unzip();
+    let mut direct = Some(&mut *coarse);
+    let pieces: Vec<Result<Piece, QuarterError>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = starts
+            .iter()
+            .enumerate()
+            .map(|(i, &(byte, bit))| {
+                let publish = if i > 0 { Some(senders.remove(0)) } else { None };
+                let next = (i + 1 < threads).then(|| (starts[i + 1].1, receivers.remove(0)));
+                let (tables, out) = (&tables, direct.take());
+                let at = Start { first_bit: bit, total_bits, guess: i > 0 };
+                scope.spawn(move || decode_piece(frame, tables, &data[byte..], at, out, next, publish))
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap_or(Err(super::Corrupt("a decoder thread panicked")))).collect()
+    });
+    // Only the first piece's decode is no guess: its error is the frame's.
+    let pieces = pieces.into_iter().collect::<Result<Vec<_>, _>>()?;
+    match layout(frame, &pieces, total_bits) {
+        Some(spans) => {
+            write(frame, &pieces, &spans, threads, coarse);
+            Ok(spans.len())
+        }
+        None => decode_segments(frame, data, &[(0, data.len())], 0, coarse).map(|()| 1),
+    }
+}
+
+/// The bytes of `data` once its stuffed zero bytes are removed (each 0xFF in entropy-coded data is
+/// followed by one).
+fn unstuffed(data: &[u8]) -> usize {
+    data.len() - data.iter().filter(|&&b| b == 0xFF).count()
+}
+
+/// Where each piece starts: (byte in `data`, bit of the interval with stuffing removed). Never
+/// between a 0xFF and its stuffed zero.
+fn piece_starts(data: &[u8], threads: usize) -> Vec<(usize, u64)> {
+    let mut starts = vec![(0, 0)];
+    for i in 1..threads {
+        let mut at = data.len() * i / threads;
+        while at < data.len() && data[at - 1] == 0xFF {
+            at += 1;
+        }
+        starts.push((at, unstuffed(&data[..at]) as u64 * 8));
+    }
+    starts
+}
+
+/// Where a piece's decode starts.
+struct Start {
+    /// The interval's bit, stuffing removed.
+    first_bit: u64,
+    /// The interval's length in bits.
+    total_bits: u64,
+    /// Whether it starts at a guess (every piece but the first).
+    guess: bool,
+}
+
+/// Decodes from `data` (which starts at `at.first_bit` of the interval) to the meeting with the
+/// next piece's decode, or to the interval's end. A guess starts as if an MCU began there and
+/// starts over after an error; the first piece's error is returned. The first piece, whose
+/// blocks are numbered right and whose predictors are the true ones, writes its outputs straight
+/// into `direct` (the frame's); the others keep what [`write`] needs.
+fn decode_piece(
+    frame: &Frame,
+    tables: &[(&Huffman, &Huffman)],
+    data: &[u8],
+    at: Start,
+    mut direct: Option<&mut [u8]>,
+    next: Option<(u64, Receiver<Vec<Mark>>)>,
+    publish: Option<Sender<Vec<Mark>>>,
+) -> Result<Piece, QuarterError> {
+    let Start { first_bit, total_bits, guess } = at;
+    let mut bits = Bits::new(data, first_bit / 8);
+    let mut predictors = [0i32; 4];
+    let total = frame.mcus() * frame.blocks_per_mcu;
+    let capacity = if direct.is_some() { 0 } else { total };
+    let mut piece = Piece { blocks: Vec::with_capacity(capacity), marks: Vec::new(), restarts: Vec::new(), met: None };
+    let mut decoded = 0;
+    let mut batch = Vec::with_capacity(BATCH);
+    // The next piece's marks as they come, and how far they are read.
+    let (mut theirs, mut seen, mut their_end) = (Vec::<Mark>::new(), 0, next.is_none());
+    'mcus: loop {
+        let mark = Mark { bit: bits.position(), blocks: decoded, predictors };
+        piece.marks.push(mark);
+        if let Some(tx) = &publish {
+            batch.push(mark);
+            if batch.len() == BATCH {
+                let _ = tx.send(std::mem::replace(&mut batch, Vec::with_capacity(BATCH)));
+            }
+        }
+        if let Some((start, rx)) = &next {
+            if !their_end && mark.bit >= *start {
+                while !their_end {
+                    while seen < theirs.len() && theirs[seen].bit < mark.bit {
+                        seen += 1;
+                    }
+                    if seen < theirs.len() {
+                        break;
+                    }
+                    match rx.recv() {
+                        Ok(more) => (theirs, seen) = (more, 0),
+                        Err(_) => their_end = true,
+                    }
+                }
+                if !their_end && theirs[seen].bit == mark.bit {
+                    piece.met = Some((mark, theirs[seen]));
+                    break;
+                }
+            }
+        }
+        if mark.bit > total_bits + 8 || (direct.is_some() && decoded == total) {
+            break; // past the data, or the whole frame decoded
+        }
+        for &ci in &frame.plan {
+            let (dc, ac) = tables[ci];
+            match block(&mut bits, dc, ac, &frame.weights[ci], &mut predictors[ci]) {
+                Ok(sums) => {
+                    match direct.as_deref_mut() {
+                        Some(out) => out[decoded * 4..][..4].copy_from_slice(&outputs(
+                            predictors[ci],
+                            &frame.dc_weights[ci],
+                            sums,
+                        )),
+                        None => piece.blocks.push((sums, predictors[ci])),
+                    }
+                    decoded += 1;
+                }
+                Err(e) if !guess => return Err(e),
+                Err(_) => {
+                    bits.skip_bit();
+                    predictors = [0; 4];
+                    piece.restarts.push(bits.position());
+                    continue 'mcus;
+                }
+            }
+        }
+    }
+    if let Some(tx) = &publish {
+        if !batch.is_empty() {
+            let _ = tx.send(batch);
+        }
+    }
+    Ok(piece)
+}
+
+/// One stretch of the frame's blocks out of one piece.
+struct Span {
+    piece: usize,
+    /// The piece's own block numbers.
+    from: usize,
+    to: usize,
+    /// What its DC predictors lack.
+    offset: [i32; 4],
+}
+
+/// The pieces' blocks that make up the frame, in order, or `None` where they do not fit together.
+fn layout(frame: &Frame, pieces: &[Piece], total_bits: u64) -> Option<Vec<Span>> {
+    let total = frame.mcus() * frame.blocks_per_mcu;
+    let (mut spans, mut done, mut from, mut offset) = (Vec::new(), 0usize, 0usize, [0i32; 4]);
+    let mut from_bit = 0u64;
+    for (i, piece) in pieces.iter().enumerate() {
+        let (to, to_bit, next) = match piece.met {
+            Some((mine, theirs)) if mine.blocks >= from && done + (mine.blocks - from) < total => {
+                (mine.blocks, mine.bit, Some((mine, theirs)))
+            }
+            Some(_) => return None,
+            None => {
+                let to = from + (total - done);
+                let end = piece.marks.partition_point(|m| m.blocks < to);
+                let mark = piece.marks.get(end).filter(|m| m.blocks == to)?;
+                if mark.bit > total_bits + 8 {
+                    return None; // the data ends too soon
+                }
+                (to, mark.bit, None)
+            }
+        };
+        if piece.restarts.iter().any(|&r| r > from_bit && r <= to_bit) {
+            return None;
+        }
+        spans.push(Span { piece: i, from, to, offset });
+        done += to - from;
+        let Some((mine, theirs)) = next else { return (done == total).then_some(spans) };
+        offset = std::array::from_fn(|c| mine.predictors[c].wrapping_add(offset[c]).wrapping_sub(theirs.predictors[c]));
+        (from, from_bit) = (theirs.blocks, theirs.bit);
+    }
+    None
+}
+
+/// Writes the outputs of the spans after the first (which the first piece wrote) into
+/// `coarse`, shared out between `threads` threads at MCU boundaries.
+fn write(frame: &Frame, pieces: &[Piece], spans: &[Span], threads: usize, coarse: &mut [u8]) {
+    let bpm = frame.blocks_per_mcu;
+    let first = spans[0].to - spans[0].from;
+    let rest: usize = spans[1..].iter().map(|s| s.to - s.from).sum();
+    let share = (rest / bpm).div_ceil(threads).max(1) * bpm;
+    // (blocks, their DC offsets, where they go), at most `share` blocks each.
+    let mut jobs = Vec::new();
+    let mut out = &mut coarse[first * 4..];
+    for span in &spans[1..] {
+        for blocks in pieces[span.piece].blocks[span.from..span.to].chunks(share) {
+            let (mine, others) = std::mem::take(&mut out).split_at_mut(blocks.len() * 4);
+            out = others;
+            jobs.push((blocks, span.offset, mine));
+        }
+    }
+    std::thread::scope(|scope| {
+        for (blocks, offset, out) in jobs {
+            scope.spawn(move || {
+                // Every job starts at an MCU.
+                let plan = frame.plan.iter().cycle();
+                for ((o, &(sums, dc)), &ci) in out.chunks_exact_mut(4).zip(blocks).zip(plan) {
+                    o.copy_from_slice(&outputs(dc.wrapping_add(offset[ci]), &frame.dc_weights[ci], sums));
+                }
+            });
+        }
+    });
+}
