@@ -45,7 +45,7 @@ pub fn decode_frame_on(jpeg: &[u8], out: &mut [u8], threads: usize) -> Result<()
     assert_eq!(out.len(), (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize, "output must be 320×240 RGB");
     match super::quarter::decode(jpeg, threads, wanted()) {
         Ok(q) => {
-            let (cols, rows) = boxes(q.width as u32, q.height as u32)?;
+            let (cols, rows) = boxes(q.width() as u32, q.height() as u32)?;
             q.box_filter(&cols, &rows, out);
             Ok(())
         }

@@ -37,8 +37,6 @@ use QuarterError::{Corrupt, Unsupported};
 /// its Y (or gray) plane and, for colour frames, its Cb and Cr planes upsampled to the same size
 /// are made for the rows asked for.
 pub struct Quarter {
-    pub width: usize,
-    pub height: usize,
     frame: Frame,
     /// Each MCU's blocks' 2×2 values, MCU after MCU.
     coarse: Vec<u8>,
@@ -67,6 +65,16 @@ impl Planes {
 }
 
 impl Quarter {
+    /// The image's width: a quarter of the frame's, rounded up.
+    pub fn width(&self) -> usize {
+        self.frame.width.div_ceil(4)
+    }
+
+    /// The image's height: a quarter of the frame's, rounded up.
+    pub fn height(&self) -> usize {
+        self.frame.height.div_ceil(4)
+    }
+
     /// 3 for colour, 1 for grayscale.
     pub fn channels(&self) -> usize {
         if self.frame.components.len() == 1 {
@@ -92,10 +100,11 @@ impl Quarter {
     pub fn pixels(&self) -> Vec<u8> {
         let c = self.channels();
         let planes = self.planes(0..self.frame.mcus_y);
-        let mut out = vec![0u8; self.width * self.height * c];
-        for y in 0..self.height {
-            for x in 0..self.width {
-                let o = &mut out[(y * self.width + x) * c..][..c];
+        let (width, height) = (self.width(), self.height());
+        let mut out = vec![0u8; width * height * c];
+        for y in 0..height {
+            for x in 0..width {
+                let o = &mut out[(y * width + x) * c..][..c];
                 let at = |p: usize| planes.line(p, y)[x];
                 match c {
                     1 => o[0] = at(0),
@@ -114,7 +123,8 @@ impl Quarter {
     pub fn box_filter(&self, cols: &[(usize, usize)], rows: &[(usize, usize)], out: &mut [u8]) {
         assert_eq!(out.len(), cols.len() * rows.len() * 3);
         assert!(
-            cols.iter().all(|c| c.0 < c.1 && c.1 <= self.width) && rows.iter().all(|r| r.0 < r.1 && r.1 <= self.height)
+            cols.iter().all(|c| c.0 < c.1 && c.1 <= self.width())
+                && rows.iter().all(|r| r.0 < r.1 && r.1 <= self.height())
         );
         let per_mcu_row = 2 * self.frame.v_max;
         let (top, bottom) = (rows.iter().map(|r| r.0).min().unwrap_or(0), rows.iter().map(|r| r.1).max().unwrap_or(0));
@@ -202,15 +212,7 @@ pub fn decode(jpeg: &[u8], threads: usize, at_least: (usize, usize)) -> Result<Q
             handles.into_iter().try_for_each(|h| h.join().unwrap_or(Err(Corrupt("a decoder thread panicked"))))
         })?;
     }
-    Ok(Quarter {
-        width: frame.width.div_ceil(4),
-        height: frame.height.div_ceil(4),
-        frame,
-        coarse,
-        intervals: segments.len(),
-        pieces,
-        threads,
-    })
+    Ok(Quarter { frame, coarse, intervals: segments.len(), pieces, threads })
 }
 
 /// MCUs in `intervals` restart intervals from `first` (the last may be short).
@@ -925,7 +927,7 @@ mod tests {
             let jpeg = encode(&rgb, w, h, sampling, 0);
             let q = decode(&jpeg, 1, (0, 0)).unwrap();
             let (qw, qh, reference) = quarter_of_full(&jpeg);
-            assert_eq!((q.width, q.height, q.channels(), q.intervals), (qw, qh, 3, 1));
+            assert_eq!((q.width(), q.height(), q.channels(), q.intervals), (qw, qh, 3, 1));
             let db = psnr(&q.pixels(), &reference);
             // jpeg-decoder's own 1/4 scaling, against the same exact quarter.
             let mut d = jpeg_decoder::Decoder::new(&jpeg[..]);
@@ -1021,7 +1023,7 @@ mod tests {
             .encode(&luma, w as u16, h as u16, jpeg_encoder::ColorType::Luma)
             .unwrap();
         let q = decode(&jpeg, 2, (0, 0)).unwrap();
-        assert_eq!((q.width, q.height, q.channels()), (16, 12, 1));
+        assert_eq!((q.width(), q.height(), q.channels()), (16, 12, 1));
         let pixels = q.pixels();
         for (x, &p) in pixels.iter().take(16).enumerate() {
             let expected = (x * 16 + 6) as f64; // the mean of 4 columns of x*4
