@@ -144,15 +144,20 @@ impl Quarter {
 
 fn box_filter_rows(planes: &Planes, cols: &[(usize, usize)], rows: &[(usize, usize)], out: &mut [u8]) {
     let n_planes = planes.planes.len();
+    let (left, right) = (cols.iter().map(|c| c.0).min().unwrap_or(0), cols.iter().map(|c| c.1).max().unwrap_or(0));
+    // Per plane, the sums down each column of the box's rows (from `left` on), then across.
+    let mut columns = vec![vec![0u32; right - left]; n_planes];
     let mut sums = vec![[0u32; 3]; cols.len()];
     for (j, &(ya, yb)) in rows.iter().enumerate() {
-        sums.iter_mut().for_each(|s| *s = [0; 3]);
-        for y in ya..yb {
-            for p in 0..n_planes {
-                let line = planes.line(p, y);
-                for (s, &(xa, xb)) in sums.iter_mut().zip(cols) {
-                    s[p] += line[xa..xb].iter().map(|&v| v as u32).sum::<u32>();
+        for (p, column) in columns.iter_mut().enumerate() {
+            column.fill(0);
+            for y in ya..yb {
+                for (c, &v) in column.iter_mut().zip(&planes.line(p, y)[left..right]) {
+                    *c += v as u32;
                 }
+            }
+            for (s, &(xa, xb)) in sums.iter_mut().zip(cols) {
+                s[p] = column[xa - left..xb - left].iter().sum();
             }
         }
         let line = &mut out[j * cols.len() * 3..][..cols.len() * 3];
@@ -246,8 +251,8 @@ struct Frame {
     dc: [Option<Huffman>; 4],
     ac: [Option<Huffman>; 4],
     /// Per component, per zigzag index: the coefficient's weight in each of the 2×2 outputs
-    /// (quantiser included); `None` where it adds nothing to a quadrant's mean.
-    weights: Vec<[Option<[f32; 4]>; 64]>,
+    /// (quantiser included); zero where it adds nothing to a quadrant's mean.
+    weights: Vec<[[f32; 4]; 64]>,
     /// Per component, the DC coefficient's weights (always counted).
     dc_weights: Vec<[f32; 4]>,
     /// The component of each block in an MCU, in order.
@@ -304,14 +309,17 @@ impl Frame {
         let per_mcu = self.blocks_per_mcu * 4;
         let w = self.mcus_x * 2 * c.h;
         let mut samples = vec![0u8; w * mcus_y * 2 * c.v];
-        for (m, mcu) in coarse.chunks_exact(per_mcu).enumerate() {
-            let (mx, my) = (m % self.mcus_x, m / self.mcus_x);
-            for b in 0..c.h * c.v {
-                let (bx, by) = (b % c.h, b / c.h);
-                let v = &mcu[(c.first_block + b) * 4..][..4];
-                let (x, y) = ((mx * c.h + bx) * 2, (my * c.v + by) * 2);
-                samples[y * w + x..][..2].copy_from_slice(&v[..2]);
-                samples[(y + 1) * w + x..][..2].copy_from_slice(&v[2..]);
+        for my in 0..mcus_y {
+            for mx in 0..self.mcus_x {
+                let mcu = &coarse[(my * self.mcus_x + mx) * per_mcu..][..per_mcu];
+                for by in 0..c.v {
+                    for bx in 0..c.h {
+                        let v = &mcu[(c.first_block + by * c.h + bx) * 4..][..4];
+                        let at = (my * c.v + by) * 2 * w + (mx * c.h + bx) * 2;
+                        samples[at..at + 2].copy_from_slice(&v[..2]);
+                        samples[at + w..at + w + 2].copy_from_slice(&v[2..]);
+                    }
+                }
             }
         }
         samples
@@ -372,8 +380,8 @@ fn half_weight(u: usize, half: usize) -> f64 {
     mean / 2.0
 }
 
-fn weights(quant: &[u16; 64]) -> [Option<[f32; 4]>; 64] {
-    let mut w = [None; 64];
+fn weights(quant: &[u16; 64]) -> [[f32; 4]; 64] {
+    let mut w = [[0.0; 4]; 64];
     for (k, slot) in w.iter_mut().enumerate() {
         let natural = ZIGZAG[k] as usize;
         let (v, u) = (natural / 8, natural % 8);
@@ -381,12 +389,10 @@ fn weights(quant: &[u16; 64]) -> [Option<[f32; 4]>; 64] {
             continue;
         }
         let q = quant[k] as f64;
-        let mut out = [0f32; 4];
-        for (i, o) in out.iter_mut().enumerate() {
+        for (i, o) in slot.iter_mut().enumerate() {
             let (row_half, col_half) = (i / 2, i % 2);
             *o = (q * half_weight(v, row_half) * half_weight(u, col_half)) as f32;
         }
-        *slot = Some(out);
     }
     w
 }
@@ -396,16 +402,21 @@ fn weights(quant: &[u16; 64]) -> [Option<[f32; 4]>; 64] {
 struct Huffman {
     /// Indexed by the next FAST bits: (code length, symbol); length 0 when the code is longer.
     fast: Vec<(u8, u8)>,
+    /// Indexed by the next FAST bits: a symbol whose code and value bits both fit in them, as
+    /// value (i16) << 16 | symbol << 8 | the bits both take; 0 where they do not fit.
+    fast_value: Vec<u32>,
     /// Per length 1–16: the largest code of that length (-1: none), and where its symbols start.
     max_code: [i32; 17],
     offset: [i32; 17],
     symbols: Vec<u8>,
 }
 
-const FAST: u32 = 9;
+const FAST: u32 = 10;
 
 impl Huffman {
-    fn new(counts: &[u8; 16], symbols: Vec<u8>) -> Result<Huffman, QuarterError> {
+    /// The table of `counts` codes of each length 1–16 for `symbols`, DC differences' (`dc`) or
+    /// AC coefficients'.
+    fn new(counts: &[u8; 16], symbols: Vec<u8>, dc: bool) -> Result<Huffman, QuarterError> {
         let mut fast = vec![(0u8, 0u8); 1 << FAST];
         let (mut max_code, mut offset) = ([-1i32; 17], [0i32; 17]);
         let (mut code, mut k) = (0u32, 0usize);
@@ -430,7 +441,33 @@ impl Huffman {
             }
             code <<= 1;
         }
-        Ok(Huffman { fast, max_code, offset, symbols })
+        // A symbol's low four bits are the size of the value that follows (DC and AC alike).
+        let fast_value = (0..1u32 << FAST)
+            .map(|i| {
+                let (len, symbol) = (fast[i as usize].0 as u32, fast[i as usize].1 as u32);
+                let size = symbol & 15;
+                // A DC symbol over 11 is an error, which the slow path reports.
+                if len == 0 || len + size > FAST || (dc && symbol > 11) {
+                    return 0;
+                }
+                let v = match size {
+                    0 => 0,
+                    _ => extend((i >> (FAST - len - size)) as i32 & ((1 << size) - 1), size),
+                };
+                ((v as i16 as u16 as u32) << 16) | (symbol << 8) | (len + size)
+            })
+            .collect();
+        Ok(Huffman { fast, fast_value, max_code, offset, symbols })
+    }
+}
+
+/// The `n` (1–16) bits `v` as a signed coefficient value (JPEG's EXTEND).
+#[inline(always)]
+fn extend(v: i32, n: u32) -> i32 {
+    if v < 1 << (n - 1) {
+        v - (1 << n) + 1
+    } else {
+        v
     }
 }
 
@@ -467,8 +504,28 @@ impl<'a> Bits<'a> {
         self.consume(1);
     }
 
+    /// Tops the buffer up to at least 57 bits: eight bytes at once where none of them is 0xFF.
     #[inline]
     fn refill(&mut self) {
+        if let Some(&next) = self.data.get(self.pos..self.pos + 8).and_then(|b| <&[u8; 8]>::try_from(b).ok()) {
+            let x = u64::from_be_bytes(next);
+            // Whether a byte of !x is zero (SWAR), that is a byte of x is 0xFF.
+            if (!x).wrapping_sub(0x0101_0101_0101_0101) & x & 0x8080_8080_8080_8080 == 0 {
+                let take = (64 - self.count) / 8;
+                let whole = if take == 8 { x } else { x & !(u64::MAX >> (8 * take)) };
+                self.buf |= whole >> self.count;
+                self.count += 8 * take;
+                self.pos += take as usize;
+                self.loaded += take as u64;
+                return;
+            }
+        }
+        self.refill_bytes();
+    }
+
+    /// [`refill`](Self::refill) a byte at a time, unstuffing and padding past the end.
+    #[cold]
+    fn refill_bytes(&mut self) {
         while self.count <= 56 {
             let byte = match self.data.get(self.pos) {
                 Some(&0xFF) => {
@@ -538,11 +595,7 @@ impl<'a> Bits<'a> {
         }
         let v = self.peek(n) as i32;
         self.consume(n);
-        if v < 1 << (n - 1) {
-            v - (1 << n) + 1
-        } else {
-            v
-        }
+        extend(v, n)
     }
 
     /// Whether the decoding read past the interval's data (beyond the bits a final partial
@@ -592,20 +645,41 @@ fn block(
     bits: &mut Bits,
     dc: &Huffman,
     ac: &Huffman,
-    w: &[Option<[f32; 4]>; 64],
+    w: &[[f32; 4]; 64],
     predictor: &mut i32,
 ) -> Result<[f32; 4], QuarterError> {
-    let s = bits.symbol(dc)? as u32;
-    if s > 11 {
-        return Err(Corrupt("a DC difference longer than 11 bits"));
+    // Enough bits for a code and its value, here and before each coefficient.
+    if bits.count < 32 {
+        bits.refill();
     }
-    *predictor = predictor.wrapping_add(bits.value(s));
+    let fast = dc.fast_value[bits.peek(FAST) as usize];
+    let diff = if fast != 0 {
+        bits.consume(fast & 31);
+        fast as i32 >> 16
+    } else {
+        let s = bits.symbol(dc)? as u32;
+        if s > 11 {
+            return Err(Corrupt("a DC difference longer than 11 bits"));
+        }
+        bits.value(s)
+    };
+    *predictor = predictor.wrapping_add(diff);
     let mut acc = [0f32; 4];
     let mut k = 1;
     while k < 64 {
-        let rs = bits.symbol(ac)?;
-        let (run, size) = ((rs >> 4) as usize, (rs & 15) as u32);
-        if size == 0 {
+        if bits.count < 32 {
+            bits.refill();
+        }
+        let fast = ac.fast_value[bits.peek(FAST) as usize];
+        let (rs, v) = if fast != 0 {
+            bits.consume(fast & 31);
+            ((fast >> 8) as u8, fast as i32 >> 16)
+        } else {
+            let rs = bits.symbol(ac)?;
+            (rs, bits.value((rs & 15) as u32))
+        };
+        let run = (rs >> 4) as usize;
+        if rs & 15 == 0 {
             if run == 15 {
                 k += 16;
                 continue;
@@ -616,28 +690,27 @@ fn block(
         if k > 63 {
             return Err(Corrupt("a coefficient run past the end of a block"));
         }
-        let v = bits.value(size);
-        if let Some(wk) = w[k] {
-            let v = v as f32;
-            for (a, x) in acc.iter_mut().zip(wk) {
-                *a += v * x;
-            }
+        // Branchless: a coefficient that adds nothing has zero weights.
+        let v = v as f32;
+        for (a, x) in acc.iter_mut().zip(w[k]) {
+            *a += v * x;
         }
         k += 1;
     }
     Ok(acc)
 }
 
-/// A block's 2×2 outputs from its DC value, the DC term's weights and its AC sums.
+/// A block's 2×2 outputs from its DC value, the DC term's weights and its AC sums, each rounded
+/// to the nearest integer (ties to even) and clamped to 0–255.
 #[inline(always)]
 fn outputs(dc: i32, w0: &[f32; 4], ac: [f32; 4]) -> [u8; 4] {
     let d = dc as f32;
-    [
-        clamp(d * w0[0] + ac[0] + 128.0),
-        clamp(d * w0[1] + ac[1] + 128.0),
-        clamp(d * w0[2] + ac[2] + 128.0),
-        clamp(d * w0[3] + ac[3] + 128.0),
-    ]
+    std::array::from_fn(|i| {
+        let v = (d * w0[i] + ac[i] + 128.0).clamp(0.0, 255.0);
+        // Adding 2²³ leaves the rounded value in the low bits of the sum's mantissa: one add where
+        // a conversion to an integer would take several instructions a lane.
+        ((v + 8_388_608.0).to_bits() & 0xFF) as u8
+    })
 }
 
 /// The scan's restart intervals as byte ranges, checked against the count the frame needs.
@@ -645,7 +718,7 @@ fn segments(jpeg: &[u8], start: usize, frame: &Frame) -> Result<Vec<(usize, usiz
     let mut out = Vec::new();
     let (mut begin, mut i) = (start, start);
     loop {
-        let Some(at) = jpeg[i..].iter().position(|&b| b == 0xFF) else {
+        let Some(at) = memchr::memchr(0xFF, &jpeg[i..]) else {
             return Err(Corrupt("the scan has no end (no EOI marker)"));
         };
         i += at;
@@ -750,7 +823,7 @@ fn parse(jpeg: &[u8]) -> Result<Frame, QuarterError> {
                     if id > 3 || class > 1 {
                         return Err(Corrupt("a Huffman table with a bad class or id"));
                     }
-                    let table = Some(Huffman::new(&counts, symbols)?);
+                    let table = Some(Huffman::new(&counts, symbols, class == 0)?);
                     if class == 0 {
                         dc[id] = table;
                     } else {
@@ -805,7 +878,7 @@ fn parse(jpeg: &[u8]) -> Result<Frame, QuarterError> {
                 let (mcus_x, mcus_y) = (width.div_ceil(8 * h_max), height.div_ceil(8 * v_max));
                 let mcus = mcus_x * mcus_y;
                 let weights: Vec<_> = components.iter().map(|c| weights(&quant[c.quant])).collect();
-                let dc_weights = weights.iter().map(|w| w[0].expect("the DC term always counts")).collect();
+                let dc_weights = weights.iter().map(|w| w[0]).collect();
                 let plan =
                     components.iter().enumerate().flat_map(|(ci, c)| std::iter::repeat_n(ci, c.h * c.v)).collect();
                 return Ok(Frame {
@@ -864,6 +937,42 @@ mod tests {
         out
     }
 
+    #[test]
+    fn the_one_lookup_of_a_code_and_its_value_agrees_with_reading_them_in_turn() {
+        let jpeg = encode(&picture(64, 48), 64, 48, jpeg_encoder::SamplingFactor::F_2_1, 0);
+        let frame = parse(&jpeg).unwrap();
+        let (mut hits, mut misses) = (0, 0);
+        for (dc, table) in frame.dc.iter().map(|t| (true, t)).chain(frame.ac.iter().map(|t| (false, t))) {
+            let Some(table) = table else { continue };
+            for i in 0..1u32 << FAST {
+                // The FAST bits, then more, stuffed as entropy-coded data is.
+                let lead = (i << (32 - FAST)) | (0x005A_5A5A >> FAST);
+                let data: Vec<u8> = (lead.to_be_bytes().into_iter().chain([0x5A; 8]))
+                    .flat_map(|b| if b == 0xFF { vec![0xFF, 0] } else { vec![b] })
+                    .collect();
+                let mut bits = Bits::new(&data, 0);
+                let Ok(symbol) = bits.symbol(table) else { continue };
+                let size = (symbol & 15) as u32;
+                let value = bits.value(size);
+                let taken = bits.position() as u32;
+                let fits = taken <= FAST && !(dc && symbol > 11);
+                let fast = table.fast_value[i as usize];
+                assert_eq!(fast != 0, fits, "table entry {i:#x}: symbol {symbol:#x} in {taken} bits");
+                if fits {
+                    assert_eq!(
+                        (fast & 31, (fast >> 8) as u8, fast as i32 >> 16),
+                        (taken, symbol, value),
+                        "entry {i:#x}"
+                    );
+                    hits += 1;
+                } else {
+                    misses += 1;
+                }
+            }
+        }
+        assert!(hits > 1000 && misses > 0, "{hits} entries hit, {misses} missed");
+    }
+
     /// The exact quarter of a full decode: each output the mean of a 4×4 square.
     fn quarter_of_full(jpeg: &[u8]) -> (usize, usize, Vec<u8>) {
         let mut d = jpeg_decoder::Decoder::new(jpeg);
@@ -906,10 +1015,10 @@ mod tests {
         let w = weights(&quant);
         for (k, &natural) in ZIGZAG.iter().enumerate() {
             let (v, u) = (natural as usize / 8, natural as usize % 8);
-            for q in 0..4 {
+            for (q, &ours) in w[k].iter().enumerate() {
                 let (ry, rx) = (q / 2, q % 2);
                 let mean = (0..16).map(|p| idct(u, v, rx * 4 + p % 4, ry * 4 + p / 4)).sum::<f64>() / 16.0;
-                let ours = w[k].map_or(0.0, |w| w[q] as f64);
+                let ours = ours as f64;
                 assert!((mean - ours).abs() < 1e-6, "coefficient ({u},{v}) quadrant {q}: {mean} vs {ours}");
             }
         }

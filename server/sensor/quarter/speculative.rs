@@ -19,6 +19,7 @@
 
 use super::{block, decode_segments, outputs, Bits, Frame, Huffman, QuarterError};
 use std::sync::mpsc::{channel, Receiver, Sender};
+use std::sync::Mutex;
 
 /// Pieces shorter than this are not worth a thread.
 pub(super) const MIN_PIECE: usize = 16 * 1024;
@@ -41,11 +42,17 @@ struct Mark {
     predictors: [i32; 4],
 }
 
+/// Per block: what its AC coefficients add to its outputs, and its DC value.
+type Blocks = Vec<([f32; 4], i32)>;
+
+/// The buffers of earlier frames' guesses, kept for the next frame's: a guess's blocks take
+/// megabytes, and memory fresh from the system is paid for again page by page.
+static SPARE: Mutex<Vec<(Blocks, Vec<Mark>)>> = Mutex::new(Vec::new());
+
 /// What one thread decoded.
 struct Piece {
-    /// Per block: what its AC coefficients add to its outputs, and its DC value.
-    blocks: Vec<([f32; 4], i32)>,
-    /// Its MCU starts, in order.
+    blocks: Blocks,
+    /// Its MCU starts, in order (the first piece keeps only its last).
     marks: Vec<Mark>,
     /// The bits where it started over after an error.
     restarts: Vec<u64>,
@@ -79,11 +86,16 @@ pub(super) fn decode(frame: &Frame, data: &[u8], threads: usize, coarse: &mut [u
     });
     // Only the first piece's decode is no guess: its error is the frame's.
     let pieces = pieces.into_iter().collect::<Result<Vec<_>, _>>()?;
-    match layout(frame, &pieces, total_bits) {
-        Some(spans) => {
-            write(frame, &pieces, &spans, threads, coarse);
-            Ok(spans.len())
-        }
+    let laid_out = layout(frame, &pieces, total_bits);
+    if let Some(spans) = &laid_out {
+        write(frame, &pieces, spans, threads, coarse);
+    }
+    if let Ok(mut spare) = SPARE.lock() {
+        spare.extend(pieces.into_iter().skip(1).map(|p| (p.blocks, p.marks)));
+        spare.truncate(threads);
+    }
+    match laid_out {
+        Some(spans) => Ok(spans.len()),
         None => decode_segments(frame, data, &[(0, data.len())], 0, coarse).map(|()| 1),
     }
 }
@@ -136,15 +148,29 @@ fn decode_piece(
     let mut bits = Bits::new(data, first_bit / 8);
     let mut predictors = [0i32; 4];
     let total = frame.mcus() * frame.blocks_per_mcu;
-    let capacity = if direct.is_some() { 0 } else { total };
-    let mut piece = Piece { blocks: Vec::with_capacity(capacity), marks: Vec::new(), restarts: Vec::new(), met: None };
+    let (mut blocks, mut marks) = match direct {
+        Some(_) => Default::default(),
+        None => SPARE.lock().ok().and_then(|mut spare| spare.pop()).unwrap_or_default(),
+    };
+    blocks.clear();
+    marks.clear();
+    if direct.is_none() {
+        // A guess decodes to the end at most: its share of the data's blocks, and some.
+        let share = (total_bits - first_bit) as f64 / total_bits as f64;
+        blocks.reserve((total as f64 * share * 1.25) as usize + 64);
+    }
+    let mut piece = Piece { blocks, marks, restarts: Vec::new(), met: None };
     let mut decoded = 0;
     let mut batch = Vec::with_capacity(BATCH);
     // The next piece's marks as they come, and how far they are read.
     let (mut theirs, mut seen, mut their_end) = (Vec::<Mark>::new(), 0, next.is_none());
     'mcus: loop {
         let mark = Mark { bit: bits.position(), blocks: decoded, predictors };
-        piece.marks.push(mark);
+        if guess || piece.marks.is_empty() {
+            piece.marks.push(mark);
+        } else {
+            piece.marks[0] = mark;
+        }
         if let Some(tx) = &publish {
             batch.push(mark);
             if batch.len() == BATCH {
