@@ -4,8 +4,10 @@
 //! Each 8×8 block becomes 2×2 pixels, each the exact mean of a 4×4 quadrant of the block as a full
 //! decode would give it (before clamping). The mean of a quadrant depends only on the coefficients
 //! whose row and column frequencies are 0 or odd, so each such coefficient adds its share to the
-//! four outputs (four multiply-adds) and the rest are only skipped past. What remains is the
-//! entropy decoding of every coefficient, which no decoder can skip: it is the floor.
+//! four outputs (four multiply-adds; the others have zero weights) and the rest are only skipped
+//! past. What remains is the entropy decoding of every coefficient, which no decoder can skip: it
+//! is the floor. Most of a block's cost there is per coefficient, not per bit, so a code and its
+//! value are read by one lookup wherever both fit in [`FAST`] bits.
 //!
 //! Frames that carry restart markers (DRI) are cut at them and their intervals decoded on several
 //! threads at once; a frame without them is cut into pieces decoded at once from guessed starts
