@@ -255,8 +255,6 @@ struct Frame {
     /// Per component, per zigzag index: the coefficient's weight in each of the 2×2 outputs
     /// (quantiser included); zero where it adds nothing to a quadrant's mean.
     weights: Vec<[[f32; 4]; 64]>,
-    /// Per component, the DC coefficient's weights (always counted).
-    dc_weights: Vec<[f32; 4]>,
     /// The component of each block in an MCU, in order.
     plan: Vec<usize>,
     scan_start: usize,
@@ -628,7 +626,7 @@ fn decode_segments(
             for (o, &ci) in chunk.chunks_exact_mut(4).zip(&frame.plan) {
                 let (dc, ac) = tables[ci];
                 let sums = block(&mut bits, dc, ac, &frame.weights[ci], &mut predictors[ci])?;
-                o.copy_from_slice(&outputs(predictors[ci], &frame.dc_weights[ci], sums));
+                o.copy_from_slice(&outputs(predictors[ci], &frame.weights[ci][0], sums));
             }
             mcu += 1;
         }
@@ -702,8 +700,8 @@ fn block(
     Ok(acc)
 }
 
-/// A block's 2×2 outputs from its DC value, the DC term's weights and its AC sums, each rounded
-/// to the nearest integer (ties to even) and clamped to 0–255.
+/// A block's 2×2 outputs from its DC value, the DC term's weights (a component's `weights[0]`)
+/// and its AC sums, each rounded to the nearest integer (ties to even) and clamped to 0–255.
 #[inline(always)]
 fn outputs(dc: i32, w0: &[f32; 4], ac: [f32; 4]) -> [u8; 4] {
     let d = dc as f32;
@@ -880,7 +878,6 @@ fn parse(jpeg: &[u8]) -> Result<Frame, QuarterError> {
                 let (mcus_x, mcus_y) = (width.div_ceil(8 * h_max), height.div_ceil(8 * v_max));
                 let mcus = mcus_x * mcus_y;
                 let weights: Vec<_> = components.iter().map(|c| weights(&quant[c.quant])).collect();
-                let dc_weights = weights.iter().map(|w| w[0]).collect();
                 let plan =
                     components.iter().enumerate().flat_map(|(ci, c)| std::iter::repeat_n(ci, c.h * c.v)).collect();
                 return Ok(Frame {
@@ -896,7 +893,6 @@ fn parse(jpeg: &[u8]) -> Result<Frame, QuarterError> {
                     dc,
                     ac,
                     weights,
-                    dc_weights,
                     plan,
                     scan_start: i + 2 + len,
                 });

@@ -49,6 +49,15 @@ type Blocks = Vec<([f32; 4], i32)>;
 /// megabytes, and memory fresh from the system is paid for again page by page.
 static SPARE: Mutex<Vec<(Blocks, Vec<Mark>)>> = Mutex::new(Vec::new());
 
+/// A guess's buffers, empty, from an earlier frame where one was kept, with room for `blocks`.
+fn spare(blocks: usize) -> (Blocks, Vec<Mark>) {
+    let (mut b, mut marks) = SPARE.lock().ok().and_then(|mut spare| spare.pop()).unwrap_or_default();
+    b.clear();
+    b.reserve(blocks);
+    marks.clear();
+    (b, marks)
+}
+
 /// What one thread decoded.
 struct Piece {
     blocks: Blocks,
@@ -148,17 +157,11 @@ fn decode_piece(
     let mut bits = Bits::new(data, first_bit / 8);
     let mut predictors = [0i32; 4];
     let total = frame.mcus() * frame.blocks_per_mcu;
-    let (mut blocks, mut marks) = match direct {
+    let (blocks, marks) = match direct {
         Some(_) => Default::default(),
-        None => SPARE.lock().ok().and_then(|mut spare| spare.pop()).unwrap_or_default(),
-    };
-    blocks.clear();
-    marks.clear();
-    if direct.is_none() {
         // A guess decodes to the end at most: its share of the data's blocks, and some.
-        let share = (total_bits - first_bit) as f64 / total_bits as f64;
-        blocks.reserve((total as f64 * share * 1.25) as usize + 64);
-    }
+        None => spare((total as f64 * (total_bits - first_bit) as f64 / total_bits as f64 * 1.25) as usize + 64),
+    };
     let mut piece = Piece { blocks, marks, restarts: Vec::new(), met: None };
     let mut decoded = 0;
     let mut batch = Vec::with_capacity(BATCH);
@@ -207,7 +210,7 @@ fn decode_piece(
                     match direct.as_deref_mut() {
                         Some(out) => out[decoded * 4..][..4].copy_from_slice(&outputs(
                             predictors[ci],
-                            &frame.dc_weights[ci],
+                            &frame.weights[ci][0],
                             sums,
                         )),
                         None => piece.blocks.push((sums, predictors[ci])),
@@ -298,7 +301,7 @@ fn write(frame: &Frame, pieces: &[Piece], spans: &[Span], threads: usize, coarse
                 // Every job starts at an MCU.
                 let plan = frame.plan.iter().cycle();
                 for ((o, &(sums, dc)), &ci) in out.chunks_exact_mut(4).zip(blocks).zip(plan) {
-                    o.copy_from_slice(&outputs(dc.wrapping_add(offset[ci]), &frame.dc_weights[ci], sums));
+                    o.copy_from_slice(&outputs(dc.wrapping_add(offset[ci]), &frame.weights[ci][0], sums));
                 }
             });
         }
