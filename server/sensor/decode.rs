@@ -1,7 +1,8 @@
 //! GelSight Mini frames to the working image: the camera's MJPEG 3280×2464 frame is decoded at a
 //! quarter of its size (820×616, each pixel the mean of a 4×4 square of the full image; see
 //! `quarter.rs`) instead of a full 8-megapixel decode, then the official preprocessing applies:
-//! 15 % cropped off each border and a box-filter resize to 320×240.
+//! 15 % cropped off each border (the rows below the crop are not decoded at all) and a box-filter
+//! resize to 320×240.
 //!
 //! Decoding is the dominant CPU cost of the sensor path (`cargo bench --bench decode`).
 
@@ -43,7 +44,9 @@ fn wanted() -> (usize, usize) {
 /// `jpeg-decoder` at the smallest scale that covers the working image.
 pub fn decode_frame_on(jpeg: &[u8], out: &mut [u8], threads: usize) -> Result<(), DecodeError> {
     assert_eq!(out.len(), (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize, "output must be 320×240 RGB");
-    match super::quarter::decode(jpeg, threads, wanted()) {
+    // The rows below the crop are never decoded.
+    let bottom = |w: usize, h: usize| boxes(w as u32, h as u32).map_or(h, |(_, rows)| rows.last().map_or(h, |r| r.1));
+    match super::quarter::decode_rows(jpeg, threads, wanted(), bottom) {
         Ok(q) => {
             let (cols, rows) = boxes(q.width() as u32, q.height() as u32)?;
             q.box_filter(&cols, &rows, out);

@@ -18,6 +18,8 @@
 
 mod speculative;
 
+use std::ops::Range;
+
 const ZIGZAG: [u8; 64] = [
     0, 1, 8, 16, 9, 2, 3, 10, 17, 24, 32, 25, 18, 11, 4, 5, 12, 19, 26, 33, 40, 48, 41, 34, 27, 20, 13, 6, 7, 14, 21,
     28, 35, 42, 49, 56, 57, 50, 43, 36, 29, 22, 15, 23, 30, 37, 44, 51, 58, 59, 52, 45, 38, 31, 39, 46, 53, 60, 61, 54,
@@ -42,6 +44,8 @@ pub struct Quarter {
     frame: Frame,
     /// Each MCU's blocks' 2×2 values, MCU after MCU.
     coarse: Vec<u8>,
+    /// The rows of MCUs decoded, from the top.
+    mcu_rows: usize,
     /// The intervals between restart markers, decoded in parallel where more than one.
     pub intervals: usize,
     /// The pieces a lone interval was decoded in, in parallel where more than one.
@@ -50,20 +54,28 @@ pub struct Quarter {
     threads: usize,
 }
 
-/// The planes of some rows of MCUs.
+/// The planes of a window of the MCUs: some of their rows and columns.
 struct Planes {
-    /// Samples of each plane per row (the planes cover whole MCUs, so `stride` ≥ the width).
+    /// Samples of each plane per row (the planes cover whole MCUs).
     stride: usize,
     /// The image row of the planes' first row.
     first_row: usize,
+    /// The image column of the planes' first column.
+    first_col: usize,
     planes: Vec<Vec<u8>>,
 }
 
 impl Planes {
-    /// The row `y` of the image in plane `p`.
+    /// The row `y` of the image in plane `p`, from the column `first_col` on.
     fn line(&self, p: usize, y: usize) -> &[u8] {
         &self.planes[p][(y - self.first_row) * self.stride..][..self.stride]
     }
+}
+
+/// The MCUs (along one axis, `per_mcu` image samples each, `mcus` in all) that the samples
+/// `from..to` lie in, with one more on each side, which the chroma's upsampling reads.
+fn mcu_window(from: usize, to: usize, per_mcu: usize, mcus: usize) -> Range<usize> {
+    (from / per_mcu).saturating_sub(1)..(to.div_ceil(per_mcu) + 1).min(mcus)
 }
 
 impl Quarter {
@@ -77,6 +89,16 @@ impl Quarter {
         self.frame.height.div_ceil(4)
     }
 
+    /// The image's rows that were decoded whole, from the top: all of them, or all but the
+    /// last row of MCUs decoded (which only the chroma's upsampling reads).
+    pub fn rows(&self) -> usize {
+        if self.mcu_rows == self.frame.mcus_y {
+            self.height()
+        } else {
+            (self.mcu_rows - 1) * 2 * self.frame.v_max
+        }
+    }
+
     /// 3 for colour, 1 for grayscale.
     pub fn channels(&self) -> usize {
         if self.frame.components.len() == 1 {
@@ -86,23 +108,24 @@ impl Quarter {
         }
     }
 
-    /// The planes of the MCU rows `mcu_rows`.
-    fn planes(&self, mcu_rows: std::ops::Range<usize>) -> Planes {
+    /// The planes of the MCUs in the rows `mcu_rows` and the columns `mcu_cols`.
+    fn planes(&self, mcu_rows: Range<usize>, mcu_cols: Range<usize>) -> Planes {
         let f = &self.frame;
         let per_row = f.mcus_x * f.blocks_per_mcu * 4;
         let coarse = &self.coarse[mcu_rows.start * per_row..mcu_rows.end * per_row];
         Planes {
-            stride: f.mcus_x * 2 * f.h_max,
+            stride: mcu_cols.len() * 2 * f.h_max,
             first_row: mcu_rows.start * 2 * f.v_max,
-            planes: f.assemble(coarse, mcu_rows.len(), self.threads),
+            first_col: mcu_cols.start * 2 * f.h_max,
+            planes: f.assemble(coarse, mcu_rows.len(), mcu_cols, self.threads),
         }
     }
 
-    /// The whole image as RGB8 (or gray), row-major.
+    /// The image's [`rows`](Self::rows) as RGB8 (or gray), row-major.
     pub fn pixels(&self) -> Vec<u8> {
         let c = self.channels();
-        let planes = self.planes(0..self.frame.mcus_y);
-        let (width, height) = (self.width(), self.height());
+        let planes = self.planes(0..self.mcu_rows, 0..self.frame.mcus_x);
+        let (width, height) = (self.width(), self.rows());
         let mut out = vec![0u8; width * height * c];
         for y in 0..height {
             for x in 0..width {
@@ -119,19 +142,23 @@ impl Quarter {
 
     /// Box-filters the image into `out` (RGB8): output column `i` averages the columns
     /// `cols[i].0..cols[i].1`, row `j` the rows `rows[j].0..rows[j].1`; colour is converted after
-    /// the averaging (it is affine, so only clamping could tell the order apart). Only the rows
-    /// of MCUs the boxes reach are made into planes (with one more on each side, which the
-    /// chroma's upsampling reads).
+    /// the averaging (it is affine, so only clamping could tell the order apart). Only the MCUs
+    /// the boxes reach are made into planes (with one more on each side, which the chroma's
+    /// upsampling reads).
     pub fn box_filter(&self, cols: &[(usize, usize)], rows: &[(usize, usize)], out: &mut [u8]) {
         assert_eq!(out.len(), cols.len() * rows.len() * 3);
         assert!(
             cols.iter().all(|c| c.0 < c.1 && c.1 <= self.width())
-                && rows.iter().all(|r| r.0 < r.1 && r.1 <= self.height())
+                && rows.iter().all(|r| r.0 < r.1 && r.1 <= self.rows())
         );
-        let per_mcu_row = 2 * self.frame.v_max;
-        let (top, bottom) = (rows.iter().map(|r| r.0).min().unwrap_or(0), rows.iter().map(|r| r.1).max().unwrap_or(0));
-        let mcu_rows = (top / per_mcu_row).saturating_sub(1)..(bottom.div_ceil(per_mcu_row) + 1).min(self.frame.mcus_y);
-        let planes = &self.planes(mcu_rows);
+        let span =
+            |b: &[(usize, usize)]| (b.iter().map(|r| r.0).min().unwrap_or(0), b.iter().map(|r| r.1).max().unwrap_or(0));
+        let ((top, bottom), (left, right)) = (span(rows), span(cols));
+        let f = &self.frame;
+        let planes = &self.planes(
+            mcu_window(top, bottom, 2 * f.v_max, self.mcu_rows),
+            mcu_window(left, right, 2 * f.h_max, f.mcus_x),
+        );
         let per_thread = rows.len().div_ceil(self.threads.max(1)).max(1);
         if per_thread == rows.len() {
             return box_filter_rows(planes, cols, rows, out);
@@ -147,28 +174,33 @@ impl Quarter {
 fn box_filter_rows(planes: &Planes, cols: &[(usize, usize)], rows: &[(usize, usize)], out: &mut [u8]) {
     let n_planes = planes.planes.len();
     let (left, right) = (cols.iter().map(|c| c.0).min().unwrap_or(0), cols.iter().map(|c| c.1).max().unwrap_or(0));
-    // Per plane, the sums down each column of the box's rows (from `left` on), then across.
-    let mut columns = vec![vec![0u32; right - left]; n_planes];
-    let mut sums = vec![[0u32; 3]; cols.len()];
+    let (from, to) = (left - planes.first_col, right - planes.first_col);
+    // Per plane, the sums down each column of a box's rows (from `left` on), and their running
+    // sums across, of which a box's sum is a difference.
+    let mut column = vec![0u32; right - left];
+    let mut running = vec![vec![0u32; right - left + 1]; n_planes];
     for (j, &(ya, yb)) in rows.iter().enumerate() {
-        for (p, column) in columns.iter_mut().enumerate() {
+        for (p, running) in running.iter_mut().enumerate() {
             column.fill(0);
             for y in ya..yb {
-                for (c, &v) in column.iter_mut().zip(&planes.line(p, y)[left..right]) {
+                for (c, &v) in column.iter_mut().zip(&planes.line(p, y)[from..to]) {
                     *c += v as u32;
                 }
             }
-            for (s, &(xa, xb)) in sums.iter_mut().zip(cols) {
-                s[p] = column[xa - left..xb - left].iter().sum();
+            let mut sum = 0;
+            for (r, &c) in running[1..].iter_mut().zip(&column) {
+                sum += c;
+                *r = sum;
             }
         }
         let line = &mut out[j * cols.len() * 3..][..cols.len() * 3];
-        for ((o, s), &(xa, xb)) in line.chunks_exact_mut(3).zip(&sums).zip(cols) {
+        for (o, &(xa, xb)) in line.chunks_exact_mut(3).zip(cols) {
             let n = ((yb - ya) * (xb - xa)) as f32;
+            let mean = |p: usize| (running[p][xb - left] - running[p][xa - left]) as f32 / n;
             if n_planes == 1 {
-                o.fill(clamp(s[0] as f32 / n));
+                o.fill(clamp(mean(0)));
             } else {
-                o.copy_from_slice(&rgb(s[0] as f32 / n, s[1] as f32 / n, s[2] as f32 / n));
+                o.copy_from_slice(&rgb(mean(0), mean(1), mean(2)));
             }
         }
     }
@@ -187,21 +219,39 @@ pub const MAX_PIXELS: usize = 64_000_000;
 /// Decodes `jpeg` at a quarter of its size, on up to `threads` threads; a frame whose quarter
 /// would be smaller than `at_least` (width, height) is [`QuarterError::Unsupported`].
 pub fn decode(jpeg: &[u8], threads: usize, at_least: (usize, usize)) -> Result<Quarter, QuarterError> {
+    decode_rows(jpeg, threads, at_least, |_, height| height)
+}
+
+/// As [`decode`], but only as far down as the image's first `rows(width, height)` rows (of its
+/// quarter size) need: the rows of MCUs they reach and one more, which the chroma's upsampling
+/// reads. The entropy-coded data after those is never read; [`Quarter::rows`] says how many
+/// rows came out whole.
+pub fn decode_rows(
+    jpeg: &[u8],
+    threads: usize,
+    at_least: (usize, usize),
+    rows: impl FnOnce(usize, usize) -> usize,
+) -> Result<Quarter, QuarterError> {
     let frame = parse(jpeg)?;
-    if frame.width.div_ceil(4) < at_least.0 || frame.height.div_ceil(4) < at_least.1 {
+    let (width, height) = (frame.width.div_ceil(4), frame.height.div_ceil(4));
+    if width < at_least.0 || height < at_least.1 {
         return Err(Unsupported("the frame is too small to decode at a quarter of its size"));
     }
+    let mcu_rows = (rows(width, height).min(height).div_ceil(2 * frame.v_max) + 1).min(frame.mcus_y);
+    let mcus = mcu_rows * frame.mcus_x;
     let segments = segments(jpeg, frame.scan_start, &frame)?;
+    // The intervals that reach those MCUs.
+    let segments = &segments[..mcus.div_ceil(frame.restart_interval)];
     let per_mcu = frame.blocks_per_mcu * 4;
-    let mut coarse = vec![0u8; frame.mcus() * per_mcu];
+    let mut coarse = vec![0u8; mcus * per_mcu];
     let threads = threads.max(1);
     let runs = threads.min(segments.len());
     let mut pieces = 1;
-    if segments.len() == 1 && speculative::worth_splitting(segments[0], threads) {
+    if segments.len() == 1 && speculative::worth_splitting(speculative::reach(&frame, segments[0], mcus), threads) {
         let (start, end) = segments[0];
         pieces = speculative::decode(&frame, &jpeg[start..end], threads, &mut coarse)?;
     } else if runs == 1 {
-        decode_segments(&frame, jpeg, &segments, 0, &mut coarse)?;
+        decode_segments(&frame, jpeg, segments, 0, &mut coarse)?;
     } else {
         // Contiguous runs of intervals, one per thread, each writing its own MCUs.
         let per_thread = segments.len().div_ceil(runs);
@@ -210,7 +260,7 @@ pub fn decode(jpeg: &[u8], threads: usize, at_least: (usize, usize)) -> Result<Q
             let mut handles = Vec::new();
             for (i, run) in segments.chunks(per_thread).enumerate() {
                 let first_mcu = i * per_thread * frame.restart_interval;
-                let mcus = run_mcus(&frame, first_mcu, run.len());
+                let mcus = (run.len() * frame.restart_interval).min(mcus - first_mcu);
                 let (mine, others) = std::mem::take(&mut rest).split_at_mut(mcus * per_mcu);
                 rest = others;
                 let frame = &frame;
@@ -219,12 +269,7 @@ pub fn decode(jpeg: &[u8], threads: usize, at_least: (usize, usize)) -> Result<Q
             handles.into_iter().try_for_each(|h| h.join().unwrap_or(Err(Corrupt("a decoder thread panicked"))))
         })?;
     }
-    Ok(Quarter { frame, coarse, intervals: segments.len(), pieces, threads })
-}
-
-/// MCUs in `intervals` restart intervals from `first` (the last may be short).
-fn run_mcus(frame: &Frame, first: usize, intervals: usize) -> usize {
-    (intervals * frame.restart_interval).min(frame.mcus() - first)
+    Ok(Quarter { frame, coarse, mcu_rows, intervals: segments.len(), pieces, threads })
 }
 
 #[derive(Clone, Copy, Default)]
@@ -282,13 +327,13 @@ impl Frame {
     /// chroma upsampled by the triangle filter (¾ of the nearer sample, ¼ of the next, in each
     /// direction, as libjpeg's "fancy" upsampling). The planes are made on separate threads
     /// where `threads` allows.
-    fn assemble(&self, coarse: &[u8], mcus_y: usize, threads: usize) -> Vec<Vec<u8>> {
+    fn assemble(&self, coarse: &[u8], mcus_y: usize, mcu_cols: Range<usize>, threads: usize) -> Vec<Vec<u8>> {
         let make = |c: &Component| {
-            let own = self.plane(c, coarse, mcus_y);
+            let own = self.plane(c, coarse, mcus_y, mcu_cols.clone());
             if (c.h, c.v) == (self.h_max, self.v_max) {
                 own
             } else {
-                upsample(&own, self.mcus_x * 2 * c.h, mcus_y * 2 * c.v, c.h < self.h_max, c.v < self.v_max)
+                upsample(&own, mcu_cols.len() * 2 * c.h, mcus_y * 2 * c.v, c.h < self.h_max, c.v < self.v_max)
             }
         };
         if threads > 1 && self.components.len() == 3 {
@@ -304,25 +349,38 @@ impl Frame {
         }
     }
 
-    /// One component's quarter-size samples at its own resolution, out of the MCUs' values.
-    fn plane(&self, c: &Component, coarse: &[u8], mcus_y: usize) -> Vec<u8> {
+    /// One component's quarter-size samples at its own resolution, out of the values of the
+    /// MCUs in the columns `mcu_cols` of the first `mcus_y` rows of `coarse`.
+    fn plane(&self, c: &Component, coarse: &[u8], mcus_y: usize, mcu_cols: Range<usize>) -> Vec<u8> {
         let per_mcu = self.blocks_per_mcu * 4;
-        let w = self.mcus_x * 2 * c.h;
+        let w = mcu_cols.len() * 2 * c.h;
         let mut samples = vec![0u8; w * mcus_y * 2 * c.v];
-        for my in 0..mcus_y {
-            for mx in 0..self.mcus_x {
-                let mcu = &coarse[(my * self.mcus_x + mx) * per_mcu..][..per_mcu];
-                for by in 0..c.v {
-                    for bx in 0..c.h {
-                        let v = &mcu[(c.first_block + by * c.h + bx) * 4..][..4];
-                        let at = (my * c.v + by) * 2 * w + (mx * c.h + bx) * 2;
-                        samples[at..at + 2].copy_from_slice(&v[..2]);
-                        samples[at + w..at + w + 2].copy_from_slice(&v[2..]);
-                    }
+        let per_row = self.mcus_x * per_mcu;
+        for (my, lines) in samples.chunks_exact_mut(2 * c.v * w).enumerate() {
+            let mcus = &coarse[my * per_row..][..per_row][mcu_cols.start * per_mcu..mcu_cols.end * per_mcu];
+            // Line `i` is row `i % 2` of the blocks in the row `i / 2` of each MCU's.
+            for (i, line) in lines.chunks_exact_mut(w).enumerate() {
+                let first = (c.first_block + i / 2 * c.h) * 4 + i % 2 * 2;
+                // Sampling factors are 1 or 2 ([`parse`] refuses others).
+                if c.h == 1 {
+                    line_of::<1>(line, mcus, per_mcu, first);
+                } else {
+                    line_of::<2>(line, mcus, per_mcu, first);
                 }
             }
         }
         samples
+    }
+}
+
+/// One line of a plane whose MCUs hold `H` of its blocks across: from each MCU of `mcus`, the
+/// two values at `first` of each of those blocks (4 values apart).
+#[inline(always)]
+fn line_of<const H: usize>(line: &mut [u8], mcus: &[u8], per_mcu: usize, first: usize) {
+    for (out, mcu) in line.chunks_exact_mut(2 * H).zip(mcus.chunks_exact(per_mcu)) {
+        for bx in 0..H {
+            out[2 * bx..2 * bx + 2].copy_from_slice(&mcu[first + 4 * bx..][..2]);
+        }
     }
 }
 
@@ -605,7 +663,7 @@ impl<'a> Bits<'a> {
     }
 }
 
-/// Decodes a run of restart intervals into the MCUs from `first_mcu` on.
+/// Decodes a run of restart intervals into the MCUs from `first_mcu` on, as many as `out` holds.
 fn decode_segments(
     frame: &Frame,
     jpeg: &[u8],
@@ -615,12 +673,13 @@ fn decode_segments(
 ) -> Result<(), QuarterError> {
     let per_mcu = frame.blocks_per_mcu * 4;
     let mut mcu = first_mcu;
+    let end_mcu = first_mcu + out.len() / per_mcu;
     let mut chunks = out.chunks_exact_mut(per_mcu);
     let tables = frame.tables()?;
     for &(start, end) in segments {
         let mut bits = Bits::new(&jpeg[start..end], 0);
         let mut predictors = [0i32; 4];
-        let last = (mcu + frame.restart_interval).min(frame.mcus());
+        let last = (mcu + frame.restart_interval).min(end_mcu);
         while mcu < last {
             let chunk = chunks.next().ok_or(Corrupt("more MCUs than the frame holds"))?;
             for (o, &ci) in chunk.chunks_exact_mut(4).zip(&frame.plan) {
@@ -1063,15 +1122,21 @@ mod tests {
         }
     }
 
-    /// A frame large enough to be cut into pieces: `picture` with noise, which JPEG codes densely.
-    fn large(sampling: jpeg_encoder::SamplingFactor, gray: bool) -> Vec<u8> {
-        let (w, h) = (1200, 900);
+    /// `picture` with noise, which JPEG codes densely.
+    fn large_rgb(w: usize, h: usize) -> Vec<u8> {
         let mut rgb = picture(w, h);
         let mut rng = 7u32;
         for v in &mut rgb {
             rng = rng.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
             *v = v.saturating_add((rng >> 28) as u8);
         }
+        rgb
+    }
+
+    /// A frame large enough to be cut into pieces.
+    fn large(sampling: jpeg_encoder::SamplingFactor, gray: bool) -> Vec<u8> {
+        let (w, h) = (1200, 900);
+        let rgb = large_rgb(w, h);
         if !gray {
             return encode(&rgb, w, h, sampling, 0);
         }
@@ -1095,6 +1160,87 @@ mod tests {
                 let q = decode(&jpeg, threads, (0, 0)).unwrap();
                 assert_eq!(q.pieces, threads, "{sampling:?} gray {gray}: every guess fell into step");
                 assert!(q.pixels() == serial.pixels(), "{sampling:?} gray {gray}, {threads} threads");
+            }
+        }
+    }
+
+    #[test]
+    fn the_rows_asked_for_decode_as_in_the_whole_frame_and_the_data_below_is_never_read() {
+        use jpeg_encoder::SamplingFactor::*;
+        let (w, h) = (1200, 900);
+        for (sampling, gray, restart) in [(F_2_2, false, 0), (F_2_1, false, 0), (F_1_1, true, 0), (F_2_2, false, 9)] {
+            let jpeg =
+                if restart > 0 { encode(&large_rgb(w, h), w, h, sampling, restart) } else { large(sampling, gray) };
+            let whole = decode(&jpeg, 1, (0, 0)).unwrap();
+            let row_bytes = whole.width() * whole.channels();
+            // The scan's last fifth nearly all 1 bits but for its markers and stuffing, which no
+            // Huffman table decodes: a decode that reads it fails.
+            let scan = parse(&jpeg).unwrap().scan_start;
+            let mut damaged = jpeg.clone();
+            for at in scan + (jpeg.len() - scan) * 4 / 5..jpeg.len() - 2 {
+                if jpeg[at] != 0xFF && jpeg[at - 1] != 0xFF {
+                    damaged[at] = 0xFE;
+                }
+            }
+            assert!(decode(&damaged, 1, (0, 0)).is_err(), "{sampling:?}: a whole decode reads the damage");
+            for threads in [1, 2, 3] {
+                for asked in [1, whole.height() / 3, whole.height() / 2, whole.height()] {
+                    let q = decode_rows(&jpeg, threads, (0, 0), |_, _| asked).unwrap();
+                    let label = format!("{sampling:?} gray {gray} restart {restart}, {threads} threads, {asked} rows");
+                    // Whole rows of MCUs (at most 4 rows of the image each).
+                    let rows = q.rows();
+                    assert!(rows == whole.height() || (asked..asked + 4).contains(&rows), "{label}: {rows} rows");
+                    assert!(q.pixels() == whole.pixels()[..q.rows() * row_bytes], "{label}");
+                    if threads > 1 && restart == 0 && asked > whole.height() / 3 {
+                        assert_eq!(q.pieces, threads, "{label}: decoded in pieces");
+                    }
+                    if asked <= whole.height() / 2 {
+                        let d = decode_rows(&damaged, threads, (0, 0), |_, _| asked).unwrap();
+                        assert!(d.pixels() == q.pixels(), "{label}: the damaged tail was read");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_box_filter_over_the_boxes_window_matches_it_over_the_whole_planes() {
+        use crate::sensor::decode::{boxes, crop_resize};
+        use jpeg_encoder::SamplingFactor::*;
+        // Large enough for the working image's crop.
+        let (w, h) = (1900, 1450);
+        let rgb = large_rgb(w, h);
+        for (sampling, gray) in [(F_2_2, false), (F_2_1, false), (F_1_1, false), (F_1_1, true)] {
+            let jpeg = if gray {
+                let luma: Vec<u8> = rgb.chunks_exact(3).map(|p| p[1]).collect();
+                let mut jpeg = Vec::new();
+                let e = jpeg_encoder::Encoder::new(&mut jpeg, 90);
+                e.encode(&luma, w as u16, h as u16, jpeg_encoder::ColorType::Luma).unwrap();
+                jpeg
+            } else {
+                encode(&rgb, w, h, sampling, 0)
+            };
+            let q = decode(&jpeg, 2, (0, 0)).unwrap();
+            let (w, h) = (q.width(), q.height());
+            let whole = q.planes(0..q.frame.mcus_y, 0..q.frame.mcus_x);
+            let (crop_cols, crop_rows) = boxes(w as u32, h as u32).unwrap();
+            // The working image's boxes, and boxes at the image's very borders.
+            let edges = vec![(0, 1), (1, 5), (w / 2, w / 2 + 3), (w - 3, w)];
+            let edge_rows = vec![(0, 2), (h - 1, h)];
+            for (cols, rows) in [(&crop_cols, &crop_rows), (&edges, &edge_rows), (&crop_cols, &edge_rows)] {
+                let mut windowed = vec![0u8; cols.len() * rows.len() * 3];
+                q.box_filter(cols, rows, &mut windowed);
+                let mut reference = vec![0u8; windowed.len()];
+                box_filter_rows(&whole, cols, rows, &mut reference);
+                assert!(windowed == reference, "{sampling:?} gray {gray}: {} boxes", cols.len());
+            }
+            if gray {
+                // Without colour, the box filter is the plain crop and resize of the pixels.
+                let mut ours = vec![0u8; 320 * 240 * 3];
+                q.box_filter(&crop_cols, &crop_rows, &mut ours);
+                let mut plain = vec![0u8; ours.len()];
+                crop_resize(&q.pixels(), w as u32, h as u32, 1, &mut plain).unwrap();
+                assert!(ours == plain, "gray: the crop and resize of the pixels");
             }
         }
     }

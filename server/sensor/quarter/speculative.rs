@@ -12,12 +12,18 @@
 //! the meeting tells. (Weißenberger and Schmidt, "Massively Parallel Huffman Decoding on GPUs",
 //! ICPP 2018, show how soon this happens; here it is a few blocks.)
 //!
+//! Where only the frame's first MCUs are wanted, the pieces share out the data those are
+//! estimated to take, and a piece stops once it knows its blocks' true numbers and has decoded
+//! the last one wanted (the meetings before it tell it the numbers); a piece whose blocks are no
+//! longer needed stops at once.
+//!
 //! The outputs are the serial decode's to the bit ([`super::block`] leaves the DC term to the
 //! end). Whatever does not fit — a guess that never falls into step, data that ends too soon, an
 //! error after a meeting — is decoded again serially, which also gives the error a corrupt frame
 //! deserves.
 
 use super::{block, decode_segments, outputs, Bits, Frame, Huffman, QuarterError};
+use std::sync::atomic::{AtomicI64, AtomicUsize, Ordering};
 use std::sync::mpsc::{channel, Receiver, Sender};
 use std::sync::Mutex;
 
@@ -27,9 +33,39 @@ pub(super) const MIN_PIECE: usize = 16 * 1024;
 /// Marks sent to the thread before at a time.
 const BATCH: usize = 32;
 
-/// Whether the interval `start..end` is decoded in pieces on `threads` threads.
-pub(super) fn worth_splitting((start, end): (usize, usize), threads: usize) -> bool {
-    threads > 1 && end - start >= MIN_PIECE * threads
+/// Whether `bytes` of an interval are decoded in pieces on `threads` threads.
+pub(super) fn worth_splitting(bytes: usize, threads: usize) -> bool {
+    threads > 1 && bytes >= MIN_PIECE * threads
+}
+
+/// The bytes of the interval `start..end` (the whole scan) that its first `mcus` MCUs are
+/// estimated to take, as their share of the frame's MCUs.
+pub(super) fn reach(frame: &Frame, (start, end): (usize, usize), mcus: usize) -> usize {
+    ((end - start) as u128 * mcus as u128).div_ceil(frame.mcus().max(1) as u128) as usize
+}
+
+/// What the pieces tell each other while they decode.
+struct Meetings {
+    /// Per piece but the last, once it has met the next one's decode: how far the next piece's
+    /// own block numbers are behind its own ([`UNMET`] before).
+    behind: Vec<AtomicI64>,
+    /// The first piece whose decode reached the last block wanted: the pieces after it are not
+    /// needed.
+    ended: AtomicUsize,
+}
+
+const UNMET: i64 = i64::MIN;
+
+impl Meetings {
+    fn new(pieces: usize) -> Meetings {
+        Meetings { behind: (1..pieces).map(|_| AtomicI64::new(UNMET)).collect(), ended: AtomicUsize::new(usize::MAX) }
+    }
+
+    /// What piece `i` adds to its own block numbers to make them the frame's, once the
+    /// meetings before it are known.
+    fn offset(&self, i: usize) -> Option<i64> {
+        self.behind[..i].iter().map(|b| Some(b.load(Ordering::Acquire)).filter(|&b| b != UNMET)).sum()
+    }
 }
 
 /// Where a decoder stood where it believed an MCU started.
@@ -70,12 +106,14 @@ struct Piece {
 }
 
 /// Decodes the interval `data` (a frame's whole scan) into `coarse`, as
-/// [`decode_segments`] would, on `threads` threads; returns how many pieces made it up (1 where
-/// it was decoded again serially).
+/// [`decode_segments`] would (as many MCUs as it holds), on `threads` threads; returns how many
+/// pieces made it up (1 where it was decoded again serially).
 pub(super) fn decode(frame: &Frame, data: &[u8], threads: usize, coarse: &mut [u8]) -> Result<usize, QuarterError> {
     let tables = frame.tables()?;
     let total_bits = unstuffed(data) as u64 * 8;
-    let starts = piece_starts(data, threads);
+    let wanted = coarse.len() / 4;
+    let starts = piece_starts(data, reach(frame, (0, data.len()), wanted / frame.blocks_per_mcu), threads);
+    let meetings = Meetings::new(threads);
     // Piece i sends its marks to piece i - 1 over channel i - 1.
     let (mut senders, mut receivers): (Vec<_>, Vec<_>) = (1..threads).map(|_| channel::<Vec<Mark>>()).unzip();
     let mut direct = Some(&mut *coarse);
@@ -86,16 +124,16 @@ pub(super) fn decode(frame: &Frame, data: &[u8], threads: usize, coarse: &mut [u
             .map(|(i, &(byte, bit))| {
                 let publish = if i > 0 { Some(senders.remove(0)) } else { None };
                 let next = (i + 1 < threads).then(|| (starts[i + 1].1, receivers.remove(0)));
-                let (tables, out) = (&tables, direct.take());
-                let at = Start { first_bit: bit, total_bits, guess: i > 0 };
-                scope.spawn(move || decode_piece(frame, tables, &data[byte..], at, out, next, publish))
+                let (tables, out, meetings) = (&tables, direct.take(), &meetings);
+                let at = Start { piece: i, first_bit: bit, total_bits, wanted };
+                scope.spawn(move || decode_piece(frame, tables, &data[byte..], at, out, next, publish, meetings))
             })
             .collect();
         handles.into_iter().map(|h| h.join().unwrap_or(Err(super::Corrupt("a decoder thread panicked")))).collect()
     });
     // Only the first piece's decode is no guess: its error is the frame's.
     let pieces = pieces.into_iter().collect::<Result<Vec<_>, _>>()?;
-    let laid_out = layout(frame, &pieces, total_bits);
+    let laid_out = layout(&pieces, wanted, total_bits);
     if let Some(spans) = &laid_out {
         write(frame, &pieces, spans, threads, coarse);
     }
@@ -115,12 +153,13 @@ fn unstuffed(data: &[u8]) -> usize {
     data.len() - data.iter().filter(|&&b| b == 0xFF).count()
 }
 
-/// Where each piece starts: (byte in `data`, bit of the interval with stuffing removed). Never
-/// between a 0xFF and its stuffed zero.
-fn piece_starts(data: &[u8], threads: usize) -> Vec<(usize, u64)> {
+/// Where each piece starts, `threads` equal shares of the first `reach` bytes of `data`: (byte
+/// in `data`, bit of the interval with stuffing removed). Never between a 0xFF and its stuffed
+/// zero.
+fn piece_starts(data: &[u8], reach: usize, threads: usize) -> Vec<(usize, u64)> {
     let mut starts = vec![(0, 0)];
     for i in 1..threads {
-        let mut at = data.len() * i / threads;
+        let mut at = (reach.min(data.len()) * i / threads).max(1);
         while at < data.len() && data[at - 1] == 0xFF {
             at += 1;
         }
@@ -129,21 +168,25 @@ fn piece_starts(data: &[u8], threads: usize) -> Vec<(usize, u64)> {
     starts
 }
 
-/// Where a piece's decode starts.
+/// Where a piece's decode starts, and how far it may go.
 struct Start {
+    /// Which piece it is.
+    piece: usize,
     /// The interval's bit, stuffing removed.
     first_bit: u64,
     /// The interval's length in bits.
     total_bits: u64,
-    /// Whether it starts at a guess (every piece but the first).
-    guess: bool,
+    /// The blocks wanted, from the interval's first.
+    wanted: usize,
 }
 
 /// Decodes from `data` (which starts at `at.first_bit` of the interval) to the meeting with the
-/// next piece's decode, or to the interval's end. A guess starts as if an MCU began there and
-/// starts over after an error; the first piece's error is returned. The first piece, whose
-/// blocks are numbered right and whose predictors are the true ones, writes its outputs straight
-/// into `direct` (the frame's); the others keep what [`write`] needs.
+/// next piece's decode, to the last block wanted, or to the interval's end. A guess (every piece
+/// but the first) starts as if an MCU began there and starts over after an error; the first
+/// piece's error is returned. The first piece, whose blocks are numbered right and whose
+/// predictors are the true ones, writes its outputs straight into `direct` (the frame's); the
+/// others keep what [`write`] needs.
+#[allow(clippy::too_many_arguments)]
 fn decode_piece(
     frame: &Frame,
     tables: &[(&Huffman, &Huffman)],
@@ -152,8 +195,11 @@ fn decode_piece(
     mut direct: Option<&mut [u8]>,
     next: Option<(u64, Receiver<Vec<Mark>>)>,
     publish: Option<Sender<Vec<Mark>>>,
+    meetings: &Meetings,
 ) -> Result<Piece, QuarterError> {
-    let Start { first_bit, total_bits, guess } = at;
+    let Start { piece: index, first_bit, total_bits, wanted } = at;
+    let guess = index > 0;
+    let mut offset = (!guess).then_some(0);
     let mut bits = Bits::new(data, first_bit / 8);
     let mut predictors = [0i32; 4];
     let total = frame.mcus() * frame.blocks_per_mcu;
@@ -180,6 +226,17 @@ fn decode_piece(
                 let _ = tx.send(std::mem::replace(&mut batch, Vec::with_capacity(BATCH)));
             }
         }
+        if guess && meetings.ended.load(Ordering::Relaxed) < index {
+            break; // an earlier piece reached the last block wanted
+        }
+        offset = offset.or_else(|| meetings.offset(index));
+        if offset.is_some_and(|o| decoded as i64 + o >= wanted as i64) {
+            meetings.ended.fetch_min(index, Ordering::Relaxed);
+            break; // the last block wanted is decoded
+        }
+        if mark.bit > total_bits + 8 {
+            break; // past the data
+        }
         if let Some((start, rx)) = &next {
             if !their_end && mark.bit >= *start {
                 while !their_end {
@@ -195,13 +252,12 @@ fn decode_piece(
                     }
                 }
                 if !their_end && theirs[seen].bit == mark.bit {
+                    let behind = mark.blocks as i64 - theirs[seen].blocks as i64;
+                    meetings.behind[index].store(behind, Ordering::Release);
                     piece.met = Some((mark, theirs[seen]));
                     break;
                 }
             }
-        }
-        if mark.bit > total_bits + 8 || (direct.is_some() && decoded == total) {
-            break; // past the data, or the whole frame decoded
         }
         for &ci in &frame.plan {
             let (dc, ac) = tables[ci];
@@ -245,18 +301,19 @@ struct Span {
     offset: [i32; 4],
 }
 
-/// The pieces' blocks that make up the frame, in order, or `None` where they do not fit together.
-fn layout(frame: &Frame, pieces: &[Piece], total_bits: u64) -> Option<Vec<Span>> {
-    let total = frame.mcus() * frame.blocks_per_mcu;
+/// The pieces' blocks that make up the frame's first `total`, in order, or `None` where they do
+/// not fit together.
+fn layout(pieces: &[Piece], total: usize, total_bits: u64) -> Option<Vec<Span>> {
     let (mut spans, mut done, mut from, mut offset) = (Vec::new(), 0usize, 0usize, [0i32; 4]);
     let mut from_bit = 0u64;
     for (i, piece) in pieces.iter().enumerate() {
         let (to, to_bit, next) = match piece.met {
-            Some((mine, theirs)) if mine.blocks >= from && done + (mine.blocks - from) < total => {
+            Some((mine, _)) if mine.blocks < from => return None,
+            Some((mine, theirs)) if done + (mine.blocks - from) < total => {
                 (mine.blocks, mine.bit, Some((mine, theirs)))
             }
-            Some(_) => return None,
-            None => {
+            // No meeting, or one past the last block wanted: the piece ends the frame.
+            _ => {
                 let to = from + (total - done);
                 let end = piece.marks.partition_point(|m| m.blocks < to);
                 let mark = piece.marks.get(end).filter(|m| m.blocks == to)?;
