@@ -163,10 +163,14 @@ impl Quarter {
         if per_thread == rows.len() {
             return box_filter_rows(planes, cols, rows, out);
         }
+        // All shares but the first on threads of their own, the first on this one.
+        let mut shares = rows.chunks(per_thread).zip(out.chunks_mut(per_thread * cols.len() * 3));
+        let (first_rows, first_out) = shares.next().expect("at least two shares");
         std::thread::scope(|scope| {
-            for (rows, out) in rows.chunks(per_thread).zip(out.chunks_mut(per_thread * cols.len() * 3)) {
+            for (rows, out) in shares {
                 scope.spawn(move || box_filter_rows(planes, cols, rows, out));
             }
+            box_filter_rows(planes, cols, first_rows, first_out);
         });
     }
 }

@@ -117,19 +117,24 @@ pub(super) fn decode(frame: &Frame, data: &[u8], threads: usize, coarse: &mut [u
     // Piece i sends its marks to piece i - 1 over channel i - 1.
     let (mut senders, mut receivers): (Vec<_>, Vec<_>) = (1..threads).map(|_| channel::<Vec<Mark>>()).unzip();
     let mut direct = Some(&mut *coarse);
+    let mut jobs: Vec<_> = starts
+        .iter()
+        .enumerate()
+        .map(|(i, &(byte, bit))| {
+            let publish = if i > 0 { Some(senders.remove(0)) } else { None };
+            let next = (i + 1 < threads).then(|| (starts[i + 1].1, receivers.remove(0)));
+            let (tables, out, meetings) = (&tables, direct.take(), &meetings);
+            let at = Start { piece: i, first_bit: bit, total_bits, wanted };
+            move || decode_piece(frame, tables, &data[byte..], at, out, next, publish, meetings)
+        })
+        .collect();
+    // The guesses on threads of their own, the first piece on this one.
+    let first = jobs.remove(0);
     let pieces: Vec<Result<Piece, QuarterError>> = std::thread::scope(|scope| {
-        let handles: Vec<_> = starts
-            .iter()
-            .enumerate()
-            .map(|(i, &(byte, bit))| {
-                let publish = if i > 0 { Some(senders.remove(0)) } else { None };
-                let next = (i + 1 < threads).then(|| (starts[i + 1].1, receivers.remove(0)));
-                let (tables, out, meetings) = (&tables, direct.take(), &meetings);
-                let at = Start { piece: i, first_bit: bit, total_bits, wanted };
-                scope.spawn(move || decode_piece(frame, tables, &data[byte..], at, out, next, publish, meetings))
-            })
-            .collect();
-        handles.into_iter().map(|h| h.join().unwrap_or(Err(super::Corrupt("a decoder thread panicked")))).collect()
+        let guesses: Vec<_> = jobs.into_iter().map(|job| scope.spawn(job)).collect();
+        let first = first();
+        let guesses = guesses.into_iter().map(|h| h.join().unwrap_or(Err(super::Corrupt("a decoder thread panicked"))));
+        std::iter::once(first).chain(guesses).collect()
     });
     // Only the first piece's decode is no guess: its error is the frame's.
     let pieces = pieces.into_iter().collect::<Result<Vec<_>, _>>()?;
@@ -273,7 +278,10 @@ fn decode_piece(
                     }
                     decoded += 1;
                 }
-                Err(e) if !guess => return Err(e),
+                Err(e) if !guess => {
+                    meetings.ended.store(0, Ordering::Relaxed); // no guess is needed now
+                    return Err(e);
+                }
                 Err(_) => {
                     bits.skip_bit();
                     predictors = [0; 4];
@@ -352,15 +360,21 @@ fn write(frame: &Frame, pieces: &[Piece], spans: &[Span], threads: usize, coarse
             jobs.push((blocks, span.offset, mine));
         }
     }
+    let run = |(blocks, offset, out): (&[([f32; 4], i32)], [i32; 4], &mut [u8])| {
+        // Every job starts at an MCU.
+        let plan = frame.plan.iter().cycle();
+        for ((o, &(sums, dc)), &ci) in out.chunks_exact_mut(4).zip(blocks).zip(plan) {
+            o.copy_from_slice(&outputs(dc.wrapping_add(offset[ci]), &frame.weights[ci][0], sums));
+        }
+    };
+    // All but the last on threads of their own, the last on this one.
+    let last = jobs.pop();
     std::thread::scope(|scope| {
-        for (blocks, offset, out) in jobs {
-            scope.spawn(move || {
-                // Every job starts at an MCU.
-                let plan = frame.plan.iter().cycle();
-                for ((o, &(sums, dc)), &ci) in out.chunks_exact_mut(4).zip(blocks).zip(plan) {
-                    o.copy_from_slice(&outputs(dc.wrapping_add(offset[ci]), &frame.weights[ci][0], sums));
-                }
-            });
+        for job in jobs {
+            scope.spawn(move || run(job));
+        }
+        if let Some(job) = last {
+            run(job);
         }
     });
 }
