@@ -78,8 +78,9 @@ struct Mark {
     predictors: [i32; 4],
 }
 
-/// Per block: what its AC coefficients add to its outputs, and its DC value.
-type Blocks = Vec<([f32; 4], i32)>;
+/// A block: what its AC coefficients add to its outputs, and its DC value.
+type Block = ([f32; 4], i32);
+type Blocks = Vec<Block>;
 
 /// The buffers of earlier frames' guesses, kept for the next frame's: a guess's blocks take
 /// megabytes, and memory fresh from the system is paid for again page by page.
@@ -360,7 +361,7 @@ fn write(frame: &Frame, pieces: &[Piece], spans: &[Span], threads: usize, coarse
             jobs.push((blocks, span.offset, mine));
         }
     }
-    let run = |(blocks, offset, out): (&[([f32; 4], i32)], [i32; 4], &mut [u8])| {
+    let run = |(blocks, offset, out): (&[Block], [i32; 4], &mut [u8])| {
         // Every job starts at an MCU.
         let plan = frame.plan.iter().cycle();
         for ((o, &(sums, dc)), &ci) in out.chunks_exact_mut(4).zip(blocks).zip(plan) {
