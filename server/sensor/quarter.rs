@@ -241,7 +241,7 @@ pub fn decode_rows(
     if width < at_least.0 || height < at_least.1 {
         return Err(Unsupported("the frame is too small to decode at a quarter of its size"));
     }
-    let mcu_rows = (rows(width, height).min(height).div_ceil(2 * frame.v_max) + 1).min(frame.mcus_y);
+    let mcu_rows = mcu_window(0, rows(width, height).min(height), 2 * frame.v_max, frame.mcus_y).end;
     let mcus = mcu_rows * frame.mcus_x;
     let segments = segments(jpeg, frame.scan_start, &frame)?;
     // The intervals that reach those MCUs.
@@ -1141,9 +1141,15 @@ mod tests {
     fn large(sampling: jpeg_encoder::SamplingFactor, gray: bool) -> Vec<u8> {
         let (w, h) = (1200, 900);
         let rgb = large_rgb(w, h);
-        if !gray {
-            return encode(&rgb, w, h, sampling, 0);
+        if gray {
+            encode_gray(&rgb, w, h)
+        } else {
+            encode(&rgb, w, h, sampling, 0)
         }
+    }
+
+    /// The green channel of `rgb` as a grayscale JPEG.
+    fn encode_gray(rgb: &[u8], w: usize, h: usize) -> Vec<u8> {
         let luma: Vec<u8> = rgb.chunks_exact(3).map(|p| p[1]).collect();
         let mut jpeg = Vec::new();
         jpeg_encoder::Encoder::new(&mut jpeg, 90)
@@ -1215,15 +1221,7 @@ mod tests {
         let (w, h) = (1900, 1450);
         let rgb = large_rgb(w, h);
         for (sampling, gray) in [(F_2_2, false), (F_2_1, false), (F_1_1, false), (F_1_1, true)] {
-            let jpeg = if gray {
-                let luma: Vec<u8> = rgb.chunks_exact(3).map(|p| p[1]).collect();
-                let mut jpeg = Vec::new();
-                let e = jpeg_encoder::Encoder::new(&mut jpeg, 90);
-                e.encode(&luma, w as u16, h as u16, jpeg_encoder::ColorType::Luma).unwrap();
-                jpeg
-            } else {
-                encode(&rgb, w, h, sampling, 0)
-            };
+            let jpeg = if gray { encode_gray(&rgb, w, h) } else { encode(&rgb, w, h, sampling, 0) };
             let q = decode(&jpeg, 2, (0, 0)).unwrap();
             let (w, h) = (q.width(), q.height());
             let whole = q.planes(0..q.frame.mcus_y, 0..q.frame.mcus_x);
