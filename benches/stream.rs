@@ -3,6 +3,10 @@
 //! and with the learned `fused` pair (rated on the rating thread, so the tick should not feel
 //! the model), in the same run.
 //!
+//! Then `fused` with 10 viewers and two threads beside the service that never sleep (a training
+//! job, another program: both cores always busy), with the control and button threads' short
+//! time slice (`control::wakeup`) and without it, in turn, twice.
+//!
 //! Run: `cargo bench --bench stream` (release build). Each configuration runs for 10 s, the
 //! length of the control thread's statistics window, after 1 s of warm-up.
 
@@ -10,7 +14,7 @@ use futures_util::StreamExt;
 use sixthfinger::perception::{DetectorChoice, DetectorSet};
 #[path = "../tests/common/mod.rs"]
 mod common;
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 use tokio_tungstenite::tungstenite::Message;
@@ -20,18 +24,64 @@ const WINDOW: Duration = Duration::from_secs(10);
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
 async fn main() {
     for detector in [DetectorSet::Baseline, DetectorSet::Fused] {
-        run(detector).await;
+        run(detector, &[0, 1, 10], true).await;
+    }
+    let hogs = Hogs::start(2);
+    for short_slice in [true, false, true, false] {
+        run(DetectorSet::Fused, &[10], short_slice).await;
+    }
+    drop(hogs);
+}
+
+/// Threads that spin until dropped.
+struct Hogs {
+    stop: Arc<AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl Hogs {
+    fn start(n: usize) -> Hogs {
+        let stop = Arc::new(AtomicBool::new(false));
+        let threads = (0..n)
+            .map(|_| {
+                let stop = stop.clone();
+                std::thread::spawn(move || {
+                    let mut x = 1.0f64;
+                    while !stop.load(Ordering::Relaxed) {
+                        for _ in 0..1000 {
+                            x = std::hint::black_box(x * 1.000_000_1 + 1e-9);
+                        }
+                    }
+                })
+            })
+            .collect();
+        Hogs { stop, threads }
     }
 }
 
-async fn run(detector: DetectorSet) {
-    let server = common::start_with(|c| c.perception.detector = DetectorChoice::Fixed(detector)).await;
+impl Drop for Hogs {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+async fn run(detector: DetectorSet, viewer_counts: &[usize], short_slice: bool) {
+    let server = common::start_with(|c| {
+        c.perception.detector = DetectorChoice::Fixed(detector);
+        c.control.short_time_slice = short_slice;
+    })
+    .await;
     // Hold an object, so perception works on contact frames as in use.
     server.press("/api/v1/grasp/start").await;
 
-    println!("\n{} detectors", detector.name());
+    let busy = if viewer_counts == [10] { ", both cores busy beside the service" } else { "" };
+    let slice = if short_slice { "short time slice" } else { "the kernel's default time slice" };
+    println!("\n{} detectors{busy}, {slice}", detector.name());
     println!("viewers | tick period median | tick period p99 | busy median | busy p99 | overruns | fps per viewer (min / median) | rating median / p99 | frames skipped");
-    for viewers in [0usize, 1, 10] {
+    for &viewers in viewer_counts {
         let frames: Vec<Arc<AtomicUsize>> = (0..viewers).map(|_| Arc::new(AtomicUsize::new(0))).collect();
         let mut tasks = Vec::new();
         for counter in &frames {

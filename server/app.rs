@@ -105,6 +105,7 @@ fn start_button(
     config: &crate::trigger::Config,
     data_dir: &std::path::Path,
     simulated: bool,
+    short_time_slice: bool,
     control: &control::ControlHandle,
     access: &Access,
 ) -> anyhow::Result<(Option<crate::trigger::ButtonThread>, Option<crate::sim::button::VirtualButtonHandle>)> {
@@ -125,8 +126,15 @@ fn start_button(
         (Box::new(crate::trigger::device::EvdevButton::new(config).map_err(anyhow::Error::msg)?), None)
     };
     let runtime = tokio::runtime::Handle::current();
-    let thread = crate::trigger::ButtonThread::spawn(source, config, control.clone(), access.audit.clone(), runtime)
-        .context("cannot start the patient's button's thread")?;
+    let thread = crate::trigger::ButtonThread::spawn(
+        source,
+        config,
+        short_time_slice,
+        control.clone(),
+        access.audit.clone(),
+        runtime,
+    )
+    .context("cannot start the patient's button's thread")?;
     Ok((Some(thread), handle))
 }
 
@@ -309,8 +317,14 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         secure_cookies: config.server.tls_cert.is_some(),
         first_run: Arc::new(Mutex::new(first_run.as_deref().map(auth::digest))),
     };
-    let (button, virtual_button) =
-        start_button(&config.trigger, &config.server.data_dir, simulator.is_some(), &handle, &access)?;
+    let (button, virtual_button) = start_button(
+        &config.trigger,
+        &config.server.data_dir,
+        simulator.is_some(),
+        config.control.short_time_slice,
+        &handle,
+        &access,
+    )?;
     let state = AppState {
         frames: stream::spawn_encoder(handle.frames.clone(), config.stream.jpeg_quality),
         control: handle,

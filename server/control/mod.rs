@@ -13,6 +13,7 @@ pub mod settings;
 pub mod stats;
 mod thread;
 pub mod trial_recording;
+pub mod wakeup;
 
 pub use handle::{spawn, ControlHandle, ControlSetup, ControlThread, Hardware, InProcess};
 pub use messages::{Command, ControlError, Reply, Telemetry};
@@ -36,6 +37,9 @@ pub struct Config {
     pub contact_lost_ms: u32,
     /// No new tactile frame for this long is a sensor loss.
     pub sensor_timeout_ms: u32,
+    /// The control and button threads ask the kernel for a short time slice, so that they wake
+    /// on time when models, decodes and viewers keep both cores busy (`wakeup.rs`).
+    pub short_time_slice: bool,
 }
 
 impl Default for Config {
@@ -47,6 +51,7 @@ impl Default for Config {
             release_timeout_ms: 3000,
             contact_lost_ms: 300,
             sensor_timeout_ms: 500,
+            short_time_slice: true,
         }
     }
 }

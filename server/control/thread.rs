@@ -125,6 +125,9 @@ impl Controller {
 
     pub(super) fn run(mut self) {
         tracing::info!(sensor = self.rating.source_name(), servo = self.actuator.name(), "control thread started");
+        if self.config.short_time_slice {
+            super::wakeup::shorten_slice("control");
+        }
         self.warm_up();
         let mut pace = Pace::new(self.clock.now());
         while self.cycle(&mut pace) {}

@@ -196,6 +196,7 @@ impl ButtonThread {
     pub fn spawn(
         mut source: Box<dyn ButtonSource>,
         config: &Config,
+        short_time_slice: bool,
         control: ControlHandle,
         audit: crate::auth::audit::AuditLog,
         runtime: tokio::runtime::Handle,
@@ -204,6 +205,9 @@ impl ButtonThread {
         let mut presses = config.presses();
         let flag = stop.clone();
         let join = std::thread::Builder::new().name("button".into()).spawn(move || {
+            if short_time_slice {
+                crate::control::wakeup::shorten_slice("button");
+            }
             let mut sink = ControlSink { control, audit, runtime, device: String::new() };
             run(source.as_mut(), &mut presses, &mut sink, &flag);
         })?;
