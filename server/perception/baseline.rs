@@ -250,7 +250,7 @@ const MARKER_SLIP_PX: f32 = 0.35;
 /// The imprint's motion over the markers rated as slip with probability 0.5, px/frame (0.08 mm).
 const IMPRINT_SLIP_PX: f32 = 0.6;
 /// A slip probability the baseline is sure of in one frame: the markers' common motion at
-/// 0.59 px/frame, or the imprint 1.9 px/frame over them.
+/// 0.59 px/frame, or the imprint 0.89 px/frame over them.
 const SURE: f32 = 0.95;
 
 /// Luma darker than this is a marker dot (or its rim) and tells nothing of the imprint.
