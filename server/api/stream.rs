@@ -159,6 +159,7 @@ pub async fn stream(
             let reason = format!("{} viewers are watching already: close another dashboard", s.stream.max_viewers);
             tracing::warn!("refused a viewer: {reason} ([stream] max_viewers)");
             let close = CloseFrame { code: close_code::AGAIN, reason: Utf8Bytes::from(reason) };
+            drop(guard);
             let _ = socket.send(Message::Close(Some(close))).await;
             return;
         }
@@ -189,7 +190,10 @@ impl Drop for ViewerGuard {
     }
 }
 
-async fn viewer(socket: WebSocket, s: AppState, fps: u32, credential: Credential, _guard: ViewerGuard) {
+async fn viewer(socket: WebSocket, s: AppState, fps: u32, credential: Credential, guard: ViewerGuard) {
+    // The slot is given back before a close frame goes out, so that a client that has read the
+    // close can connect again at once.
+    let mut slot = Some(guard);
     let (mut sink, mut incoming) = socket.split();
     let (fps_tx, fps_rx) = watch::channel(fps);
     let max = s.stream.max_message_bytes;
@@ -228,6 +232,7 @@ async fn viewer(socket: WebSocket, s: AppState, fps: u32, credential: Credential
         let msg = tokio::select! {
             refused = &mut reader => {
                 if let Ok(Some(close)) = refused {
+                    slot = None;
                     let _ = sink.send(Message::Close(Some(close))).await;
                 }
                 break;
@@ -237,6 +242,7 @@ async fn viewer(socket: WebSocket, s: AppState, fps: u32, credential: Credential
                 // Signed out, expired, removed or revoked: the stream ends with the session.
                 Ok(false) => {
                     let close = CloseFrame { code: close_code::POLICY, reason: Utf8Bytes::from_static("signed out") };
+                    slot = None;
                     let _ = sink.send(Message::Close(Some(close))).await;
                     break;
                 }
@@ -246,6 +252,7 @@ async fn viewer(socket: WebSocket, s: AppState, fps: u32, credential: Credential
                 }
             },
             _ = shutdown.changed() => {
+                slot = None;
                 let _ = sink.send(Message::Close(None)).await;
                 break;
             }
@@ -289,4 +296,5 @@ async fn viewer(socket: WebSocket, s: AppState, fps: u32, credential: Credential
         }
     }
     reader.abort();
+    drop(slot);
 }
