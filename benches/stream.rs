@@ -24,11 +24,11 @@ const WINDOW: Duration = Duration::from_secs(10);
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
 async fn main() {
     for detector in [DetectorSet::Baseline, DetectorSet::Fused] {
-        run(detector, &[0, 1, 10], true).await;
+        run(detector, &[0, 1, 10], false, true).await;
     }
     let hogs = Hogs::start(2);
     for short_slice in [true, false, true, false] {
-        run(DetectorSet::Fused, &[10], short_slice).await;
+        run(DetectorSet::Fused, &[10], true, short_slice).await;
     }
     drop(hogs);
 }
@@ -68,7 +68,7 @@ impl Drop for Hogs {
     }
 }
 
-async fn run(detector: DetectorSet, viewer_counts: &[usize], short_slice: bool) {
+async fn run(detector: DetectorSet, viewer_counts: &[usize], busy_cores: bool, short_slice: bool) {
     let server = common::start_with(|c| {
         c.perception.detector = DetectorChoice::Fixed(detector);
         c.control.short_time_slice = short_slice;
@@ -77,7 +77,7 @@ async fn run(detector: DetectorSet, viewer_counts: &[usize], short_slice: bool) 
     // Hold an object, so perception works on contact frames as in use.
     server.press("/api/v1/grasp/start").await;
 
-    let busy = if viewer_counts == [10] { ", both cores busy beside the service" } else { "" };
+    let busy = if busy_cores { ", both cores busy beside the service" } else { "" };
     let slice = if short_slice { "short time slice" } else { "the kernel's default time slice" };
     println!("\n{} detectors{busy}, {slice}", detector.name());
     println!("viewers | tick period median | tick period p99 | busy median | busy p99 | overruns | fps per viewer (min / median) | rating median / p99 | frames skipped");

@@ -7,8 +7,8 @@
 //! the core at once. That costs the thread nothing of its share of the CPU and needs no
 //! privilege and no real-time policy (which would let a runaway control thread starve the
 //! service's own web server and watchdog). Kernels before 6.12 accept the request and ignore
-//! it, which [`request_short_slice`] reports. See docs/architecture.md, "The control thread's
-//! time slice".
+//! it, which [`request_short_slice`] reports. See docs/architecture.md, "The control and
+//! button threads ask for a short time slice".
 
 use std::time::Duration;
 
@@ -44,11 +44,15 @@ pub fn request_short_slice(slice: Duration) -> std::io::Result<Slice> {
         util_max: u32,
     }
     let size = std::mem::size_of::<SchedAttr>() as u32;
-    let mut now = SchedAttr::default();
-    // SAFETY: the kernel writes at most `size` bytes into `now`, which is that large.
-    if unsafe { libc::syscall(libc::SYS_sched_getattr, 0, &mut now as *mut SchedAttr, size, 0) } != 0 {
-        return Err(std::io::Error::last_os_error());
-    }
+    let read = || {
+        let mut attr = SchedAttr::default();
+        // SAFETY: the kernel writes at most `size` bytes into `attr`, which is that large.
+        if unsafe { libc::syscall(libc::SYS_sched_getattr, 0, &mut attr as *mut SchedAttr, size, 0) } != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        Ok(attr)
+    };
+    let now = read()?;
     if now.policy != libc::SCHED_OTHER as u32 {
         return Err(std::io::Error::other(format!(
             "the thread runs under scheduling policy {}, not the normal one: its slice is left as it is",
@@ -61,12 +65,8 @@ pub fn request_short_slice(slice: Duration) -> std::io::Result<Slice> {
     if unsafe { libc::syscall(libc::SYS_sched_setattr, 0, &wanted as *const SchedAttr, 0) } != 0 {
         return Err(std::io::Error::last_os_error());
     }
-    let mut read = SchedAttr::default();
-    // SAFETY: as above.
-    if unsafe { libc::syscall(libc::SYS_sched_getattr, 0, &mut read as *mut SchedAttr, size, 0) } != 0 {
-        return Err(std::io::Error::last_os_error());
-    }
-    Ok(if read.runtime == 0 { Slice::Ignored } else { Slice::Granted(Duration::from_nanos(read.runtime)) })
+    let kept = read()?.runtime;
+    Ok(if kept == 0 { Slice::Ignored } else { Slice::Granted(Duration::from_nanos(kept)) })
 }
 
 #[cfg(not(target_os = "linux"))]
