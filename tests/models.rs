@@ -12,7 +12,7 @@ use ffmpeg::have_ffmpeg;
 use sixthfinger::config::Config;
 use sixthfinger::eval::{eval_touch, load_frame};
 use sixthfinger::perception::features::FEATURES;
-use sixthfinger::perception::model::{FusedSlip, LearnedSlip, LearnedTouch, WindowSlip};
+use sixthfinger::perception::model::{FusedSlip, LearnedSlip, LearnedTouch, WindowSlip, GRU_SURE};
 use sixthfinger::perception::DetectorChoice;
 use sixthfinger::perception::{DetectorSet, SlipDetector, TouchDetector};
 use sixthfinger::sensor::import::VideoFrames;
@@ -214,30 +214,63 @@ fn every_detector_set_builds_from_the_shipped_models_without_falling_back() {
     }
 }
 
+/// A sphere pressed into the simulated gel to 4 N, held, then sliding 0.1 mm a frame: frames the
+/// GRU is sure of.
+fn rendered_slide() -> Vec<Frame> {
+    use sixthfinger::sim::gel::GelRenderer;
+    use sixthfinger::sim::physics::ContactState;
+    let mut renderer = GelRenderer::new(1);
+    (0..60u32)
+        .map(|f| {
+            let normal_n = 4.0 * (f.saturating_sub(4) as f64 / 10.0).min(1.0);
+            let contact = match f {
+                0..40 => ContactState { normal_n, stick_ratio: 1.0, ..Default::default() },
+                _ => ContactState {
+                    normal_n,
+                    shear_n: 0.6 * normal_n,
+                    slipping: true,
+                    slip_disp_m: 1e-4 * (f - 39) as f64,
+                    ..Default::default()
+                },
+            };
+            let mut rgb = vec![0u8; 320 * 240 * 3];
+            renderer.render(&contact, f as f64 / 25.0, &mut rgb);
+            Frame { seq: f as u64, captured: std::time::Instant::now(), width: 320, height: 240, rgb, truth: None }
+        })
+        .collect()
+}
+
 #[test]
-fn the_fused_detector_rates_a_frame_with_the_mean_of_the_two_slip_models() {
+fn the_fused_detector_rates_a_frame_with_the_mean_of_the_two_slip_models_or_the_sure_grus() {
     if !have_ffmpeg() {
         return;
     }
-    let frames = video_frames(&fixtures().join("slip_set/blue_box/g02/camera_2.avi"), 40);
-    let mut gru = LearnedSlip::load(&models().join("slip.onnx")).unwrap();
-    let mut clip = WindowSlip::load(&models().join("slip_timesformer.onnx")).unwrap();
-    let mut fused = FusedSlip::new(
-        LearnedSlip::load(&models().join("slip.onnx")).unwrap(),
-        WindowSlip::load(&models().join("slip_timesformer.onnx")).unwrap(),
-    );
-    for d in [&mut gru as &mut dyn SlipDetector, &mut clip, &mut fused] {
-        d.reset();
+    let real = video_frames(&fixtures().join("slip_set/blue_box/g02/camera_2.avi"), 40);
+    let (mut apart, mut sure) = (0usize, 0usize);
+    for frames in [real, rendered_slide()] {
+        let mut gru = LearnedSlip::load(&models().join("slip.onnx")).unwrap();
+        let mut clip = WindowSlip::load(&models().join("slip_timesformer.onnx")).unwrap();
+        let mut fused = FusedSlip::new(
+            LearnedSlip::load(&models().join("slip.onnx")).unwrap(),
+            WindowSlip::load(&models().join("slip_timesformer.onnx")).unwrap(),
+        );
+        for d in [&mut gru as &mut dyn SlipDetector, &mut clip, &mut fused] {
+            d.reset();
+        }
+        for (n, f) in frames.iter().enumerate() {
+            let (g, c) = (gru.slip_probability(f), clip.slip_probability(f));
+            let p = fused.slip_probability(f);
+            let expected = if g >= GRU_SURE { g } else { (g + c) / 2.0 };
+            assert!((p - expected).abs() < 1e-6, "frame {n}: fused {p}, GRU {g}, clip {c}");
+            assert_eq!(fused.is_sure(p), g >= GRU_SURE, "frame {n}: fused is sure where its GRU is");
+            apart += usize::from((g - c).abs() > 0.05 && g < GRU_SURE);
+            sure += usize::from(g >= GRU_SURE);
+        }
     }
-    let mut apart = 0usize;
-    for (n, f) in frames.iter().enumerate() {
-        let (g, c) = (gru.slip_probability(f), clip.slip_probability(f));
-        let p = fused.slip_probability(f);
-        assert!((p - (g + c) / 2.0).abs() < 1e-6, "frame {n}: fused {p}, GRU {g}, clip {c}");
-        apart += usize::from((g - c).abs() > 0.05);
-    }
-    // The two models disagree on some frames, so the mean is neither of them.
+    // The two models disagree on some frames, so the mean is neither of them; on others (the
+    // rendered slide) the GRU is sure, and its rating is the detector's.
     assert!(apart > 0, "the two slip models agreed on every frame");
+    assert!(sure > 0, "the GRU was sure of no frame");
 }
 
 #[test]

@@ -50,11 +50,12 @@ def rows_at(videos, setting):
     return [result_row(k, label, first_alarm(p, gate, threshold, on, sure)) for k, label, p, gate, sure in videos]
 
 
-def mean_alarm(saved, k, gate):
-    """The first alarm of the mean of the two (the `fused` detector) on video `k` at the live setting."""
+def mean_alarm(saved, k, gate, share):
+    """The first alarm of the mean of the two (the `fused` detector) on video `k` at the live
+    setting; `share`: the video's contact share per frame."""
     g, t = (saved["/".join(k) + "/" + m] for m in ("gru", "clip"))
     name = "mean of the two"
-    return first_alarm(FUSIONS[name](g, t), gate, *LIVE, sure=sureness(name, g, t))
+    return first_alarm(FUSIONS[name](g, t), gate, *LIVE, sure=sureness(name, g, share))
 
 
 def pick(table, rule):
@@ -85,11 +86,12 @@ def main():
     fold = {k: int(saved["/".join(k) + "/fold"]) for k, _, _ in videos}
     folds = sorted(set(fold.values()))
     gates = {k: contact_gate(x[:, 0]) for k, _, x in videos}
+    shares = {k: x[:, 0] for k, _, x in videos}
     results = []
     settings = sorted(set(s for grid in STUDIES.values() for s in grid))
     for name, rate in FUSIONS.items():
         pairs = {k: (saved["/".join(k) + "/gru"], saved["/".join(k) + "/clip"]) for k, _, _ in videos}
-        rated = [(k, label, rate(*pairs[k]), gates[k], sureness(name, *pairs[k])) for k, label, _ in videos]
+        rated = [(k, label, rate(*pairs[k]), gates[k], sureness(name, pairs[k][0], shares[k])) for k, label, _ in videos]
         # Rows per fold and setting, computed once.
         by_fold = {f: {s: rows_at([v for v in rated if fold[v[0]] == f], s) for s in settings} for f in folds}
         pooled = {s: metrics([r for f in folds for r in by_fold[f][s]]) for s in settings}
@@ -122,8 +124,8 @@ def print_per_object(videos, saved, gates):
     """Where the mean's errors are, at the live setting: per object, missed slip videos and
     stable videos that alarmed, the worst first."""
     errors = {}
-    for k, label, _ in videos:
-        alarmed = mean_alarm(saved, k, gates[k]) is not None
+    for k, label, x in videos:
+        alarmed = mean_alarm(saved, k, gates[k], x[:, 0]) is not None
         e = errors.setdefault(k[0], {"slip": 0, "missed": 0, "stable": 0, "false_alarms": 0})
         e[label] += 1
         e["missed" if label == "slip" else "false_alarms"] += (label == "slip") != alarmed
@@ -136,14 +138,14 @@ def print_lead(videos, saved, gates, fps=25.0, gone_frames=5):
     gate is off for its last `gone_frames` frames or more) that moment bounds it from above: how
     long before it did the mean alarm, at the live setting?"""
     leads, missed, late = [], 0, 0
-    for k, label, _ in videos:
+    for k, label, x in videos:
         gate = gates[k]
         if label != "slip" or not gate.any():
             continue
         last = int(np.nonzero(gate)[0][-1])
         if len(gate) - 1 - last < gone_frames:
             continue
-        alarm = mean_alarm(saved, k, gate)
+        alarm = mean_alarm(saved, k, gate, x[:, 0])
         if alarm is None:
             missed += 1
         elif alarm > last:

@@ -27,26 +27,28 @@ from train_slip import (add_truth_argument, by_domain, contact_gate, first_alarm
                         load_truth, member_seed, object_folds, probabilities, result_row, scored,
                         seed_everything, target)
 import train_timesformer as tsf  # noqa: E402
-from slip_gate import sure_frames  # noqa: E402
+from slip_gate import gru_is_sure, sure_frames  # noqa: E402
 
 FUSIONS = {
     "feature GRU alone": lambda g, t: g,
     "clip transformer alone": lambda g, t: t,
-    "mean of the two": lambda g, t: (g + t) / 2,
+    # The fused detector: the mean, or the GRU's own rating where the GRU is sure (slip_fused.rs).
+    "mean of the two": lambda g, t: np.where(gru_is_sure(g), g, (g + t) / 2),
     "both (minimum)": np.minimum,
     "either (maximum)": np.maximum,
 }
 # Where each fusion is sure of a frame on its own, as the service's detector of it is: the GRU
 # alone (`model`) and the mean (`fused`) when the GRU is (slip_gate.sure_frames); the others never.
 SURE = {
-    "feature GRU alone": lambda g, t: sure_frames(g),
-    "mean of the two": lambda g, t: sure_frames(g),
+    "feature GRU alone": sure_frames,
+    "mean of the two": sure_frames,
 }
 
 
-def sureness(name, g, t):
-    """Per-frame sureness of fusion `name` (None: never sure), for slip_gate's `sure`."""
-    return SURE[name](g, t) if name in SURE else None
+def sureness(name, g, share):
+    """Per-frame sureness of fusion `name` (None: never sure), for slip_gate's `sure`, from the
+    GRU's probabilities `g` and the frames' contact share `share` (column 0 of the features)."""
+    return SURE[name](g, share) if name in SURE else None
 
 
 def gru_probabilities(names, videos, fold_of, folds, hidden=16, seeds=1):
@@ -124,7 +126,7 @@ def main():
         rows = []
         for k, label, x in videos:
             alarm = first_alarm(fuse(gru[k], clip[k]), contact_gate(x[:, 0]), args.threshold,
-                                sure=sureness(name, gru[k], clip[k]))
+                                sure=sureness(name, gru[k], x[:, 0]))
             rows.append(result_row(k, label, alarm))
         report = {domain: scored(part) for domain, part in by_domain(rows)}
         r = {"fusion": name, **report.get("real", {}), "by_domain": report}

@@ -4,8 +4,10 @@ scripts import it, and the service's parity test (tests/slip_gate_parity.rs) run
 the same probability sequences as the Rust rule.
 
 A slip detector may be sure of a frame on its own (SlipDetector::is_sure): the feature GRU of a
-rating of GATE["gru_sure"] or more (sure_frames), the fused detector when its GRU is. Such a frame
-at or over the threshold turns slip on at once, and starts slip being watched while the grip settles.
+rating of GATE["gru_sure"] or more (sure_frames), the fused detector when its GRU is (and its rating
+of that frame is then the GRU's). Such a frame at or over the threshold, whose own touch rating is
+at or over the touch threshold, turns slip on at once, and starts slip being watched while the grip
+settles.
 
 As a script it reads from stdin
   {"touch_threshold": T, "slip_threshold": S, "settle_frames": N,
@@ -43,9 +45,17 @@ def settle_frames(fps=25.0):
 SETTLE_FRAMES = settle_frames()
 
 
-def sure_frames(gru):
-    """Per frame, whether the feature GRU's rating `gru` is sure of the slip (slip_gru::SURE)."""
+def gru_is_sure(gru):
+    """Per frame, whether the feature GRU's rating `gru` is at its sure level (slip_gru::SURE)."""
     return [p >= GATE["gru_sure"] for p in gru]
+
+
+def sure_frames(gru, share):
+    """Per frame, whether the feature GRU is sure of the slip on a frame that shows touch itself:
+    its rating `gru` at the sure level and the touch baseline's changed share `share` at touch
+    probability 0.5 (the training's touch rating, as for its contact gate; the gate's own-touch
+    rule in gate.rs)."""
+    return [s and c >= CONTACT_ON for s, c in zip(gru_is_sure(gru), share)]
 
 
 def hysteresis(above_on, below_off, on_frames, off_frames, turn_on=None):
@@ -136,7 +146,10 @@ def main():
     request = json.load(sys.stdin)
     for seq in request["sequences"]:
         contact = contact_from_probability(seq["touch"], request["touch_threshold"])
-        slipping, sure_on = slip_decisions(seq["slip"], contact, request["slip_threshold"], sure=seq.get("sure"))
+        sure = seq.get("sure")
+        if sure is not None:  # a frame is sure of a slip only where it shows touch itself
+            sure = [bool(s) and t >= request["touch_threshold"] for s, t in zip(sure, seq["touch"])]
+        slipping, sure_on = slip_decisions(seq["slip"], contact, request["slip_threshold"], sure=sure)
         events = slip_events(slipping, watching(contact, request["settle_frames"], sure_on))
         print(json.dumps({
             "contact": [int(c) for c in contact],

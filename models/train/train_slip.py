@@ -336,7 +336,7 @@ def main():
         fold_rows = []
         for key, label, x in te:
             p = probabilities(model, x)
-            alarm = first_alarm(p, contact_gate(x[:, 0]), args.threshold, sure=sure_frames(p))
+            alarm = first_alarm(p, contact_gate(x[:, 0]), args.threshold, sure=sure_frames(p, x[:, 0]))
             fold_rows.append(result_row(key, label, alarm))
         m = metrics(fold_rows)
         print(f"fold {fold}: {len(te)} videos, held-out objects {sorted({r['object'] for r in fold_rows})}")

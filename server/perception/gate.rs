@@ -6,7 +6,9 @@
 //! the threshold and off after `off_frames` consecutive frames below `off_ratio` × threshold.
 //! A slip detector may be sure of a frame on its own
 //! ([`SlipDetector::is_sure`](super::SlipDetector::is_sure)): such a frame at or above the
-//! threshold turns slip on at once. The training scores the learned detectors with the same rule.
+//! threshold, whose own touch rating is at or above the touch threshold, turns slip on at once.
+//! (The frame that lets go of an object, still in contact by the gate, jumps the markers back:
+//! that is no slip to be sure of.) The training scores the learned detectors with the same rule.
 
 use super::Ratings;
 
@@ -58,7 +60,7 @@ impl Gates {
             self.slip.reset();
             return (false, false);
         }
-        self.sure = r.slip_sure && r.slip >= slip_threshold;
+        self.sure = r.slip_sure && r.slip >= slip_threshold && r.touch >= touch_threshold;
         let (slipping, _) = if self.sure { self.slip.turn_on() } else { self.slip.feed(SLIP, r.slip, slip_threshold) };
         (true, slipping)
     }
@@ -201,7 +203,15 @@ mod tests {
         assert_eq!(g.update(plain(0.9, 0.1), 0.5, 0.5), (true, false), "three quiet frames end it as before");
         let below = g.decide(sure(0.9, 0.45), 0.5, 0.5);
         assert!(!below.slipping && !below.sure, "sure of a slip under the threshold: nothing");
-        assert_eq!(g.update(sure(0.9, 0.96), 0.98, 0.98), (true, false), "a threshold over the rating rules");
+        assert_eq!(g.update(sure(0.9, 0.96), 0.5, 0.98), (true, false), "a threshold over the rating rules");
+        let mut g = Gates::default();
+        for _ in 0..2 {
+            g.update(plain(0.9, 0.0), 0.5, 0.5);
+        }
+        let letting_go = g.decide(sure(0.4, 0.99), 0.5, 0.5);
+        assert!(letting_go.in_contact, "0.4 is above the contact's off level 0.35");
+        assert!(!letting_go.sure && !letting_go.slipping, "sure of a slip on a frame that shows no touch: not at once");
+        assert_eq!(g.update(sure(0.4, 0.99), 0.5, 0.5), (true, true), "a second such frame turns slip on");
         let mut out = Gates::default();
         assert_eq!(out.update(sure(0.9, 0.99), 0.5, 0.5), (false, false), "not in contact yet: no slip");
         assert!(!out.decide(sure(0.1, 0.99), 0.5, 0.5).sure);

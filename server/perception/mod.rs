@@ -43,7 +43,8 @@ pub trait SlipDetector: Send {
     fn slip_probability(&mut self, frame: &Frame) -> f32;
     /// Whether the detector is sure, from this one frame, of the slip it has just rated at
     /// `slip` (the last [`slip_probability`](Self::slip_probability)): then, at or above the
-    /// grasp's threshold, the slip gate turns on at once, without waiting for a second frame.
+    /// grasp's threshold, on a frame whose touch rating is at or above the touch threshold, the
+    /// slip gate turns on at once, without waiting for a second frame.
     /// False by default: the gate's [`SLIP`](gate::SLIP) rule alone.
     fn is_sure(&self, _slip: f32) -> bool {
         false

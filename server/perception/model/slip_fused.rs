@@ -1,8 +1,9 @@
 //! The fused slip detector: the mean of the feature GRU's and the clip transformer's
-//! probabilities, frame by frame. Both see every frame, each with its own history. It is sure
-//! of a frame when the GRU is (see [`GRU_SURE`](super::GRU_SURE)): the clip transformer, which
-//! rates the first frames of a slide low, does not hold up a slip the GRU has no doubt of, once
-//! the mean reaches the threshold.
+//! probabilities, frame by frame. Both see every frame, each with its own history. Where the GRU
+//! is sure of a frame (see [`GRU_SURE`](super::GRU_SURE)), its rating is the detector's, and the
+//! detector is sure of the frame too: the clip transformer, which rates the first frames of a
+//! slide low and does not see a cylinder slide along its axis at all, does not hold up a slip the
+//! GRU has no doubt of.
 //!
 //! Why the mean: of the fusions cross-validated on the same object-held-out folds
 //! (`models/train/fuse_slip.py`), it was chosen; `models/EXPERIMENTS.md` has the figures and
@@ -47,6 +48,11 @@ impl SlipDetector for FusedSlip {
 
     fn slip_probability(&mut self, frame: &Frame) -> f32 {
         self.last_gru = self.gru.slip_probability(frame);
-        0.5 * (self.last_gru + self.clip.slip_probability(frame))
+        let clip = self.clip.slip_probability(frame);
+        if self.gru.is_sure(self.last_gru) {
+            self.last_gru
+        } else {
+            0.5 * (self.last_gru + clip)
+        }
     }
 }

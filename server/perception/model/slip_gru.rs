@@ -5,7 +5,7 @@
 //!
 //! A rating of [`SURE`] or more is sure of the slip in one frame (see
 //! [`gate`](crate::perception::gate)): the first frame of a slide on the simulated gel is rated so
-//! in most grasps, and on the real recordings held out by object the decisions do not change.
+//! in most grasps, and on the real recordings held out by object no more stable grasp alarms.
 //! `models/MODEL_CARD.md` has the figures.
 //!
 //! The file may hold one GRU or several run side by side (`train_slip.py --seeds`, whose `logit`
@@ -22,7 +22,7 @@ use tract_onnx::prelude::*;
 
 /// A GRU rating this detector is sure of in one frame; `models/slip_gate.json` says the same
 /// to the training (`gru_sure`).
-pub const SURE: f32 = 0.97;
+pub const SURE: f32 = 0.85;
 
 pub struct LearnedSlip {
     pub(super) plan: Plan,
