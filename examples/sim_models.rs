@@ -9,7 +9,7 @@
 
 use sixthfinger::perception::baseline::{DiffTouch, MarkerFlowSlip};
 use sixthfinger::perception::features::SlipFeatures;
-use sixthfinger::perception::model::{LearnedSlip, LearnedTouch, WindowSlip, GRU_SURE};
+use sixthfinger::perception::model::{FusedSlip, LearnedSlip, LearnedTouch, WindowSlip};
 use sixthfinger::perception::{SlipDetector, TouchDetector};
 use sixthfinger::sensor::Frame;
 use sixthfinger::sim::gel::{GelRenderer, Indenter};
@@ -91,7 +91,7 @@ fn main() {
                 diff.touch_probability(&frame),
                 g,
                 c,
-                if g >= GRU_SURE { g } else { (g + c) / 2.0 },
+                FusedSlip::rate(g, c),
                 flow.slip_probability(&frame),
                 features.push(&frame)[11],
             ];

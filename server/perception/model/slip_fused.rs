@@ -24,6 +24,16 @@ impl FusedSlip {
     pub fn new(gru: LearnedSlip, clip: WindowSlip) -> FusedSlip {
         FusedSlip { gru, clip, last_gru: 0.0 }
     }
+
+    /// A frame's rating from its GRU's and its clip transformer's: the GRU's where it is sure,
+    /// the mean elsewhere.
+    pub fn rate(gru: f32, clip: f32) -> f32 {
+        if gru >= super::GRU_SURE {
+            gru
+        } else {
+            0.5 * (gru + clip)
+        }
+    }
 }
 
 impl SlipDetector for FusedSlip {
@@ -48,11 +58,6 @@ impl SlipDetector for FusedSlip {
 
     fn slip_probability(&mut self, frame: &Frame) -> f32 {
         self.last_gru = self.gru.slip_probability(frame);
-        let clip = self.clip.slip_probability(frame);
-        if self.gru.is_sure(self.last_gru) {
-            self.last_gru
-        } else {
-            0.5 * (self.last_gru + clip)
-        }
+        FusedSlip::rate(self.last_gru, self.clip.slip_probability(frame))
     }
 }
