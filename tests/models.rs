@@ -214,24 +214,25 @@ fn every_detector_set_builds_from_the_shipped_models_without_falling_back() {
     }
 }
 
-/// A sphere pressed into the simulated gel to 4 N, held, then sliding 0.1 mm a frame: frames the
-/// GRU is sure of.
+/// A sphere pressed into the simulated gel to 4 N, held, sliding 0.1 mm a frame for 20 frames
+/// (frames the GRU is sure of), then held where it stopped.
 fn rendered_slide() -> Vec<Frame> {
     use sixthfinger::sim::gel::GelRenderer;
     use sixthfinger::sim::physics::ContactState;
     let mut renderer = GelRenderer::new(1);
-    (0..60u32)
+    (0..90u32)
         .map(|f| {
             let normal_n = 4.0 * (f.saturating_sub(4) as f64 / 10.0).min(1.0);
             let contact = match f {
                 0..40 => ContactState { normal_n, stick_ratio: 1.0, ..Default::default() },
-                _ => ContactState {
+                40..60 => ContactState {
                     normal_n,
                     shear_n: 0.6 * normal_n,
                     slipping: true,
                     slip_disp_m: 1e-4 * (f - 39) as f64,
                     ..Default::default()
                 },
+                _ => ContactState { normal_n, stick_ratio: 1.0, slip_disp_m: 2e-3, ..Default::default() },
             };
             let mut rgb = vec![0u8; 320 * 240 * 3];
             renderer.render(&contact, f as f64 / 25.0, &mut rgb);
@@ -246,7 +247,7 @@ fn the_fused_detector_rates_a_frame_with_the_mean_of_the_two_slip_models_or_the_
         return;
     }
     let real = video_frames(&fixtures().join("slip_set/blue_box/g02/camera_2.avi"), 40);
-    let (mut apart, mut sure) = (0usize, 0usize);
+    let (mut apart, mut sure, mut after_sure) = (0usize, 0usize, 0usize);
     for frames in [real, rendered_slide()] {
         let mut gru = LearnedSlip::load(&models().join("slip.onnx")).unwrap();
         let mut clip = WindowSlip::load(&models().join("slip_timesformer.onnx")).unwrap();
@@ -257,6 +258,7 @@ fn the_fused_detector_rates_a_frame_with_the_mean_of_the_two_slip_models_or_the_
         for d in [&mut gru as &mut dyn SlipDetector, &mut clip, &mut fused] {
             d.reset();
         }
+        let mut was_sure = false;
         for (n, f) in frames.iter().enumerate() {
             let (g, c) = (gru.slip_probability(f), clip.slip_probability(f));
             let p = fused.slip_probability(f);
@@ -265,12 +267,17 @@ fn the_fused_detector_rates_a_frame_with_the_mean_of_the_two_slip_models_or_the_
             assert_eq!(fused.is_sure(p), g >= GRU_SURE, "frame {n}: fused is sure where its GRU is");
             apart += usize::from((g - c).abs() > 0.05 && g < GRU_SURE);
             sure += usize::from(g >= GRU_SURE);
+            // The clip model does not run on a sure frame; the clips after it still reach back
+            // to it.
+            after_sure += usize::from(was_sure && g < GRU_SURE && (g - c).abs() > 0.05);
+            was_sure |= g >= GRU_SURE;
         }
     }
     // The two models disagree on some frames, so the mean is neither of them; on others (the
     // rendered slide) the GRU is sure, and its rating is the detector's.
     assert!(apart > 0, "the two slip models agreed on every frame");
     assert!(sure > 0, "the GRU was sure of no frame");
+    assert!(after_sure > 0, "no frame after a sure one was rated with the clip model");
 }
 
 #[test]

@@ -3,7 +3,8 @@
 //! is sure of a frame (see [`GRU_SURE`](super::GRU_SURE)), its rating is the detector's, and the
 //! detector is sure of the frame too: the clip transformer, which rates the first frames of a
 //! slide low and does not see a cylinder slide along its axis at all, does not hold up a slip the
-//! GRU has no doubt of.
+//! GRU has no doubt of. On such a frame the clip transformer's window takes the frame but the
+//! transformer does not run.
 //!
 //! Why the mean: of the fusions cross-validated on the same object-held-out folds
 //! (`models/train/fuse_slip.py`), it was chosen; `models/EXPERIMENTS.md` has the figures and
@@ -58,6 +59,13 @@ impl SlipDetector for FusedSlip {
 
     fn slip_probability(&mut self, frame: &Frame) -> f32 {
         self.last_gru = self.gru.slip_probability(frame);
+        if self.last_gru >= super::GRU_SURE {
+            // The clip transformer's rating would not change this one: its window takes the
+            // frame, and its run (the larger part of the rating's time) is skipped, so a slip
+            // the GRU is sure of is decided sooner.
+            self.clip.take(frame);
+            return self.last_gru;
+        }
         FusedSlip::rate(self.last_gru, self.clip.slip_probability(frame))
     }
 }

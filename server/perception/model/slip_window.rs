@@ -154,6 +154,14 @@ impl WindowSlip {
         self.window.fill(Arc::make_mut(&mut self.input).as_slice_mut::<f32>()?);
         run_logit(&self.plan, &[&self.input])
     }
+
+    /// Takes `frame` into the window without rating it: the clips of later frames reach back to
+    /// it all the same, and their ratings are those of a window that rated every frame.
+    pub fn take(&mut self, frame: &Frame) {
+        if let Err(e) = self.window.push(frame) {
+            tracing::error!("clip slip model could not take a frame: {e:#}");
+        }
+    }
 }
 
 impl SlipDetector for WindowSlip {
