@@ -35,8 +35,13 @@ fn main() {
         r.cap_violations
     );
     println!(
-        "  true slip onset → raised grip written: median {:.1} ms, p99 {:.1} ms ({} answered, {} unanswered)",
-        r.latency_ms_median, r.latency_ms_p99, r.slips_answered, r.slips_unanswered
+        "  true slip onset → raised grip written: median {:.1} ms, p99 {:.1} ms ({} answered, {} unanswered; \
+         slips by frames before the answer {})",
+        r.latency_ms_median,
+        r.latency_ms_p99,
+        r.slips_answered,
+        r.slips_unanswered,
+        r.answers_by_frames_said()
     );
     println!(
         "  peak grip {:.2}× the least that holds (median); grasp time median {:.2} s; {:.0}× real time",

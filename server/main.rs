@@ -413,8 +413,11 @@ fn closed_loop_summary(r: &sixthfinger::closed_loop::Report) -> String {
     let reaction = match r.slips_answered {
         0 => format!("no slip answered ({} unanswered)", r.slips_unanswered),
         n => format!(
-            "median {:.1} ms, p99 {:.1} ms ({n} slips, {} unanswered)",
-            r.latency_ms_median, r.latency_ms_p99, r.slips_unanswered
+            "median {:.1} ms, p99 {:.1} ms ({n} slips, {} unanswered; slips by frames before the answer {})",
+            r.latency_ms_median,
+            r.latency_ms_p99,
+            r.slips_unanswered,
+            r.answers_by_frames_said()
         ),
     };
     let measured = |v: f64, text: String, none: &str| if v.is_finite() { text } else { none.to_string() };

@@ -94,7 +94,7 @@ fn on_a_pure_clock_the_same_seed_gives_the_same_run() {
 
 /// On a pure clock the answer to a slip depends only on the frames, the gate and the loop: the
 /// baseline decides most slips on their first frame, so half of them are answered within 50 ms,
-/// and none waits for more than three frames.
+/// and none waits for more than three frames; the frames counted before each answer agree.
 #[test]
 fn slips_are_answered_within_a_frame_or_two_of_their_onset() {
     let _cores = shared();
@@ -108,6 +108,16 @@ fn slips_are_answered_within_a_frame_or_two_of_their_onset() {
     assert!(r.latency_ms_median <= 50.0, "median {} ms", r.latency_ms_median);
     let slowest = r.outcomes.iter().flat_map(|o| o.latencies_ms.iter().copied()).fold(0.0, f64::max);
     assert!(slowest <= 130.0, "slowest {slowest} ms");
+    // With no time for the work, a slip answered after k frames was answered on the k-th: the
+    // onset came within the period before the first, and the write (the bus's few ms) after it.
+    for o in &r.outcomes {
+        assert_eq!(o.frames_to_answer.len(), o.latencies_ms.len());
+        for (&k, &ms) in o.frames_to_answer.iter().zip(&o.latencies_ms) {
+            assert!(k >= 1 && (k - 1) as f64 * 40.0 < ms && ms <= k as f64 * 40.0 + 5.0, "{ms} ms after {k} frames");
+        }
+    }
+    assert_eq!(r.answers_by_frames.iter().sum::<usize>(), r.slips_answered);
+    assert!(r.answers_by_frames[1] * 2 > r.slips_answered, "most on their first frame: {:?}", r.answers_by_frames);
 }
 
 #[test]

@@ -101,6 +101,9 @@ pub struct GraspOutcome {
     pub peak_grip_ratio: Option<f64>,
     /// True slip onset → raised Goal Current written, for each slip that began while watched.
     pub latencies_ms: Vec<f64>,
+    /// For each of those slips, how many frames the camera exposed after the onset and before
+    /// the raise was written.
+    pub frames_to_answer: Vec<usize>,
     /// Slips that ended (or dropped the object) before the grip was raised.
     pub unanswered: usize,
 }
@@ -116,6 +119,11 @@ pub struct Report {
     pub latency_ms_p99: f64,
     pub slips_answered: usize,
     pub slips_unanswered: usize,
+    /// The answered slips by how many frames the camera exposed after the onset before the
+    /// raise was written: entry k counts those after k frames, the last entry those after
+    /// [`FRAMES_COUNTED`] or more. On the first frame after the onset a slip has moved for
+    /// 0–40 ms; each further frame costs a period.
+    pub answers_by_frames: Vec<usize>,
     pub peak_grip_ratio_median: f64,
     pub crushes: usize,
     pub cap_violations: usize,
@@ -138,6 +146,20 @@ pub struct Report {
     /// Where the frames' time went on the real sensor's path (with `real_path` only).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub real_path: Option<PathReport>,
+}
+
+impl Report {
+    /// [`answers_by_frames`](Report::answers_by_frames) in words: "1: 300, 2: 50, 3: 2" (the
+    /// slips answered after each count of frames), from the first count that has any to the last.
+    pub fn answers_by_frames_said(&self) -> String {
+        let by = &self.answers_by_frames;
+        let Some(first) = by.iter().position(|&n| n > 0) else { return "no".into() };
+        let last = by.iter().rposition(|&n| n > 0).unwrap_or(first);
+        (first..=last)
+            .map(|k| format!("{k}{}: {}", if k == FRAMES_COUNTED { "+" } else { "" }, by[k]))
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
 }
 
 /// The real sensor path's costs per frame, medians and 99th percentiles over the run.
@@ -177,7 +199,28 @@ pub(crate) struct Rig {
     path: Option<Arc<Mutex<PathStats>>>,
     /// Every exposed frame since it was last emptied, when the grasps are recorded.
     tap: Option<Arc<Mutex<Vec<crate::sensor::Frame>>>>,
+    /// When the camera exposes its frames.
+    exposures: Exposures,
 }
+
+/// The camera's exposure times: every period from its start, in simulated seconds (the period
+/// holds through drops and unplugs).
+#[derive(Clone, Copy, Debug)]
+struct Exposures {
+    start_s: f64,
+    period_s: f64,
+}
+
+impl Exposures {
+    /// Frames exposed after `from` and up to `to`.
+    fn between(&self, from: f64, to: f64) -> usize {
+        let index = |t: f64| ((t - self.start_s) / self.period_s).floor();
+        (index(to) - index(from)).max(0.0) as usize
+    }
+}
+
+/// The frame counts [`Report::answers_by_frames`] tells apart; more are counted with the last.
+pub const FRAMES_COUNTED: usize = 4;
 
 /// The bus's USB latency: a U2D2 with its latency timer at 1 ms (`docs/architecture.md`).
 const USB_LATENCY: Duration = Duration::from_millis(1);
@@ -189,6 +232,7 @@ impl Rig {
         let sim_config = SimConfig { seed, ..SimConfig::default() };
         let sim = Sim::new(&sim_config, clock.now());
         let mut camera = VirtualCamera::new(sim.clone(), clock.clone(), sim_config.fps, seed);
+        let exposures = Exposures { start_s: sim.seconds(clock.now()), period_s: 1.0 / sim_config.fps };
         let path = options.real_path.then(|| camera.real_path());
         let tap = options.record.is_some().then(|| camera.tap());
         let device = VirtualMx64::new(sim.clone(), 1, TendonRange::default());
@@ -221,6 +265,7 @@ impl Rig {
             ended: Vec::new(),
             path,
             tap,
+            exposures,
         })
     }
 
@@ -334,20 +379,26 @@ fn watched(state: crate::control::grasp::GraspState) -> bool {
 }
 
 /// How a slip onset and the grip's answer to it are matched.
-#[derive(Default)]
 struct SlipWatch {
+    exposures: Exposures,
     /// The onset being answered (s) and the goal current at that moment.
     pending: Option<(f64, f64)>,
     latencies_ms: Vec<f64>,
+    frames_to_answer: Vec<usize>,
     unanswered: usize,
 }
 
 impl SlipWatch {
+    fn new(exposures: Exposures) -> SlipWatch {
+        SlipWatch { exposures, pending: None, latencies_ms: vec![], frames_to_answer: vec![], unanswered: 0 }
+    }
+
     fn look(&mut self, w: &World, watching: bool) {
         let f = &w.finger;
         match (self.pending, w.object.slip_since) {
             (Some((t0, i0)), _) if f.goal_current_a > i0 + 1e-6 && f.goal_current_at >= t0 => {
                 self.latencies_ms.push((f.goal_current_at - t0) * 1e3);
+                self.frames_to_answer.push(self.exposures.between(t0, f.goal_current_at));
                 self.pending = None;
             }
             (Some((t0, _)), since) if since != Some(t0) => {
@@ -375,6 +426,7 @@ fn grasp(rig: &mut Rig, object: &ObjectSpec, pour: bool, rng: &mut Rng) -> Grasp
         grasp_time_s: None,
         peak_grip_ratio: None,
         latencies_ms: vec![],
+        frames_to_answer: vec![],
         unanswered: 0,
     };
     let fail = |out: &mut GraspOutcome, why: String| {
@@ -390,7 +442,7 @@ fn grasp(rig: &mut Rig, object: &ObjectSpec, pour: bool, rng: &mut Rng) -> Grasp
         return out;
     }
     // Until contact and the lift.
-    let mut watch = SlipWatch::default();
+    let mut watch = SlipWatch::new(rig.exposures);
     let mut dropped = false;
     let mut secured: Option<f64> = None;
     let mut quiet_since: Option<f64> = None;
@@ -515,6 +567,7 @@ fn finish(rig: &mut Rig, mut out: GraspOutcome, watch: SlipWatch, mut cap_violat
         out.failure.get_or_insert(format!("goal current over the cap on {cap_violations} ticks"));
     }
     out.latencies_ms = watch.latencies_ms;
+    out.frames_to_answer = watch.frames_to_answer;
     out.unanswered = watch.unanswered + watch.pending.is_some() as usize;
     out.success = out.failure.is_none();
     out
@@ -685,6 +738,10 @@ fn report(options: &Options, all: &[GraspOutcome], speed_vs_real_time: f64) -> R
         })
         .collect();
     let untuned: Vec<&ObjectResult> = per_object.iter().filter(|o| !o.tuned).collect();
+    let mut answers_by_frames = vec![0; FRAMES_COUNTED + 1];
+    for &k in all.iter().flat_map(|g| &g.frames_to_answer) {
+        answers_by_frames[k.min(FRAMES_COUNTED)] += 1;
+    }
     Report {
         grasps: grasps.len(),
         grasp_success_rate: rate(grasps.iter().filter(|g| g.success).count(), grasps.len()),
@@ -694,6 +751,7 @@ fn report(options: &Options, all: &[GraspOutcome], speed_vs_real_time: f64) -> R
         slips_unanswered: all.iter().map(|g| g.unanswered).sum(),
         latency_ms_median: median(&mut latencies),
         latency_ms_p99: percentile(&mut latencies, 0.99),
+        answers_by_frames,
         peak_grip_ratio_median: median(&mut ratios),
         crushes: all.iter().filter(|g| g.crushed).count(),
         cap_violations: all.iter().map(|g| g.cap_violations).sum(),
