@@ -7,7 +7,9 @@
 //! control thread has 10 ms per tick and a new frame every 40 ms. `BENCH_CLIP_MODELS=a.onnx:b.onnx`
 //! adds rows for candidate clip models (each with its `.json` sidecar), alone and fused. The
 //! fused rows run twice: on the system allocator, and as the service runs them, in the frame
-//! arena (`sixthfinger::frame_arena`, installed here as in the binary).
+//! arena (`sixthfinger::frame_arena`, installed here as in the binary); then once more with a
+//! rendered slide after the real frames, timed apart on the frames its GRUs are sure of (where
+//! the clip transformer does not run) and on the others.
 
 #[path = "common/timing.rs"]
 mod timing;
@@ -125,6 +127,15 @@ fn fused(frames: &[Frame], gru: &Path, clip: &Path, which: &str, copy_median: f6
                 after.overflowed - before.overflowed,
                 after.high_water as f64 / 1e6
             );
+            // On a frame its GRUs are sure of, fused does not run its clip transformer: the
+            // real clip has none, the rendered slide some.
+            let (sure, unsure) = by_sureness(&[frames, &sixthfinger::sim::gel::rendered_slide()], &mut fused);
+            for (which_frames, ms) in [("sure", sure), ("not sure", unsure)] {
+                match ms.len() / PASSES {
+                    0 => println!("    + a rendered slide: no frame {which_frames}{which}"),
+                    n => row(&format!("    + a rendered slide: {n} {which_frames}{which}"), &ms, copy_median),
+                }
+            }
         }
         Err(e) => skipped("slip-fused", e),
     }
@@ -155,6 +166,27 @@ fn stream<D>(
     }
     ms.sort_by(f64::total_cmp);
     ms
+}
+
+/// Per-frame times (ms, sorted) of `detector` over [`PASSES`] passes of the `clips`, each started
+/// afresh, apart for the frames it was sure of and the others.
+fn by_sureness(clips: &[&[Frame]], detector: &mut dyn SlipDetector) -> (Vec<f64>, Vec<f64>) {
+    let (mut sure, mut unsure) = (Vec::new(), Vec::new());
+    for _ in 0..PASSES {
+        for clip in clips {
+            detector.reset();
+            for f in clip.iter() {
+                let t = Instant::now();
+                let p = frame_arena::frame(|| detector.slip_probability(black_box(f)));
+                let ms = t.elapsed().as_secs_f64() * 1e3;
+                if detector.is_sure(p) { &mut sure } else { &mut unsure }.push(ms);
+            }
+        }
+    }
+    for v in [&mut sure, &mut unsure] {
+        v.sort_by(f64::total_cmp);
+    }
+    (sure, unsure)
 }
 
 fn row(name: &str, sorted_ms: &[f64], copy_median: f64) {

@@ -214,33 +214,6 @@ fn every_detector_set_builds_from_the_shipped_models_without_falling_back() {
     }
 }
 
-/// A sphere pressed into the simulated gel to 4 N, held, sliding 0.1 mm a frame for 20 frames
-/// (frames the GRU is sure of), then held where it stopped.
-fn rendered_slide() -> Vec<Frame> {
-    use sixthfinger::sim::gel::GelRenderer;
-    use sixthfinger::sim::physics::ContactState;
-    let mut renderer = GelRenderer::new(1);
-    (0..90u32)
-        .map(|f| {
-            let normal_n = 4.0 * (f.saturating_sub(4) as f64 / 10.0).min(1.0);
-            let contact = match f {
-                0..40 => ContactState { normal_n, stick_ratio: 1.0, ..Default::default() },
-                40..60 => ContactState {
-                    normal_n,
-                    shear_n: 0.6 * normal_n,
-                    slipping: true,
-                    slip_disp_m: 1e-4 * (f - 39) as f64,
-                    ..Default::default()
-                },
-                _ => ContactState { normal_n, stick_ratio: 1.0, slip_disp_m: 2e-3, ..Default::default() },
-            };
-            let mut rgb = vec![0u8; 320 * 240 * 3];
-            renderer.render(&contact, f as f64 / 25.0, &mut rgb);
-            Frame { seq: f as u64, captured: std::time::Instant::now(), width: 320, height: 240, rgb, truth: None }
-        })
-        .collect()
-}
-
 #[test]
 fn the_fused_detector_rates_a_frame_with_the_mean_of_the_two_slip_models_or_the_sure_grus() {
     if !have_ffmpeg() {
@@ -248,7 +221,7 @@ fn the_fused_detector_rates_a_frame_with_the_mean_of_the_two_slip_models_or_the_
     }
     let real = video_frames(&fixtures().join("slip_set/blue_box/g02/camera_2.avi"), 40);
     let (mut apart, mut sure, mut after_sure) = (0usize, 0usize, 0usize);
-    for frames in [real, rendered_slide()] {
+    for frames in [real, sixthfinger::sim::gel::rendered_slide()] {
         let mut gru = LearnedSlip::load(&models().join("slip.onnx")).unwrap();
         let mut clip = WindowSlip::load(&models().join("slip_timesformer.onnx")).unwrap();
         let mut fused = FusedSlip::new(

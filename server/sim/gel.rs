@@ -327,6 +327,33 @@ pub(crate) fn rendered_frames(states: &[ContactState]) -> Vec<crate::sensor::Fra
         .collect()
 }
 
+/// A sphere pressed into the gel to 4 N over 10 frames, held, slid 0.1 mm a frame for 20 frames
+/// from frame 40 (frames a learned detector is sure of), then held where it stopped: 90 frames at
+/// 25 fps, for measuring and checking the slip detectors on a slide they see.
+pub fn rendered_slide() -> Vec<crate::sensor::Frame> {
+    let mut renderer = GelRenderer::new(1);
+    (0..90u32)
+        .map(|f| {
+            let normal_n = 4.0 * (f.saturating_sub(4) as f64 / 10.0).min(1.0);
+            let contact = match f {
+                0..40 => ContactState { normal_n, stick_ratio: 1.0, ..Default::default() },
+                40..60 => ContactState {
+                    normal_n,
+                    shear_n: 0.6 * normal_n,
+                    slipping: true,
+                    slip_disp_m: 1e-4 * (f - 39) as f64,
+                    ..Default::default()
+                },
+                _ => ContactState { normal_n, stick_ratio: 1.0, slip_disp_m: 2e-3, ..Default::default() },
+            };
+            let mut rgb = vec![0u8; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
+            renderer.render(&contact, f as f64 / 25.0, &mut rgb);
+            let captured = std::time::Instant::now();
+            crate::sensor::Frame { seq: f as u64, captured, width: FRAME_WIDTH, height: FRAME_HEIGHT, rgb, truth: None }
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
