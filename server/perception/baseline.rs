@@ -432,7 +432,7 @@ mod tests {
     use crate::sim::physics::ContactState;
 
     fn frames(states: &[ContactState]) -> Vec<Frame> {
-        crate::sim::gel::rendered_frames(states)
+        crate::sim::gel::rendered_frames(3, states)
     }
 
     /// The live slip decision over `slip` in firm contact, as the slip detector `s` is sure of it.

@@ -244,7 +244,7 @@ mod tests {
     fn imprint_motion(states: &[ContactState]) -> Vec<f32> {
         let mut all = vec![ContactState::default()];
         all.extend_from_slice(states);
-        let frames = crate::sim::gel::rendered_frames(&all);
+        let frames = crate::sim::gel::rendered_frames(3, &all);
         let mut features = SlipFeatures::new();
         features.reset(&frames[0]);
         frames[1..].iter().map(|f| features.push(f)[NAMES.len() - 1]).collect()

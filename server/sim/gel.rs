@@ -304,10 +304,10 @@ fn draw_dot(out: &mut [u8], mx: f32, my: f32, radius: f32) {
     }
 }
 
-/// Test builds only: the frames a sensor would capture through `states`, one every 40 ms.
-#[cfg(test)]
-pub(crate) fn rendered_frames(states: &[ContactState]) -> Vec<crate::sensor::Frame> {
-    let mut r = GelRenderer::new(3);
+/// The frames a sensor would capture through `states`, one every 40 ms, rendered by a
+/// renderer of `seed`.
+pub fn rendered_frames(seed: u64, states: &[ContactState]) -> Vec<crate::sensor::Frame> {
+    let mut r = GelRenderer::new(seed);
     let t0 = std::time::Instant::now();
     states
         .iter()
@@ -331,11 +331,10 @@ pub(crate) fn rendered_frames(states: &[ContactState]) -> Vec<crate::sensor::Fra
 /// from frame 40 (frames a learned detector is sure of), then held where it stopped: 90 frames at
 /// 25 fps, for measuring and checking the slip detectors on a slide they see.
 pub fn rendered_slide() -> Vec<crate::sensor::Frame> {
-    let mut renderer = GelRenderer::new(1);
-    (0..90u32)
+    let states: Vec<ContactState> = (0..90u32)
         .map(|f| {
             let normal_n = 4.0 * (f.saturating_sub(4) as f64 / 10.0).min(1.0);
-            let contact = match f {
+            match f {
                 0..40 => ContactState { normal_n, stick_ratio: 1.0, ..Default::default() },
                 40..60 => ContactState {
                     normal_n,
@@ -345,13 +344,10 @@ pub fn rendered_slide() -> Vec<crate::sensor::Frame> {
                     ..Default::default()
                 },
                 _ => ContactState { normal_n, stick_ratio: 1.0, slip_disp_m: 2e-3, ..Default::default() },
-            };
-            let mut rgb = vec![0u8; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
-            renderer.render(&contact, f as f64 / 25.0, &mut rgb);
-            let captured = std::time::Instant::now();
-            crate::sensor::Frame { seq: f as u64, captured, width: FRAME_WIDTH, height: FRAME_HEIGHT, rgb, truth: None }
+            }
         })
-        .collect()
+        .collect();
+    rendered_frames(1, &states)
 }
 
 #[cfg(test)]

@@ -180,7 +180,7 @@ mod tests {
             slip_disp_m: i as f64 * 0.0004,
             ..Default::default()
         }));
-        crate::sim::gel::rendered_frames(&states)
+        crate::sim::gel::rendered_frames(3, &states)
     }
 
     /// tract's own heap allocations for one run of `plan` on `inputs`.
