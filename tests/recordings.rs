@@ -11,7 +11,7 @@ use ffmpeg::have_ffmpeg;
 use sixthfinger::config::{SensorKind, ServoKind};
 use sixthfinger::perception::Perception;
 use sixthfinger::sensor::import::{import_dataset, ImportError};
-use sixthfinger::sensor::recording::{partial_path, Recording};
+use sixthfinger::sensor::recording::{locate, partial_path, Meta, Recording, RecordingWriter};
 use sixthfinger::sensor::replay::{Pace, ReplaySource};
 use sixthfinger::sensor::{SensorError, TactileSource};
 use sixthfinger::servo::mx64::TendonRange;
@@ -276,6 +276,57 @@ async fn every_grasp_is_recorded_with_telemetry_and_ground_truth() {
     assert_eq!(lines.len(), n);
     assert!(lines.iter().any(|l| l["state"] == "holding"), "{:?}", lines.last());
     assert!(lines.windows(2).all(|w| w[1]["seq"].as_u64() > w[0]["seq"].as_u64()));
+}
+
+#[test]
+fn a_recording_being_finished_is_always_found() {
+    // The API looks a grasp's recording up while the recorder may be finishing it (rewriting
+    // meta.json, renaming the folder): a reader spinning through every finish must find it each
+    // time, partial until it is finished.
+    let root = tempfile::tempdir().unwrap();
+    let frame = sixthfinger::sensor::Frame {
+        seq: 0,
+        captured: Instant::now(),
+        width: 8,
+        height: 8,
+        rgb: vec![128; 8 * 8 * 3],
+        truth: None,
+    };
+    let (created, wait_created) = std::sync::mpsc::channel::<PathBuf>();
+    let (seen, wait_seen) = std::sync::mpsc::channel::<()>();
+    let dirs: Vec<PathBuf> = (0..300).map(|i| root.path().join(format!("grasp-{i:06}"))).collect();
+    let reader = std::thread::spawn(move || {
+        let mut lookups = 0u64;
+        while let Ok(dir) = wait_created.recv() {
+            let mut told = false;
+            loop {
+                lookups += 1;
+                let (path, complete, meta) =
+                    locate(&dir).unwrap_or_else(|| panic!("{} was not found after {lookups} lookups", dir.display()));
+                assert_eq!(path, if complete { dir.clone() } else { partial_path(&dir) });
+                assert_eq!(meta.sensor, "sim");
+                if !told {
+                    seen.send(()).unwrap();
+                    told = true;
+                }
+                if complete {
+                    break;
+                }
+            }
+        }
+        lookups
+    });
+    for dir in &dirs {
+        let mut w = RecordingWriter::create(dir, Meta::new("sim", 8, 8, 25.0)).unwrap();
+        w.push(&frame, None::<&()>).unwrap();
+        created.send(dir.clone()).unwrap();
+        wait_seen.recv().unwrap();
+        w.finish().unwrap();
+    }
+    drop(created);
+    let lookups = reader.join().unwrap();
+    assert!(lookups >= dirs.len() as u64);
+    assert!(locate(&root.path().join("grasp-999999")).is_none(), "a recording never made is not found");
 }
 
 /// Runs one grasp on the simulator; returns its data folder and the grasp's recording in it.

@@ -100,16 +100,12 @@ pub async fn grasp_recording(
         return Err(AppError::not_found("recording is off on this installation ([recording] enabled = false)"));
     };
     let dir = crate::control::trial_recording::grasp_dir(root, id);
-    let partial = crate::sensor::recording::partial_path(&dir);
-    let (dir, complete) = if dir.is_dir() { (dir, true) } else { (partial, false) };
-    let meta =
-        tokio::fs::read(dir.join("meta.json")).await.ok().and_then(|b| serde_json::from_slice(&b).ok()).ok_or_else(
-            || {
-                AppError::not_found(format!(
-                    "grasp {id} has no recording (it was made while recording was off, or deleted)"
-                ))
-            },
-        )?;
+    let found = tokio::task::spawn_blocking(move || crate::sensor::recording::locate(&dir)).await.map_err(|e| {
+        AppError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", format!("looking for the recording: {e}"))
+    })?;
+    let (dir, complete, meta) = found.ok_or_else(|| {
+        AppError::not_found(format!("grasp {id} has no recording (it was made while recording was off, or deleted)"))
+    })?;
     Ok(Json(RecordingInfo { path: dir.display().to_string(), complete, meta }))
 }
 

@@ -93,6 +93,23 @@ pub fn partial_path(dir: &Path) -> PathBuf {
     dir.with_file_name(name)
 }
 
+/// The recording that is or will be `dir`: its folder, whether it is finished, and its
+/// metadata; `None` where neither the folder nor its partial one holds a readable `meta.json`.
+/// A writer may finish (rename the partial folder) between two reads: the finished folder is
+/// looked at again after the partial one, so a recording being finished is always found.
+pub fn locate(dir: &Path) -> Option<(PathBuf, bool, Meta)> {
+    let read =
+        |dir: &Path| -> Option<Meta> { serde_json::from_slice(&std::fs::read(dir.join("meta.json")).ok()?).ok() };
+    let partial = partial_path(dir);
+    if let Some(meta) = read(dir) {
+        return Some((dir.to_path_buf(), true, meta));
+    }
+    if let Some(meta) = read(&partial) {
+        return Some((partial, false, meta));
+    }
+    read(dir).map(|meta| (dir.to_path_buf(), true, meta))
+}
+
 /// Writes one recording; [`finish`](Self::finish) makes it whole.
 pub struct RecordingWriter {
     dir: PathBuf,
@@ -143,10 +160,13 @@ impl RecordingWriter {
         Ok(w)
     }
 
+    /// Replaces `meta.json` in one step, so that a reader never sees half of it.
     fn write_meta(&self) -> Result<(), RecordingError> {
         let p = self.partial.join("meta.json");
+        let tmp = self.partial.join("meta.json.tmp");
         let json = serde_json::to_vec_pretty(&self.meta).expect("meta serialises");
-        std::fs::write(&p, json).map_err(io_err(&p))
+        std::fs::write(&tmp, json).map_err(io_err(&tmp))?;
+        std::fs::rename(&tmp, &p).map_err(io_err(&p))
     }
 
     pub fn meta(&self) -> &Meta {
@@ -205,7 +225,6 @@ impl RecordingWriter {
         self.meta.dropped += n;
     }
 
-    /// Flushes everything and renames the folder to its final name.
     /// Writes what is buffered to the disk (the recording stays open).
     pub fn flush(&mut self) -> Result<(), RecordingError> {
         for w in [&mut self.frames, &mut self.index, &mut self.telemetry] {
@@ -214,6 +233,7 @@ impl RecordingWriter {
         Ok(())
     }
 
+    /// Flushes everything and renames the folder to its final name.
     pub fn finish(mut self) -> Result<PathBuf, RecordingError> {
         for w in [&mut self.frames, &mut self.index, &mut self.telemetry] {
             w.flush().map_err(io_err(&self.partial))?;
