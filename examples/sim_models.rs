@@ -91,7 +91,7 @@ fn main() {
                 diff.touch_probability(&frame),
                 g,
                 c,
-                FusedSlip::rate(g, c),
+                FusedSlip::rate(g, gru.is_sure(g), c),
                 flow.slip_probability(&frame),
                 features.push(&frame)[11],
             ];

@@ -12,7 +12,9 @@ use ffmpeg::have_ffmpeg;
 use sixthfinger::config::Config;
 use sixthfinger::eval::{eval_touch, load_frame};
 use sixthfinger::perception::features::FEATURES;
-use sixthfinger::perception::model::{FusedSlip, LearnedSlip, LearnedTouch, WindowSlip, GRU_SURE};
+use sixthfinger::perception::model::{
+    motion_says_slip, FusedSlip, LearnedSlip, LearnedTouch, WindowSlip, GRU_NEARLY_SURE, GRU_SURE,
+};
 use sixthfinger::perception::DetectorChoice;
 use sixthfinger::perception::{DetectorSet, SlipDetector, TouchDetector};
 use sixthfinger::sensor::import::VideoFrames;
@@ -214,14 +216,40 @@ fn every_detector_set_builds_from_the_shipped_models_without_falling_back() {
     }
 }
 
+/// The sphere of [`rendered_slide`](sixthfinger::sim::gel::rendered_slide) pressed and held, then
+/// sliding from frame 40 from rest at 0.01 mm/frame²: a gentle onset, whose first frames of
+/// travel the GRU rates under its sure level while the markers already move.
+fn gentle_slide() -> Vec<Frame> {
+    use sixthfinger::sim::physics::ContactState;
+    let states: Vec<ContactState> = (0..60u32)
+        .map(|f| {
+            let normal_n = 4.0 * (f.saturating_sub(4) as f64 / 10.0).min(1.0);
+            let t = f.saturating_sub(40) as f64;
+            match f {
+                0..40 => ContactState { normal_n, stick_ratio: 1.0, ..Default::default() },
+                _ => ContactState {
+                    normal_n,
+                    shear_n: 0.6 * normal_n,
+                    slipping: true,
+                    slip_disp_m: 0.5e-5 * t * t,
+                    ..Default::default()
+                },
+            }
+        })
+        .collect();
+    sixthfinger::sim::gel::rendered_frames(3, &states)
+}
+
 #[test]
 fn the_fused_detector_rates_a_frame_with_the_mean_of_the_two_slip_models_or_the_sure_grus() {
     if !have_ffmpeg() {
         return;
     }
     let real = video_frames(&fixtures().join("slip_set/blue_box/g02/camera_2.avi"), 40);
-    let (mut apart, mut sure, mut after_sure) = (0usize, 0usize, 0usize);
-    for frames in [real, sixthfinger::sim::gel::rendered_slide()] {
+    let (mut apart, mut sure, mut nearly, mut after_sure) = (0usize, 0usize, 0usize, 0usize);
+    for frames in [real, sixthfinger::sim::gel::rendered_slide(), gentle_slide()] {
+        let mut features = sixthfinger::perception::features::SlipFeatures::new();
+        features.reset(&frames[0]);
         let mut gru = LearnedSlip::load(&models().join("slip.onnx")).unwrap();
         let mut clip = WindowSlip::load(&models().join("slip_timesformer.onnx")).unwrap();
         let mut fused = FusedSlip::new(
@@ -234,16 +262,20 @@ fn the_fused_detector_rates_a_frame_with_the_mean_of_the_two_slip_models_or_the_
         let mut was_sure = false;
         for (n, f) in frames.iter().enumerate() {
             let (g, c) = (gru.slip_probability(f), clip.slip_probability(f));
+            let gru_sure = gru.is_sure(g);
+            let moving = motion_says_slip(&features.push(f));
+            assert_eq!(gru_sure, g >= GRU_SURE || (g >= GRU_NEARLY_SURE && moving), "frame {n}: GRU {g}");
             let p = fused.slip_probability(f);
-            let expected = if g >= GRU_SURE { g } else { (g + c) / 2.0 };
+            let expected = if gru_sure { g } else { (g + c) / 2.0 };
             assert!((p - expected).abs() < 1e-6, "frame {n}: fused {p}, GRU {g}, clip {c}");
-            assert_eq!(fused.is_sure(p), g >= GRU_SURE, "frame {n}: fused is sure where its GRU is");
-            apart += usize::from((g - c).abs() > 0.05 && g < GRU_SURE);
-            sure += usize::from(g >= GRU_SURE);
+            assert_eq!(fused.is_sure(p), gru_sure, "frame {n}: fused is sure where its GRU is");
+            apart += usize::from((g - c).abs() > 0.05 && !gru_sure);
+            sure += usize::from(gru_sure);
+            nearly += usize::from(gru_sure && g < GRU_SURE);
             // The clip model does not run on a sure frame; the clips after it still reach back
             // to it.
-            after_sure += usize::from(was_sure && g < GRU_SURE && (g - c).abs() > 0.05);
-            was_sure |= g >= GRU_SURE;
+            after_sure += usize::from(was_sure && !gru_sure && (g - c).abs() > 0.05);
+            was_sure |= gru_sure;
         }
     }
     // The two models disagree on some frames, so the mean is neither of them; on others (the
@@ -251,6 +283,7 @@ fn the_fused_detector_rates_a_frame_with_the_mean_of_the_two_slip_models_or_the_
     assert!(apart > 0, "the two slip models agreed on every frame");
     assert!(sure > 0, "the GRU was sure of no frame");
     assert!(after_sure > 0, "no frame after a sure one was rated with the clip model");
+    assert!(nearly > 0, "no frame was sure by the GRU's rating and its motion together");
 }
 
 #[test]

@@ -50,12 +50,12 @@ def rows_at(videos, setting):
     return [result_row(k, label, first_alarm(p, gate, threshold, on, sure)) for k, label, p, gate, sure in videos]
 
 
-def mean_alarm(saved, k, gate, share):
+def mean_alarm(saved, k, gate, x):
     """The first alarm of the mean of the two (the `fused` detector) on video `k` at the live
-    setting; `share`: the video's contact share per frame."""
+    setting; `x`: the video's features per frame."""
     g, t = (saved["/".join(k) + "/" + m] for m in ("gru", "clip"))
     name = "mean of the two"
-    return first_alarm(FUSIONS[name](g, t), gate, *LIVE, sure=sureness(name, g, share))
+    return first_alarm(FUSIONS[name](g, t, x), gate, *LIVE, sure=sureness(name, g, x))
 
 
 def pick(table, rule):
@@ -86,12 +86,12 @@ def main():
     fold = {k: int(saved["/".join(k) + "/fold"]) for k, _, _ in videos}
     folds = sorted(set(fold.values()))
     gates = {k: contact_gate(x[:, 0]) for k, _, x in videos}
-    shares = {k: x[:, 0] for k, _, x in videos}
+    features = {k: x for k, _, x in videos}
     results = []
     settings = sorted(set(s for grid in STUDIES.values() for s in grid))
     for name, rate in FUSIONS.items():
         pairs = {k: (saved["/".join(k) + "/gru"], saved["/".join(k) + "/clip"]) for k, _, _ in videos}
-        rated = [(k, label, rate(*pairs[k]), gates[k], sureness(name, pairs[k][0], shares[k])) for k, label, _ in videos]
+        rated = [(k, label, rate(*pairs[k], features[k]), gates[k], sureness(name, pairs[k][0], features[k])) for k, label, _ in videos]
         # Rows per fold and setting, computed once.
         by_fold = {f: {s: rows_at([v for v in rated if fold[v[0]] == f], s) for s in settings} for f in folds}
         pooled = {s: metrics([r for f in folds for r in by_fold[f][s]]) for s in settings}
@@ -125,7 +125,7 @@ def print_per_object(videos, saved, gates):
     stable videos that alarmed, the worst first."""
     errors = {}
     for k, label, x in videos:
-        alarmed = mean_alarm(saved, k, gates[k], x[:, 0]) is not None
+        alarmed = mean_alarm(saved, k, gates[k], x) is not None
         e = errors.setdefault(k[0], {"slip": 0, "missed": 0, "stable": 0, "false_alarms": 0})
         e[label] += 1
         e["missed" if label == "slip" else "false_alarms"] += (label == "slip") != alarmed
@@ -145,7 +145,7 @@ def print_lead(videos, saved, gates, fps=25.0, gone_frames=5):
         last = int(np.nonzero(gate)[0][-1])
         if len(gate) - 1 - last < gone_frames:
             continue
-        alarm = mean_alarm(saved, k, gate, x[:, 0])
+        alarm = mean_alarm(saved, k, gate, x)
         if alarm is None:
             missed += 1
         elif alarm > last:

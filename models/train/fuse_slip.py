@@ -29,13 +29,15 @@ from train_slip import (add_truth_argument, by_domain, contact_gate, first_alarm
 import train_timesformer as tsf  # noqa: E402
 from slip_gate import gru_is_sure, sure_frames  # noqa: E402
 
+# Each fusion of the GRU's probabilities `g` and the clip transformer's `t` on a video whose
+# frames' features are `x`.
 FUSIONS = {
-    "feature GRU alone": lambda g, t: g,
-    "clip transformer alone": lambda g, t: t,
+    "feature GRU alone": lambda g, t, x: g,
+    "clip transformer alone": lambda g, t, x: t,
     # The fused detector: the mean, or the GRU's own rating where the GRU is sure (slip_fused.rs).
-    "mean of the two": lambda g, t: np.where(gru_is_sure(g), g, (g + t) / 2),
-    "both (minimum)": np.minimum,
-    "either (maximum)": np.maximum,
+    "mean of the two": lambda g, t, x: np.where(gru_is_sure(g, x), g, (g + t) / 2),
+    "both (minimum)": lambda g, t, x: np.minimum(g, t),
+    "either (maximum)": lambda g, t, x: np.maximum(g, t),
 }
 # Where each fusion is sure of a frame on its own, as the service's detector of it is: the GRU
 # alone (`model`) and the mean (`fused`) when the GRU is (slip_gate.sure_frames); the others never.
@@ -45,10 +47,10 @@ SURE = {
 }
 
 
-def sureness(name, g, share):
+def sureness(name, g, x):
     """Per-frame sureness of fusion `name` (None: never sure), for slip_gate's `sure`, from the
-    GRU's probabilities `g` and the frames' contact share `share` (column 0 of the features)."""
-    return SURE[name](g, share) if name in SURE else None
+    GRU's probabilities `g` and the frames' features `x`."""
+    return SURE[name](g, x) if name in SURE else None
 
 
 def gru_probabilities(names, videos, fold_of, folds, hidden=16, seeds=1):
@@ -125,8 +127,8 @@ def main():
     for name, fuse in FUSIONS.items():
         rows = []
         for k, label, x in videos:
-            alarm = first_alarm(fuse(gru[k], clip[k]), contact_gate(x[:, 0]), args.threshold,
-                                sure=sureness(name, gru[k], x[:, 0]))
+            alarm = first_alarm(fuse(gru[k], clip[k], x), contact_gate(x[:, 0]), args.threshold,
+                                sure=sureness(name, gru[k], x))
             rows.append(result_row(k, label, alarm))
         report = {domain: scored(part) for domain, part in by_domain(rows)}
         r = {"fusion": name, **report.get("real", {}), "by_domain": report}

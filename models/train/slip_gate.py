@@ -4,8 +4,9 @@ scripts import it, and the service's parity test (tests/slip_gate_parity.rs) run
 the same probability sequences as the Rust rule.
 
 A slip detector may be sure of a frame on its own (SlipDetector::is_sure): the feature GRU of a
-rating of GATE["gru_sure"] or more (sure_frames), the fused detector when its GRU is (and its rating
-of that frame is then the GRU's). Such a frame at or over the threshold, whose own touch rating is
+rating of GATE["gru_sure"] or more, or of GATE["gru_nearly_sure"] or more on a frame whose own
+motion features say slip (gru_is_sure, sure_frames), the fused detector when its GRU is (and its
+rating of that frame is then the GRU's). Such a frame at or over the threshold, whose own touch rating is
 at or over the touch threshold, turns slip on at once, and starts slip being watched while the grip
 settles.
 
@@ -45,17 +46,27 @@ def settle_frames(fps=25.0):
 SETTLE_FRAMES = settle_frames()
 
 
-def gru_is_sure(gru):
-    """Per frame, whether the feature GRU's rating `gru` is at its sure level (slip_gru::SURE)."""
-    return [p >= GATE["gru_sure"] for p in gru]
+# The columns of a frame's features (perception::features::NAMES) the sure rule reads.
+CONTACT_SHARE, COMMON_MOTION, IMPRINT_MOTION = 0, 2, 12
+FEATURE_NAMES = {CONTACT_SHARE: "contact_share", COMMON_MOTION: "common_motion", IMPRINT_MOTION: "imprint_motion"}
 
 
-def sure_frames(gru, share):
+def gru_is_sure(gru, features):
+    """Per frame, whether the feature GRU is sure of its rating `gru` (LearnedSlip::is_sure): at
+    GATE["gru_sure"] (slip_gru::SURE), or at GATE["gru_nearly_sure"] (slip_gru::NEARLY_SURE) where
+    the frame's own motion says slip: the markers' common motion or the imprint's motion over them
+    at GATE["slip_motion_px"]. `features`: the frames' feature rows, in NAMES order."""
+    sure, nearly, px = GATE["gru_sure"], GATE["gru_nearly_sure"], GATE["slip_motion_px"]
+    return [p >= sure or (p >= nearly and (f[COMMON_MOTION] >= px["markers"] or f[IMPRINT_MOTION] >= px["imprint"]))
+            for p, f in zip(gru, features)]
+
+
+def sure_frames(gru, features):
     """Per frame, whether the feature GRU is sure of the slip on a frame that shows touch itself:
-    its rating `gru` at the sure level and the touch baseline's changed share `share` at touch
-    probability 0.5 (the training's touch rating, as for its contact gate; the gate's own-touch
-    rule in gate.rs)."""
-    return [s and c >= CONTACT_ON for s, c in zip(gru_is_sure(gru), share)]
+    its rating `gru` sure (gru_is_sure) and the touch baseline's changed share (the features'
+    first column) at touch probability 0.5 (the training's touch rating, as for its contact gate;
+    the gate's own-touch rule in gate.rs)."""
+    return [s and f[CONTACT_SHARE] >= CONTACT_ON for s, f in zip(gru_is_sure(gru, features), features)]
 
 
 def hysteresis(above_on, below_off, on_frames, off_frames, turn_on=None):

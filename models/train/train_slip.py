@@ -28,7 +28,7 @@ import torch
 from torch import nn
 
 import slip_gate
-from slip_gate import first_alarm, sure_frames
+from slip_gate import FEATURE_NAMES, first_alarm, sure_frames
 
 SEED = 7
 
@@ -40,6 +40,8 @@ def load(path):
         r = csv.reader(f)
         header = next(r)
         names = header[5:]
+        for column, name in FEATURE_NAMES.items():
+            assert names[column] == name, f"{path}: feature {column} is {names[column]}, the sure rule reads {name}"
         for row in r:
             key = (row[0], row[1], row[2])
             meta[key] = row[3]
@@ -336,7 +338,7 @@ def main():
         fold_rows = []
         for key, label, x in te:
             p = probabilities(model, x)
-            alarm = first_alarm(p, contact_gate(x[:, 0]), args.threshold, sure=sure_frames(p, x[:, 0]))
+            alarm = first_alarm(p, contact_gate(x[:, 0]), args.threshold, sure=sure_frames(p, x))
             fold_rows.append(result_row(key, label, alarm))
         m = metrics(fold_rows)
         print(f"fold {fold}: {len(te)} videos, held-out objects {sorted({r['object'] for r in fold_rows})}")

@@ -246,9 +246,9 @@ impl SlipDetector for MarkerFlowSlip {
 }
 
 /// The markers' common motion rated as slip with probability 0.5, px/frame.
-const MARKER_SLIP_PX: f32 = 0.35;
+pub(crate) const MARKER_SLIP_PX: f32 = 0.35;
 /// The imprint's motion over the markers rated as slip with probability 0.5, px/frame (0.08 mm).
-const IMPRINT_SLIP_PX: f32 = 0.6;
+pub(crate) const IMPRINT_SLIP_PX: f32 = 0.6;
 /// A slip probability the baseline is sure of in one frame: the markers' common motion at
 /// 0.59 px/frame, or the imprint 0.89 px/frame over them.
 const SURE: f32 = 0.95;

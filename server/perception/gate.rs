@@ -233,6 +233,11 @@ mod tests {
         assert_eq!(d["width"].as_f64().map(|w| w as f32), Some(crate::perception::baseline::DIFF_TOUCH_WIDTH));
         let sure = v["gru_sure"].as_f64().map(|s| s as f32);
         assert_eq!(sure, Some(crate::perception::model::GRU_SURE), "the GRU's sure level");
+        let nearly = v["gru_nearly_sure"].as_f64().map(|s| s as f32);
+        assert_eq!(nearly, Some(crate::perception::model::GRU_NEARLY_SURE), "the GRU's level with motion");
+        let px = &v["slip_motion_px"];
+        assert_eq!(px["markers"].as_f64().map(|p| p as f32), Some(crate::perception::baseline::MARKER_SLIP_PX));
+        assert_eq!(px["imprint"].as_f64().map(|p| p as f32), Some(crate::perception::baseline::IMPRINT_SLIP_PX));
         let settle = crate::control::Config::default().settle_ms;
         assert_eq!(v["settle_ms"].as_u64(), Some(settle as u64), "the controller's default settle time");
     }

@@ -26,7 +26,7 @@ mod slip_window;
 mod touch_cnn;
 
 pub use slip_fused::FusedSlip;
-pub use slip_gru::{LearnedSlip, SURE as GRU_SURE};
+pub use slip_gru::{motion_says_slip, LearnedSlip, NEARLY_SURE as GRU_NEARLY_SURE, SURE as GRU_SURE};
 pub use slip_window::{WindowSlip, WindowSpec};
 pub use touch_cnn::{LearnedTouch, TOUCH_BLOCK};
 

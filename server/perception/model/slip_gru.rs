@@ -4,9 +4,11 @@
 //! thousand weights): a frame costs little more than the feature extraction.
 //!
 //! A rating of [`SURE`] or more is sure of the slip in one frame (see
-//! [`gate`](crate::perception::gate)): the first frame of a slide on the simulated gel is rated so
-//! in most grasps, and on the real recordings held out by object no more stable grasp alarms.
-//! `models/MODEL_CARD.md` has the figures.
+//! [`gate`](crate::perception::gate)), and so is one of [`NEARLY_SURE`] or more on a frame whose
+//! own motion says slip as the baseline's cues do (the markers' common motion or the imprint's
+//! motion over them at the baseline's 0.5 levels): the first frame of a slide on the simulated
+//! gel is rated so in most grasps. `models/MODEL_CARD.md` has what each costs on the real
+//! recordings held out by object.
 //!
 //! The file may hold one GRU or several run side by side (`train_slip.py --seeds`, whose `logit`
 //! is the logit of their mean probability); to the service both are one model whose `state` is
@@ -23,6 +25,21 @@ use tract_onnx::prelude::*;
 /// A GRU rating this detector is sure of in one frame; `models/slip_gate.json` says the same
 /// to the training (`gru_sure`).
 pub const SURE: f32 = 0.85;
+/// A GRU rating this detector is sure of on a frame whose own motion features say slip
+/// ([`motion_says_slip`]); `models/slip_gate.json`'s `gru_nearly_sure`.
+pub const NEARLY_SURE: f32 = 0.75;
+
+/// The features say slip on their own: the markers' common motion or the imprint's motion over
+/// them (px/frame) at the levels the slip baseline rates 0.5 (`slip_motion_px` in
+/// `models/slip_gate.json`).
+pub fn motion_says_slip(features: &[f32; FEATURES]) -> bool {
+    use crate::perception::baseline::{IMPRINT_SLIP_PX, MARKER_SLIP_PX};
+    features[COMMON_MOTION] >= MARKER_SLIP_PX || features[IMPRINT_MOTION] >= IMPRINT_SLIP_PX
+}
+
+/// Where [`motion_says_slip`] finds its features in the vector.
+const COMMON_MOTION: usize = 2;
+const IMPRINT_MOTION: usize = 12;
 
 pub struct LearnedSlip {
     pub(super) plan: Plan,
@@ -34,6 +51,8 @@ pub struct LearnedSlip {
     /// How many of the features the model reads (the first ones of [`NAMES`]).
     inputs: usize,
     fresh: bool,
+    /// The last frame's features said slip on their own ([`motion_says_slip`]).
+    moved: bool,
 }
 
 /// How many features `model` (the ONNX file `path`) reads: its `features` input, [1, 1, n],
@@ -86,7 +105,7 @@ impl LearnedSlip {
         let check = |plan: &Plan, _| run_step(plan, &input, &state).map(drop);
         let signature: Signature = &[("features", &[1, 1, inputs]), ("state", &[1, 1, width])];
         let (plan, _) = load_parsed(model, path, &[signature], check)?;
-        Ok(LearnedSlip { plan, features: SlipFeatures::new(), input, state, inputs, fresh: true })
+        Ok(LearnedSlip { plan, features: SlipFeatures::new(), input, state, inputs, fresh: true, moved: false })
     }
 
     /// How many features the model reads: the first ones of [`NAMES`].
@@ -144,12 +163,14 @@ impl SlipDetector for LearnedSlip {
         }
     }
 
+    /// Sure at [`SURE`], or at [`NEARLY_SURE`] where the last frame's features said slip.
     fn is_sure(&self, slip: f32) -> bool {
-        slip >= SURE
+        slip >= SURE || (slip >= NEARLY_SURE && self.moved)
     }
 
     fn reset(&mut self) {
         self.fresh = true;
+        self.moved = false;
         Arc::make_mut(&mut self.state).as_slice_mut::<f32>().expect("an f32 state").fill(0.0);
     }
 
@@ -158,6 +179,7 @@ impl SlipDetector for LearnedSlip {
             self.features.reset(frame);
         }
         let f = self.features.push(frame);
+        self.moved = motion_says_slip(&f);
         match self.step(&f) {
             Ok(logit) => sigmoid(logit),
             Err(e) => {
@@ -165,5 +187,24 @@ impl SlipDetector for LearnedSlip {
                 0.0
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_motion_rule_reads_the_features_it_names() {
+        assert_eq!((NAMES[COMMON_MOTION], NAMES[IMPRINT_MOTION]), ("common_motion", "imprint_motion"));
+        let mut f = [0.0; FEATURES];
+        assert!(!motion_says_slip(&f));
+        f[COMMON_MOTION] = 0.35;
+        assert!(motion_says_slip(&f), "the markers at the baseline's 0.5 level");
+        f[COMMON_MOTION] = 0.34;
+        f[IMPRINT_MOTION] = 0.6;
+        assert!(motion_says_slip(&f), "the imprint at the baseline's 0.5 level");
+        f[IMPRINT_MOTION] = 0.59;
+        assert!(!motion_says_slip(&f));
     }
 }
