@@ -1,10 +1,11 @@
 //! Time for the control loop and the simulator: the wall clock in service, or a virtual clock
 //! that the closed-loop evaluation (`crate::closed_loop`) runs faster than real time.
 //!
-//! The virtual clock runs at the wall clock's speed while something works and skips ahead where
-//! the loop would wait (for the next tick, the next frame, a servo answer on the wire). So the
-//! control tick, the detectors and the driver cost what they really cost, and only idle time is
-//! left out.
+//! The virtual clock advances by the CPU time of the thread that runs the loop while it works,
+//! and skips ahead where the loop would wait (for the next tick, the next frame, a servo answer on
+//! the wire). So the control tick, the detectors and the driver cost what they really cost, and
+//! neither idle time nor the time the thread spent off its core (another thread's turn, a
+//! virtual machine's host pausing it) is counted.
 
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -36,22 +37,42 @@ impl Clock {
 
 #[derive(Clone, Copy, Debug)]
 struct Base {
-    /// The virtual time at `wall`.
+    /// The virtual time when the working thread had used `cpu`.
     at: Instant,
-    wall: Instant,
-    /// Whether work takes its wall time; if not, only waits pass time and a run repeats exactly.
+    cpu: Duration,
+    /// The CPU-time clock of the thread that made this clock (the one that runs the loop).
+    thread: libc::clockid_t,
+    /// Whether work takes its time; if not, only waits pass time and a run repeats exactly.
     counts_work: bool,
 }
 
-/// Virtual time, shared by everything of one closed-loop run. It never runs behind the wall clock
-/// it started from, so `Instant`s of both compare sensibly.
+/// The CPU time `thread` has used so far; `None` once the thread is gone.
+fn cpu_time(thread: libc::clockid_t) -> Option<Duration> {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `ts` is a valid timespec to write to; a clock id of a thread that ended gives an
+    // error, not undefined behaviour.
+    (unsafe { libc::clock_gettime(thread, &mut ts) } == 0).then(|| Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32))
+}
+
+/// The CPU-time clock of the calling thread.
+fn this_thread() -> libc::clockid_t {
+    let mut id: libc::clockid_t = libc::CLOCK_THREAD_CPUTIME_ID;
+    // SAFETY: `pthread_self` is always valid for the calling thread and `id` is written to only.
+    // On failure `id` keeps the calling thread's own clock, which is right for its reads.
+    unsafe { libc::pthread_getcpuclockid(libc::pthread_self(), &mut id) };
+    id
+}
+
+/// Virtual time, shared by everything of one closed-loop run, counting the work of the thread
+/// that made it (from any thread that reads it). It starts at the wall clock's now.
 #[derive(Clone, Debug)]
 pub struct VirtualClock(Arc<Mutex<Base>>);
 
 impl Default for VirtualClock {
     fn default() -> Self {
-        let now = Instant::now();
-        VirtualClock(Arc::new(Mutex::new(Base { at: now, wall: now, counts_work: true })))
+        let thread = this_thread();
+        let cpu = cpu_time(thread).unwrap_or_default();
+        VirtualClock(Arc::new(Mutex::new(Base { at: Instant::now(), cpu, thread, counts_work: true })))
     }
 }
 
@@ -68,7 +89,7 @@ impl VirtualClock {
         c
     }
 
-    /// Whether work takes its wall time on this clock.
+    /// Whether work takes its time on this clock.
     pub fn counts_work(&self) -> bool {
         self.base().counts_work
     }
@@ -76,7 +97,7 @@ impl VirtualClock {
     pub fn now(&self) -> Instant {
         let b = *self.base();
         if b.counts_work {
-            b.at + b.wall.elapsed()
+            b.at + cpu_time(b.thread).map_or(Duration::ZERO, |c| c.saturating_sub(b.cpu))
         } else {
             b.at
         }
@@ -84,7 +105,10 @@ impl VirtualClock {
 
     fn set(&self, t: Instant) {
         let mut b = self.base();
-        (b.at, b.wall) = (t, Instant::now());
+        b.at = t;
+        if let Some(cpu) = cpu_time(b.thread) {
+            b.cpu = cpu;
+        }
     }
 
     /// Skips ahead to `t` at once: waiting costs no wall time.
@@ -114,6 +138,32 @@ impl VirtualClock {
 mod tests {
     use super::*;
 
+    /// Works on the CPU for `d` of its own time.
+    fn spin(d: Duration) {
+        let start = cpu_time(this_thread()).unwrap();
+        while cpu_time(this_thread()).unwrap() - start < d {
+            std::hint::black_box(0u64);
+        }
+    }
+
+    #[test]
+    fn work_on_another_thread_is_not_counted_but_the_owners_is_from_anywhere() {
+        let c = VirtualClock::default();
+        let t0 = c.now();
+        let other = c.clone();
+        let seen = std::thread::spawn(move || {
+            spin(Duration::from_millis(20));
+            other.now()
+        })
+        .join()
+        .unwrap();
+        assert!(seen - t0 < Duration::from_millis(10), "another thread's work is not this clock's");
+        spin(Duration::from_millis(10));
+        let c2 = c.clone();
+        let from_elsewhere = std::thread::spawn(move || c2.now()).join().unwrap();
+        assert!(from_elsewhere - t0 >= Duration::from_millis(10), "the owner's work, read from another thread");
+    }
+
     #[test]
     fn waits_skip_ahead_and_work_is_counted() {
         let c = VirtualClock::default();
@@ -121,12 +171,15 @@ mod tests {
         c.sleep_until(t0 + Duration::from_secs(3600));
         let t1 = c.now();
         assert!(t1 - t0 >= Duration::from_secs(3600), "an hour passed at once");
-        std::thread::sleep(Duration::from_millis(5));
-        assert!(c.now() - t1 >= Duration::from_millis(5), "work takes its wall time");
+        spin(Duration::from_millis(5));
+        assert!(c.now() - t1 >= Duration::from_millis(5), "work takes its time");
+        let t2 = c.now();
+        std::thread::sleep(Duration::from_millis(20));
+        assert!(c.now() - t2 < Duration::from_millis(5), "time off the core is not work");
         c.sleep_until(t0);
-        assert!(c.now() >= t1, "never backwards");
+        assert!(c.now() >= t2, "never backwards");
         let before = c.now();
-        c.excluding(|| std::thread::sleep(Duration::from_millis(5)));
+        c.excluding(|| spin(Duration::from_millis(5)));
         assert!(c.now() - before < Duration::from_millis(5), "excluded work costs nothing");
         c.pass(Duration::from_millis(250));
         assert!(c.now() - before >= Duration::from_millis(250));

@@ -131,7 +131,8 @@ struct ClosedLoopArgs {
     /// then leave out the detectors' and the driver's cost).
     #[arg(long)]
     deterministic: bool,
-    /// Run objects side by side on this many threads (latencies grow when they share a core).
+    /// Run objects side by side on this many threads (each counts only its own CPU time, so
+    /// sharing a core slows the run, not its latencies).
     #[arg(long, default_value_t = 1)]
     threads: usize,
     /// Only this object (repeat for more); default: all fourteen.

@@ -544,6 +544,7 @@ fn finish(rig: &mut Rig, mut out: GraspOutcome, watch: SlipWatch, mut cap_violat
     let released = rig.command(|reply| Command::Release { reply }, &mut cap_violations);
     let until = rig.t() + 5.0;
     rig.run_until(until, &mut cap_violations, |r| r.state() == GraspState::Idle && !r.ended.is_empty());
+    let said = rig.state_said();
     if rig.state() == GraspState::Fault {
         // A reset, so that the next grasp starts from idle.
         let _ = rig.command(|reply| Command::Release { reply }, &mut cap_violations);
@@ -556,7 +557,7 @@ fn finish(rig: &mut Rig, mut out: GraspOutcome, watch: SlipWatch, mut cap_violat
     match rig.ended.first() {
         Some(EndReason::Released) => {}
         Some(other) => {
-            out.failure.get_or_insert(format!("the grasp ended as {}", other.as_str()));
+            out.failure.get_or_insert(format!("the grasp ended as {} ({said})", other.as_str()));
         }
         None => {
             out.failure.get_or_insert("the grasp's end was never recorded".into());

@@ -131,13 +131,16 @@ impl Port for InProcessServo {
     fn read_until(&mut self, buf: &mut [u8], deadline: Instant) -> std::io::Result<usize> {
         self.check()?;
         if self.pending.is_empty() {
-            // The driver waits out its timeout in wall time; a clock that does not count that
-            // is told, in whole milliseconds so that a pure run stays exact.
+            // The driver waits out its timeout in wall time, which the virtual clock does not
+            // count as work: it is told, in whole milliseconds on a pure clock so that a pure run
+            // stays exact.
             let wait = deadline.saturating_duration_since(Instant::now());
             std::thread::sleep(wait);
-            if !self.clock.counts_work() {
-                self.clock.pass(Duration::from_millis((wait.as_micros() as u64).div_ceil(1000)));
-            }
+            self.clock.pass(if self.clock.counts_work() {
+                wait
+            } else {
+                Duration::from_millis((wait.as_micros() as u64).div_ceil(1000))
+            });
             return Ok(0);
         }
         let n = buf.len().min(self.pending.len());
