@@ -51,7 +51,10 @@ fn cpu_time(thread: libc::clockid_t) -> Option<Duration> {
     let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
     // SAFETY: `ts` is a valid timespec to write to; a clock id of a thread that ended gives an
     // error, not undefined behaviour.
-    (unsafe { libc::clock_gettime(thread, &mut ts) } == 0).then(|| Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32))
+    if unsafe { libc::clock_gettime(thread, &mut ts) } != 0 {
+        return None;
+    }
+    Some(Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32))
 }
 
 /// The CPU-time clock of the calling thread.
