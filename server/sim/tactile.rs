@@ -116,7 +116,12 @@ pub struct VirtualCamera {
     path: Option<CameraPath>,
     /// Where a copy of each exposed frame goes, when someone records them.
     tap: Option<Arc<Mutex<Vec<Frame>>>>,
+    /// The newest exposures' sequence numbers and capture instants (see [`VirtualCamera::exposed`]).
+    exposed: Arc<Mutex<std::collections::VecDeque<(u64, Instant)>>>,
 }
+
+/// How many of the newest exposures [`VirtualCamera::exposed`] keeps: more than are ever in flight.
+const EXPOSURES_KEPT: usize = 16;
 
 /// The GelSight Mini's own frame size.
 pub const CAMERA_WIDTH: usize = 3280;
@@ -164,7 +169,14 @@ impl VirtualCamera {
             was_slipping: false,
             path: None,
             tap: None,
+            exposed: Default::default(),
         }
+    }
+
+    /// Where the newest exposures are listed, by sequence number with their capture instant:
+    /// what a frame the control loop names was exposed at, once the camera is its.
+    pub fn exposed(&self) -> Arc<Mutex<std::collections::VecDeque<(u64, Instant)>>> {
+        self.exposed.clone()
     }
 
     /// Keeps a copy of every exposed frame, with its ground truth, as rendered (before the real
@@ -236,20 +248,25 @@ pub fn upscale(rgb: &[u8], w: usize, h: usize, ow: usize, oh: usize, inner: (usi
             .collect()
     };
     let (xs, ys) = (taps(w, ow, inner.0, inner.2), taps(h, oh, inner.1, inner.3));
-    let mut out = vec![0u8; ow * oh * 3];
-    let mut row = vec![0u32; w * 3];
-    for (oy, &(y, fy)) in ys.iter().enumerate() {
-        let (a, b) = (&rgb[y * w * 3..][..w * 3], &rgb[(y + 1).min(h - 1) * w * 3..][..w * 3]);
-        for ((r, &a), &b) in row.iter_mut().zip(a).zip(b) {
-            *r = a as u32 * (256 - fy) + b as u32 * fy;
-        }
-        let line = &mut out[oy * ow * 3..][..ow * 3];
+    // Each source row scaled across once (a value ≤ 255 × 256 fits 16 bits); an output row is
+    // then two of them blended, which is the same integer arithmetic as blending down first.
+    let across = |y: usize| -> Vec<u16> {
+        let src = &rgb[y * w * 3..][..w * 3];
+        let mut line = vec![0u16; ow * 3];
         for (o, &(x, fx)) in line.chunks_exact_mut(3).zip(&xs) {
             let x1 = (x + 1).min(w - 1);
             for k in 0..3 {
-                let v = row[x * 3 + k] * (256 - fx) + row[x1 * 3 + k] * fx;
-                o[k] = ((v + (1 << 15)) >> 16) as u8;
+                o[k] = (src[x * 3 + k] as u32 * (256 - fx) + src[x1 * 3 + k] as u32 * fx) as u16;
             }
+        }
+        line
+    };
+    let rows: Vec<Vec<u16>> = (0..h).map(across).collect();
+    let mut out = vec![0u8; ow * oh * 3];
+    for (line, &(y, fy)) in out.chunks_exact_mut(ow * 3).zip(&ys) {
+        let (a, b) = (&rows[y], &rows[(y + 1).min(h - 1)]);
+        for ((o, &a), &b) in line.iter_mut().zip(a).zip(b) {
+            *o = ((a as u32 * (256 - fy) + b as u32 * fy + (1 << 15)) >> 16) as u8;
         }
     }
     out
@@ -303,6 +320,13 @@ impl TactileSource for VirtualCamera {
         let (rgb, truth) = self.clock.excluding(|| expose(renderer, &contact, t, was_slipping));
         let seq = self.seq;
         self.seq += 1;
+        {
+            let mut exposed = self.exposed.lock().unwrap_or_else(|e| e.into_inner());
+            if exposed.len() == EXPOSURES_KEPT {
+                exposed.pop_front();
+            }
+            exposed.push_back((seq, captured));
+        }
         let frame = Frame { seq, captured, width: FRAME_WIDTH, height: FRAME_HEIGHT, rgb, truth: Some(truth) };
         if let Some(tap) = &self.tap {
             self.clock.excluding(|| tap.lock().unwrap_or_else(|e| e.into_inner()).push(frame.clone()));
@@ -346,6 +370,32 @@ mod tests {
                 // pixels, held at the edges).
                 let sx = (x as f64 / 10.0 + 0.05 - 0.5).clamp(0.0, 7.0);
                 assert!((p[0] as f64 - sx * 32.0).abs() <= 1.0, "({x}, {y}): {} against {}", p[0], sx * 32.0);
+            }
+        }
+    }
+
+    #[test]
+    fn upscaling_is_bilinear_interpolation_pixel_by_pixel() {
+        // Each output pixel against the two-by-two blend of its source pixels, computed alone.
+        let (w, h, ow, oh, inner) = (7, 5, 61, 43, (4, 3, 50, 36));
+        let rgb: Vec<u8> = (0..w * h * 3).map(|i| (i * 97 % 256) as u8).collect();
+        let big = upscale(&rgb, w, h, ow, oh, inner);
+        let tap = |o: usize, n: usize, start: usize, len: usize| {
+            let x = ((o as f64 - start as f64 + 0.5) * n as f64 / len as f64 - 0.5).clamp(0.0, (n - 1) as f64);
+            let i = (x.floor() as usize).min(n - 2);
+            (i, ((x - i as f64) * 256.0).round() as u32)
+        };
+        for oy in 0..oh {
+            let (y, fy) = tap(oy, h, inner.1, inner.3);
+            for ox in 0..ow {
+                let (x, fx) = tap(ox, w, inner.0, inner.2);
+                for k in 0..3 {
+                    let p = |x: usize, y: usize| rgb[(y * w + x) * 3 + k] as u32;
+                    let top = p(x, y) * (256 - fx) + p(x + 1, y) * fx;
+                    let bottom = p(x, y + 1) * (256 - fx) + p(x + 1, y + 1) * fx;
+                    let want = ((top * (256 - fy) + bottom * fy + (1 << 15)) >> 16) as u8;
+                    assert_eq!(big[(oy * ow + ox) * 3 + k], want, "({ox}, {oy}) channel {k}");
+                }
             }
         }
     }
