@@ -36,7 +36,7 @@ fn main() {
     );
     println!(
         "  true slip onset → raised grip written: median {:.1} ms, p99 {:.1} ms ({} answered, {} unanswered; \
-         slips by frames before the answer {})",
+         slips by the frame that decided them {})",
         r.latency_ms_median,
         r.latency_ms_p99,
         r.slips_answered,

@@ -3,9 +3,9 @@
 //! MJPEG, sent over USB (24.6 MB/s) and decoded by the service's decoder, then rated, gated and
 //! answered by the control loop through the MX-64 driver — against the same pours with the
 //! simulator's ready 320×240 frames, in the same run, for the baseline and the `fused`
-//! detectors. True slip onset → raised Goal Current written, median and p99, how many frames
-//! the camera exposed after each onset before the answer, and where a frame's time goes
-//! (transfer, decode, rating).
+//! detectors. True slip onset → raised Goal Current written, median and p99, which frame
+//! after each onset the answer was decided on, and where a frame's time goes (transfer, decode,
+//! rating).
 //!
 //! Run: `cargo bench --bench reflex_real_path` (about ten minutes on two cores: each frame's
 //! encoding takes wall time, though not simulated time). `BENCH_POURS` (default 8) and `BENCH_SEED` change the
@@ -19,7 +19,7 @@ fn main() {
     let (pours, seed) = (env("BENCH_POURS", 8) as usize, env("BENCH_SEED", 1));
     println!("{pours} pours into the held paper cup, seed {seed}, 25 fps, 10 ms tick, 1 thread");
     println!(
-        "detector | frames | slip → grip median | p99 | answered / unanswered | slips by frames before the answer | held | capture → decision | MJPEG | transfer | decode (p99) | rating (p99)"
+        "detector | frames | slip → grip median | p99 | answered / unanswered | slips by the frame that decided them | held | capture → decision | MJPEG | transfer | decode (p99) | rating (p99)"
     );
     for detector in ["baseline", "fused"] {
         for real_path in [false, true] {

@@ -414,7 +414,7 @@ fn closed_loop_summary(r: &sixthfinger::closed_loop::Report) -> String {
     let reaction = match r.slips_answered {
         0 => format!("no slip answered ({} unanswered)", r.slips_unanswered),
         n => format!(
-            "median {:.1} ms, p99 {:.1} ms ({n} slips, {} unanswered; slips by frames before the answer {})",
+            "median {:.1} ms, p99 {:.1} ms ({n} slips, {} unanswered; slips by the frame that decided them {})",
             r.latency_ms_median,
             r.latency_ms_p99,
             r.slips_unanswered,

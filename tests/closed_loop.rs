@@ -94,7 +94,8 @@ fn on_a_pure_clock_the_same_seed_gives_the_same_run() {
 
 /// On a pure clock the answer to a slip depends only on the frames, the gate and the loop: the
 /// baseline decides most slips on their first frame, so half of them are answered within 50 ms,
-/// and none waits for more than three frames; the frames counted before each answer agree.
+/// and none waits for more than three frames; the frame each answer was decided on agrees with
+/// its latency.
 #[test]
 fn slips_are_answered_within_a_frame_or_two_of_their_onset() {
     let _cores = shared();

@@ -101,8 +101,8 @@ pub struct GraspOutcome {
     pub peak_grip_ratio: Option<f64>,
     /// True slip onset → raised Goal Current written, for each slip that began while watched.
     pub latencies_ms: Vec<f64>,
-    /// For each of those slips, how many frames the camera exposed after the onset and before
-    /// the raise was written.
+    /// For each of those slips, the frame the raise was decided on, counted from the onset: 1 for
+    /// the first frame exposed after it.
     pub frames_to_answer: Vec<usize>,
     /// Slips that ended (or dropped the object) before the grip was raised.
     pub unanswered: usize,
@@ -119,9 +119,9 @@ pub struct Report {
     pub latency_ms_p99: f64,
     pub slips_answered: usize,
     pub slips_unanswered: usize,
-    /// The answered slips by how many frames the camera exposed after the onset before the
-    /// raise was written: entry k counts those after k frames, the last entry those after
-    /// [`FRAMES_COUNTED`] or more. On the first frame after the onset a slip has moved for
+    /// The answered slips by the frame the raise was decided on, counted from the onset: entry k
+    /// counts those decided on the k-th frame exposed after it, the last entry those on the
+    /// [`FRAMES_COUNTED`]-th or later. On the first frame after the onset a slip has moved for
     /// 0–40 ms; each further frame costs a period.
     pub answers_by_frames: Vec<usize>,
     pub peak_grip_ratio_median: f64,
@@ -201,6 +201,8 @@ pub(crate) struct Rig {
     tap: Option<Arc<Mutex<Vec<crate::sensor::Frame>>>>,
     /// When the camera exposes its frames.
     exposures: Exposures,
+    /// The camera's newest exposures, by sequence number (`VirtualCamera::exposed`).
+    exposed: Arc<Mutex<std::collections::VecDeque<(u64, std::time::Instant)>>>,
 }
 
 /// The camera's exposure times: every period from its start, in simulated seconds (the period
@@ -216,6 +218,13 @@ impl Exposures {
     fn between(&self, from: f64, to: f64) -> usize {
         let index = |t: f64| ((t - self.start_s) / self.period_s).floor();
         (index(to) - index(from)).max(0.0) as usize
+    }
+
+    /// Which frame after `onset` the one exposed at `exposed` is: 1 for the first (0 for one
+    /// exposed before the onset).
+    fn ordinal(&self, onset: f64, exposed: f64) -> usize {
+        // Half a period on, so that an exposure instant a rounding below its grid line counts.
+        self.between(onset, exposed + self.period_s / 2.0)
     }
 }
 
@@ -235,6 +244,7 @@ impl Rig {
         let exposures = Exposures { start_s: sim.seconds(clock.now()), period_s: 1.0 / sim_config.fps };
         let path = options.real_path.then(|| camera.real_path());
         let tap = options.record.is_some().then(|| camera.tap());
+        let exposed = camera.exposed();
         let device = VirtualMx64::new(sim.clone(), 1, TendonRange::default());
         let port = InProcessServo::new(device, sim.clone(), clock.clone(), BAUD, USB_LATENCY);
         let port_fault = port.fault();
@@ -266,6 +276,7 @@ impl Rig {
             path,
             tap,
             exposures,
+            exposed,
         })
     }
 
@@ -285,6 +296,13 @@ impl Rig {
 
     pub fn state(&self) -> crate::control::grasp::GraspState {
         self.control.handle.telemetry.borrow().state
+    }
+
+    /// When (simulated seconds) the newest frame the control loop has acted on was exposed.
+    fn acted_on(&self) -> Option<f64> {
+        let seq = self.control.handle.telemetry.borrow().frame_seq?;
+        let exposed = self.exposed.lock().unwrap_or_else(|e| e.into_inner());
+        exposed.iter().find(|e| e.0 == seq).map(|e| self.sim.seconds(e.1))
     }
 
     /// The grasp state, and the fault's words where there is one.
@@ -393,12 +411,16 @@ impl SlipWatch {
         SlipWatch { exposures, pending: None, latencies_ms: vec![], frames_to_answer: vec![], unanswered: 0 }
     }
 
-    fn look(&mut self, w: &World, watching: bool) {
+    /// Looks at the world after a tick: `watching` whether a slip now must be answered,
+    /// `acted_on` when the newest frame the loop acted on was exposed (the one a raise written in
+    /// this tick was decided on).
+    fn look(&mut self, w: &World, watching: bool, acted_on: Option<f64>) {
         let f = &w.finger;
         match (self.pending, w.object.slip_since) {
             (Some((t0, i0)), _) if f.goal_current_a > i0 + 1e-6 && f.goal_current_at >= t0 => {
                 self.latencies_ms.push((f.goal_current_at - t0) * 1e3);
-                self.frames_to_answer.push(self.exposures.between(t0, f.goal_current_at));
+                let decided_on = acted_on.unwrap_or(f.goal_current_at).min(f.goal_current_at);
+                self.frames_to_answer.push(self.exposures.ordinal(t0, decided_on));
                 self.pending = None;
             }
             (Some((t0, _)), since) if since != Some(t0) => {
@@ -448,9 +470,9 @@ fn grasp(rig: &mut Rig, object: &ObjectSpec, pour: bool, rng: &mut Rng) -> Grasp
     let mut quiet_since: Option<f64> = None;
     let mut lifted_at = None;
     rig.run_until(t_start + 6.0, &mut cap_violations, |r| {
-        let state = r.state();
+        let (state, acted_on) = (r.state(), r.acted_on());
         r.world(|w| {
-            watch.look(w, watched(state));
+            watch.look(w, watched(state), acted_on);
             dropped |= w.object.dropped;
             if let Some(t0) = w.object.contact_since {
                 if w.t >= t0 + w.params.lift_time_s {
@@ -483,10 +505,10 @@ fn grasp(rig: &mut Rig, object: &ObjectSpec, pour: bool, rng: &mut Rng) -> Grasp
             let add = ((t - last) * rate).min(total - poured);
             last = t;
             poured += add;
-            let state = r.state();
+            let (state, acted_on) = (r.state(), r.acted_on());
             r.world(|w| {
                 w.object.mass_kg += add / 1000.0;
-                watch.look(w, watched(state));
+                watch.look(w, watched(state), acted_on);
                 dropped |= w.object.dropped;
             });
             poured >= total || dropped || !state.is_grasping()
@@ -499,10 +521,10 @@ fn grasp(rig: &mut Rig, object: &ObjectSpec, pour: bool, rng: &mut Rng) -> Grasp
         let hold = rig.t() + rng.uniform(2.5, 4.0);
         rig.run_until(hold, &mut cap_violations, |r| {
             let t = r.t();
-            let state = r.state();
+            let (state, acted_on) = (r.state(), r.acted_on());
             r.world(|w| {
                 w.object.disturbance_n = if t >= jerk_at && t < jerk_at + jerk_for { jerk_n } else { 0.0 };
-                watch.look(w, watched(state));
+                watch.look(w, watched(state), acted_on);
                 dropped |= w.object.dropped;
             });
             dropped || !state.is_grasping()
@@ -511,9 +533,9 @@ fn grasp(rig: &mut Rig, object: &ObjectSpec, pour: bool, rng: &mut Rng) -> Grasp
         hold
     };
     rig.run_until(hold_until, &mut cap_violations, |r| {
-        let state = r.state();
+        let (state, acted_on) = (r.state(), r.acted_on());
         r.world(|w| {
-            watch.look(w, watched(state));
+            watch.look(w, watched(state), acted_on);
             dropped |= w.object.dropped;
         });
         dropped || !state.is_grasping()
