@@ -23,7 +23,7 @@ use crate::servo::finger::Mx64Finger;
 use crate::servo::mx64::TendonRange;
 use crate::sim::mx64::VirtualMx64;
 use crate::sim::physics::{World, G};
-use crate::sim::tactile::{PathStats, VirtualCamera};
+use crate::sim::tactile::{ExposureLog, PathStats, VirtualCamera};
 use crate::sim::wire::{InProcessServo, PortFault};
 use crate::sim::{Config as SimConfig, Sim};
 use crate::trial::{EndReason, Record};
@@ -202,7 +202,7 @@ pub(crate) struct Rig {
     /// When the camera exposes its frames.
     exposures: Exposures,
     /// The camera's newest exposures, by sequence number (`VirtualCamera::exposed`).
-    exposed: Arc<Mutex<std::collections::VecDeque<(u64, std::time::Instant)>>>,
+    exposed: ExposureLog,
 }
 
 /// The camera's exposure times: every period from its start, in simulated seconds (the period

@@ -117,8 +117,11 @@ pub struct VirtualCamera {
     /// Where a copy of each exposed frame goes, when someone records them.
     tap: Option<Arc<Mutex<Vec<Frame>>>>,
     /// The newest exposures' sequence numbers and capture instants (see [`VirtualCamera::exposed`]).
-    exposed: Arc<Mutex<std::collections::VecDeque<(u64, Instant)>>>,
+    exposed: ExposureLog,
 }
+
+/// The newest exposures of a [`VirtualCamera`], oldest first: sequence number, capture instant.
+pub type ExposureLog = Arc<Mutex<std::collections::VecDeque<(u64, Instant)>>>;
 
 /// How many of the newest exposures [`VirtualCamera::exposed`] keeps: more than are ever in flight.
 const EXPOSURES_KEPT: usize = 16;
@@ -175,7 +178,7 @@ impl VirtualCamera {
 
     /// Where the newest exposures are listed, by sequence number with their capture instant:
     /// what a frame the control loop names was exposed at, once the camera is its.
-    pub fn exposed(&self) -> Arc<Mutex<std::collections::VecDeque<(u64, Instant)>>> {
+    pub fn exposed(&self) -> ExposureLog {
         self.exposed.clone()
     }
 
