@@ -153,12 +153,13 @@ fn logit_of(out: &[TValue]) -> TractResult<f32> {
 
 #[cfg(test)]
 mod tests {
-    use super::rewrite::{without_unicast_kernels, AxisReduce};
+    use super::rewrite::{without_unicast_kernels, AxisReduce, Broadcast};
     use super::*;
     use crate::alloc_count::allocations;
     use crate::perception::{Percept, Perception, SlipDetector, TouchDetector};
     use crate::sensor::Frame;
     use crate::sim::physics::ContactState;
+    use tract_onnx::tract_core::ops::binary::TypedBinOp;
     use tract_onnx::tract_core::ops::nn::{Reduce, Reducer};
 
     fn model(name: &str) -> std::path::PathBuf {
@@ -262,7 +263,7 @@ mod tests {
     }
 
     #[test]
-    fn the_clip_plan_reduces_with_its_own_op_and_computes_the_same() {
+    fn the_clip_plan_reduces_and_broadcasts_with_its_own_ops_and_computes_the_same() {
         let path = model("slip_timesformer.onnx");
         let mut clip = WindowSlip::load(&path).unwrap();
         let nodes = clip.plan.model().nodes();
@@ -271,6 +272,10 @@ mod tests {
             .is_none_or(|r| r.axes.len() > 1 || !matches!(r.reducer, Reducer::Max | Reducer::Sum))));
         let replaced = nodes.iter().filter(|n| n.op_as::<AxisReduce>().is_some()).count();
         assert!(replaced >= 4, "the four softmax maxima at least, got {replaced}");
+        let generic = nodes.iter().filter(|n| n.op_as::<TypedBinOp>().is_some_and(|b| b.0.name() == "Mul")).count();
+        let broadcasts = nodes.iter().filter(|n| n.op_as::<Broadcast>().is_some()).count();
+        assert_eq!(generic, 0, "every f32 Mul runs as Broadcast");
+        assert!(broadcasts >= 10, "the layer norms' and the time attention's products at least, got {broadcasts}");
         // The same file planned by tract alone (but for the unicast kernel it cannot run).
         let shape = [1, clip.spec().frames, 3, 48, 64];
         let mut m = tract_onnx::onnx().model_for_path(&path).unwrap();

@@ -9,7 +9,7 @@ use tract_onnx::tract_core::ops::nn::{Reduce, Reducer};
 
 /// Every rewrite below, in order.
 pub(super) fn rewrite(model: TypedModel) -> TypedModel {
-    with_axis_reductions(without_unicast_kernels(model))
+    with_broadcast_loops(with_axis_reductions(without_unicast_kernels(model)))
 }
 
 /// tract 0.21's optimised kernel for element-wise ops on operands of one shape (`OptBinUnicast`)
@@ -137,6 +137,224 @@ impl TypedOp for AxisReduce {
     as_op!();
 }
 
+/// tract 0.21 runs an element-wise op whose operands differ in shape (and, after
+/// [`without_unicast_kernels`], every one) as its generic `TypedBinOp`, which walks the operands
+/// through ndarray's broadcasting, value by value: on our clip transformer's small tensors the
+/// largest share of its run after the matrix products (`models/EXPERIMENTS.md`). Every f32
+/// `Add`, `Sub` and `Mul` runs as [`Broadcast`] instead: the same operation on the same pairs
+/// of values, in strided loops.
+fn with_broadcast_loops(mut model: TypedModel) -> TypedModel {
+    let f32_inputs: Vec<bool> = model
+        .nodes()
+        .iter()
+        .map(|node| {
+            node.inputs.len() == 2
+                && node.inputs.iter().all(|i| model.outlet_fact(*i).is_ok_and(|f| f.datum_type == f32::datum_type()))
+        })
+        .collect();
+    for (node, f32_inputs) in model.nodes_mut().iter_mut().zip(f32_inputs) {
+        let Some(TypedBinOp(binop, out_type)) = node.op_as::<TypedBinOp>() else { continue };
+        if !f32_inputs || out_type.is_some_and(|t| t != f32::datum_type()) {
+            continue;
+        }
+        let kind = match binop.name() {
+            "Add" => Arithmetic::Add,
+            "Sub" => Arithmetic::Sub,
+            "Mul" => Arithmetic::Mul,
+            _ => continue,
+        };
+        node.op = Box::new(Broadcast { kind });
+    }
+    model
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum Arithmetic {
+    Add,
+    Sub,
+    Mul,
+}
+
+/// Two f32 tensors combined value by value, broadcast against each other as numpy does.
+#[derive(Clone, Debug)]
+pub(super) struct Broadcast {
+    pub kind: Arithmetic,
+}
+
+impl Op for Broadcast {
+    fn name(&self) -> Cow<'_, str> {
+        format!("Broadcast<{:?}>", self.kind).into()
+    }
+
+    op_as_typed_op!();
+}
+
+impl EvalOp for Broadcast {
+    fn is_stateless(&self) -> bool {
+        true
+    }
+
+    fn eval(&self, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+        let (a, b) = args_2!(inputs);
+        let shape = tract_onnx::tract_core::broadcast::multi_broadcast(&[a.shape(), b.shape()])?;
+        let walk = Walk::new(&shape, a.shape(), b.shape());
+        // Into `a`'s own values where it has the result's shape (as tract's op does), so that
+        // a frame allocates no more than before.
+        let out = if a.shape() == &*shape {
+            let mut a = a.into_tensor();
+            let x = a.as_slice_mut::<f32>()?;
+            let y = b.as_slice::<f32>()?;
+            match self.kind {
+                Arithmetic::Add => walk.in_place(x, y, |a, b| a + b),
+                Arithmetic::Sub => walk.in_place(x, y, |a, b| a - b),
+                Arithmetic::Mul => walk.in_place(x, y, |a, b| a * b),
+            }
+            a
+        } else {
+            let mut out = Tensor::zero::<f32>(&shape)?;
+            let (x, y, z) = (a.as_slice::<f32>()?, b.as_slice::<f32>()?, out.as_slice_mut::<f32>()?);
+            match self.kind {
+                Arithmetic::Add => walk.out_of_place(x, y, z, |a, b| a + b),
+                Arithmetic::Sub => walk.out_of_place(x, y, z, |a, b| a - b),
+                Arithmetic::Mul => walk.out_of_place(x, y, z, |a, b| a * b),
+            }
+            out
+        };
+        Ok(tvec!(out.into_tvalue()))
+    }
+}
+
+impl TypedOp for Broadcast {
+    fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
+        ensure!(inputs.iter().all(|f| f.datum_type == f32::datum_type()), "Broadcast takes two f32 tensors");
+        let shape = tract_onnx::tract_core::broadcast::multi_broadcast(&[&*inputs[0].shape, &*inputs[1].shape])?;
+        Ok(tvec!(f32::fact(shape)))
+    }
+
+    as_op!();
+}
+
+/// How a broadcast visits its operands: the result's axes merged where both operands step
+/// through them as through one, the last of them walked by a plain loop, the rest counted.
+struct Walk {
+    /// The merged axes' lengths, outermost first; each operand's step along each (0 where it
+    /// is broadcast).
+    lengths: TVec<usize>,
+    steps: [TVec<usize>; 2],
+}
+
+impl Walk {
+    fn new(shape: &[usize], a: &[usize], b: &[usize]) -> Walk {
+        // An operand's step along each of the result's axes: its row-major stride, or 0 where
+        // it has length 1 there or lacks the axis (numpy aligns shapes at their last axes).
+        let steps_of = |own: &[usize]| -> TVec<usize> {
+            let pad = shape.len() - own.len();
+            let mut steps: TVec<usize> = tvec![0; shape.len()];
+            let mut stride = 1;
+            for k in (0..own.len()).rev() {
+                if own[k] != 1 {
+                    steps[pad + k] = stride;
+                }
+                stride *= own[k];
+            }
+            steps
+        };
+        let (sa, sb) = (steps_of(a), steps_of(b));
+        let (mut lengths, mut steps): (TVec<usize>, [TVec<usize>; 2]) = (tvec![], [tvec![], tvec![]]);
+        for k in 0..shape.len() {
+            if shape[k] == 1 {
+                continue;
+            }
+            // This axis joins the one outside it where both operands step over the outer one by
+            // the whole of this one: the two are walked as one, at this one's steps.
+            if let (Some(&ia), Some(&ib)) = (steps[0].last(), steps[1].last()) {
+                if ia == sa[k] * shape[k] && ib == sb[k] * shape[k] {
+                    *lengths.last_mut().expect("an axis before") *= shape[k];
+                    (*steps[0].last_mut().expect("an axis before"), *steps[1].last_mut().expect("an axis before")) =
+                        (sa[k], sb[k]);
+                    continue;
+                }
+            }
+            lengths.push(shape[k]);
+            steps[0].push(sa[k]);
+            steps[1].push(sb[k]);
+        }
+        Walk { lengths, steps }
+    }
+
+    /// Calls `f` with the offsets into a and b of each run along the innermost axis, and where
+    /// the run's values go in the result.
+    fn runs(&self, mut f: impl FnMut(usize, usize, usize)) {
+        let rank = self.lengths.len();
+        if self.lengths.contains(&0) {
+            return;
+        }
+        if rank == 0 {
+            return f(0, 0, 0);
+        }
+        let inner = self.lengths[rank - 1];
+        let outer = &self.lengths[..rank - 1];
+        let mut index: TVec<usize> = tvec![0; outer.len()];
+        let (mut oa, mut ob, mut oz) = (0, 0, 0);
+        loop {
+            f(oa, ob, oz);
+            oz += inner;
+            // The next index among the outer axes, last fastest.
+            let mut k = outer.len();
+            loop {
+                if k == 0 {
+                    return;
+                }
+                k -= 1;
+                index[k] += 1;
+                oa += self.steps[0][k];
+                ob += self.steps[1][k];
+                if index[k] < outer[k] {
+                    break;
+                }
+                oa -= self.steps[0][k] * outer[k];
+                ob -= self.steps[1][k] * outer[k];
+                index[k] = 0;
+            }
+        }
+    }
+
+    fn inner(&self) -> (usize, usize, usize) {
+        let rank = self.lengths.len();
+        if rank == 0 {
+            return (1, 0, 0);
+        }
+        (self.lengths[rank - 1], self.steps[0][rank - 1], self.steps[1][rank - 1])
+    }
+
+    /// `z` ← f(a, b) value by value.
+    fn out_of_place(&self, a: &[f32], b: &[f32], z: &mut [f32], f: impl Fn(f32, f32) -> f32) {
+        let (n, ia, ib) = self.inner();
+        self.runs(|oa, ob, oz| {
+            let z = &mut z[oz..oz + n];
+            match (ia, ib) {
+                (1, 1) => z.iter_mut().zip(&a[oa..oa + n]).zip(&b[ob..ob + n]).for_each(|((z, &a), &b)| *z = f(a, b)),
+                (1, 0) => z.iter_mut().zip(&a[oa..oa + n]).for_each(|(z, &a)| *z = f(a, b[ob])),
+                (0, 1) => z.iter_mut().zip(&b[ob..ob + n]).for_each(|(z, &b)| *z = f(a[oa], b)),
+                _ => z.iter_mut().enumerate().for_each(|(i, z)| *z = f(a[oa + i * ia], b[ob + i * ib])),
+            }
+        });
+    }
+
+    /// `a` ← f(a, b) value by value, `a` having the result's shape.
+    fn in_place(&self, a: &mut [f32], b: &[f32], f: impl Fn(f32, f32) -> f32) {
+        let (n, _, ib) = self.inner();
+        self.runs(|_, ob, oz| {
+            let a = &mut a[oz..oz + n];
+            match ib {
+                1 => a.iter_mut().zip(&b[ob..ob + n]).for_each(|(a, &b)| *a = f(*a, b)),
+                0 => a.iter_mut().for_each(|a| *a = f(*a, b[ob])),
+                _ => a.iter_mut().enumerate().for_each(|(i, a)| *a = f(*a, b[ob + i * ib])),
+            }
+        });
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -164,5 +382,60 @@ mod tests {
         assert_eq!(reduce(nan, 0, Reduction::Max).as_slice::<f32>().unwrap(), [4.0]);
         let empty = Tensor::zero::<f32>(&[2, 0]).unwrap();
         assert_eq!(reduce(empty, 1, Reduction::Sum).as_slice::<f32>().unwrap(), [0.0, 0.0], "an empty sum is 0");
+    }
+
+    #[test]
+    fn broadcasts_give_tracts_values_exactly() {
+        use tract_onnx::tract_core::ops::binary::BinMiniOp;
+        use tract_onnx::tract_core::ops::math::{Add, Mul, Sub};
+        let mut seed = 0x9E37_79B9_7F4A_7C15u64;
+        let mut tensor = |shape: &[usize]| {
+            let n = shape.iter().product();
+            let values: Vec<f32> = (0..n)
+                .map(|_| {
+                    seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+                    (seed >> 40) as f32 / (1u64 << 24) as f32 * 8.0 - 4.0
+                })
+                .collect();
+            tract_ndarray::ArrayD::from_shape_vec(shape, values).unwrap().into_tensor()
+        };
+        // The clip transformer's pairs, and the other ways shapes broadcast: a missing axis, a
+        // scalar, both operands broadcast along one axis, a result with axes of length 1, an
+        // empty result.
+        let pairs: &[(&[usize], &[usize])] = &[
+            (&[48, 1, 4, 2, 16], &[48, 4, 4, 2, 1]),
+            (&[48, 4, 1, 2, 16], &[48, 1, 4, 2, 16]),
+            (&[48, 4, 4, 2, 1], &[48, 4, 1, 2, 1]),
+            (&[4, 48, 32], &[1, 1, 32]),
+            (&[4, 48, 32], &[4, 1, 32]),
+            (&[4, 2, 48, 48], &[4, 2, 48, 48]),
+            (&[1, 1, 32], &[4, 48, 32]),
+            (&[3, 5], &[5]),
+            (&[3, 1], &[1, 7]),
+            (&[2, 1, 3], &[1, 4, 1]),
+            (&[], &[6, 2]),
+            (&[1, 1], &[1, 1]),
+            (&[2, 3], &[]),
+            (&[0, 3], &[1, 3]),
+        ];
+        let ops: [(Arithmetic, Box<dyn BinMiniOp>); 3] =
+            [(Arithmetic::Add, Box::new(Add)), (Arithmetic::Sub, Box::new(Sub)), (Arithmetic::Mul, Box::new(Mul))];
+        for &(sa, sb) in pairs {
+            let (a, b) = (tensor(sa), tensor(sb));
+            for (kind, binop) in &ops {
+                let inputs = || tvec!(a.clone().into_tvalue(), b.clone().into_tvalue());
+                // tract's op takes operands of one rank (its typed graphs add the axes).
+                let rank = sa.len().max(sb.len());
+                let padded = |t: &Tensor| {
+                    let mut shape = vec![1; rank - t.rank()];
+                    shape.extend_from_slice(t.shape());
+                    t.clone().into_shape(&shape).unwrap().into_tvalue()
+                };
+                let tracts = TypedBinOp(binop.clone(), None).eval(tvec!(padded(&a), padded(&b))).unwrap().remove(0);
+                let tracts = tracts.into_tensor();
+                let ours = Broadcast { kind: *kind }.eval(inputs()).unwrap().remove(0).into_tensor();
+                assert_eq!(ours, tracts, "{kind:?} of {sa:?} and {sb:?}");
+            }
+        }
     }
 }
