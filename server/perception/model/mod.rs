@@ -153,12 +153,13 @@ fn logit_of(out: &[TValue]) -> TractResult<f32> {
 
 #[cfg(test)]
 mod tests {
-    use super::rewrite::{without_unicast_kernels, AxisReduce, Broadcast};
+    use super::rewrite::{without_unicast_kernels, AxisRange, AxisReduce, Broadcast};
     use super::*;
     use crate::alloc_count::allocations;
     use crate::perception::{Percept, Perception, SlipDetector, TouchDetector};
     use crate::sensor::Frame;
     use crate::sim::physics::ContactState;
+    use tract_onnx::tract_core::ops::array::{Gather, Slice};
     use tract_onnx::tract_core::ops::binary::TypedBinOp;
     use tract_onnx::tract_core::ops::nn::{Reduce, Reducer};
 
@@ -263,7 +264,7 @@ mod tests {
     }
 
     #[test]
-    fn the_clip_plan_reduces_and_broadcasts_with_its_own_ops_and_computes_the_same() {
+    fn the_clip_plan_runs_the_loaders_own_ops_and_computes_the_same() {
         let path = model("slip_timesformer.onnx");
         let mut clip = WindowSlip::load(&path).unwrap();
         let nodes = clip.plan.model().nodes();
@@ -276,6 +277,12 @@ mod tests {
         let broadcasts = nodes.iter().filter(|n| n.op_as::<Broadcast>().is_some()).count();
         assert_eq!(generic, 0, "every f32 Mul runs as Broadcast");
         assert!(broadcasts >= 10, "the layer norms' and the time attention's products at least, got {broadcasts}");
+        let ranges = nodes.iter().filter(|n| n.op_as::<AxisRange>().is_some()).count();
+        assert!(
+            nodes.iter().all(|n| !n.op_is::<Slice>() && !n.op_is::<Gather>()),
+            "every slice and pick is copied in runs"
+        );
+        assert!(ranges >= 13, "the attention's twelve slices and the pick of the last frame's tokens, got {ranges}");
         // The same file planned by tract alone (but for the unicast kernel it cannot run).
         let shape = [1, clip.spec().frames, 3, 48, 64];
         let mut m = tract_onnx::onnx().model_for_path(&path).unwrap();

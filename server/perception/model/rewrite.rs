@@ -4,12 +4,13 @@
 use std::borrow::Cow;
 use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::*;
-use tract_onnx::tract_core::ops::binary::{OptBinUnicast, TypedBinOp};
+use tract_onnx::tract_core::ops::array::{Gather, Slice};
+use tract_onnx::tract_core::ops::binary::{OptBinByScalar, OptBinUnicast, TypedBinOp};
 use tract_onnx::tract_core::ops::nn::{Reduce, Reducer};
 
 /// Every rewrite below, in order.
 pub(super) fn rewrite(model: TypedModel) -> TypedModel {
-    with_broadcast_loops(with_axis_reductions(without_unicast_kernels(model)))
+    with_copied_ranges(with_broadcast_loops(with_axis_reductions(without_unicast_kernels(model))))
 }
 
 /// tract 0.21's optimised kernel for element-wise ops on operands of one shape (`OptBinUnicast`)
@@ -31,23 +32,28 @@ pub(super) fn without_unicast_kernels(mut model: TypedModel) -> TypedModel {
 /// a softmax's ReduceMax allocates once per row, and those were the plan's most expensive nodes. (Which axis a reduction runs over
 /// after optimisation is tract's choice: it moves axes to save transposes.) Every f32 `Max` or
 /// `Sum` over one axis runs as [`AxisReduce`] instead: one allocation, its output, and a plain
-/// loop.
+/// loop. `MeanOfSquares` over the last axis (a layer norm's variance) squares a copy of the
+/// whole input and sums its rows with tract's vectorised kernel, boxing a new kernel for each
+/// row: [`AxisReduce`] squares a row at a time and sums it with that same kernel, boxed once.
 fn with_axis_reductions(mut model: TypedModel) -> TypedModel {
-    let f32_input: Vec<bool> = model
+    // Each node's first input's rank, where it is f32.
+    let f32_input: Vec<Option<usize>> = model
         .nodes()
         .iter()
         .map(|node| {
             let fact = node.inputs.first().and_then(|i| model.outlet_fact(*i).ok());
-            fact.is_some_and(|f| f.datum_type == f32::datum_type())
+            fact.filter(|f| f.datum_type == f32::datum_type()).map(|f| f.rank())
         })
         .collect();
     for (node, f32_input) in model.nodes_mut().iter_mut().zip(f32_input) {
-        let Some(reduce) = node.op_as::<Reduce>().filter(|r| f32_input && r.axes.len() == 1) else {
+        let Some(rank) = f32_input else { continue };
+        let Some(reduce) = node.op_as::<Reduce>().filter(|r| r.axes.len() == 1) else {
             continue;
         };
         let kind = match reduce.reducer {
             Reducer::Max => Reduction::Max,
             Reducer::Sum => Reduction::Sum,
+            Reducer::MeanOfSquares if reduce.axes[0] + 1 == rank => Reduction::MeanOfSquaresOfRows,
             _ => continue,
         };
         node.op = Box::new(AxisReduce { axis: reduce.axes[0], kind });
@@ -60,6 +66,8 @@ pub(super) enum Reduction {
     /// The largest value; NaN values are ignored unless all are NaN.
     Max,
     Sum,
+    /// The mean of the squares over the last axis, summed as tract sums them.
+    MeanOfSquaresOfRows,
 }
 
 /// An f32 tensor reduced over one axis, kept with size 1 (as tract's `Reduce` keeps it).
@@ -90,15 +98,41 @@ impl EvalOp for AxisReduce {
         let mut out_shape: TVec<usize> = shape.into();
         out_shape[self.axis] = 1;
         let mut out = Tensor::zero::<f32>(&out_shape)?;
+        if self.kind == Reduction::MeanOfSquaresOfRows {
+            ensure!(inner == 1, "MeanOfSquaresOfRows over axis {} of shape {shape:?}", self.axis);
+            mean_of_squares_of_rows(input.into_tensor(), out.as_slice_mut::<f32>()?, n)?;
+            return Ok(tvec!(out.into_tvalue()));
+        }
         let (x, y) = (input.as_slice::<f32>()?, out.as_slice_mut::<f32>()?);
         // Each kind has a loop of its own, so that its step inlines (through a function pointer
         // each value would be a call).
         match self.kind {
             Reduction::Max => reduce_into(x, y, (n, inner), f32::NAN, f32::max),
             Reduction::Sum => reduce_into(x, y, (n, inner), 0.0, |a, b| a + b),
+            Reduction::MeanOfSquaresOfRows => unreachable!("reduced above"),
         }
         Ok(tvec!(out.into_tvalue()))
     }
+}
+
+/// `y` ← the mean of the squares of each row of `n` values of `x`, as tract 0.21 computes it:
+/// the squares summed by its vectorised kernel, times the ratio of the lengths. The kernel's
+/// sum depends on where a row lies against its vector alignment, so the squares are made where
+/// tract makes them, in a tensor of `x`'s shape (here `x`'s own, unless it is shared).
+fn mean_of_squares_of_rows(mut x: Tensor, y: &mut [f32], n: usize) -> TractResult<()> {
+    let x = x.as_slice_mut::<f32>()?;
+    if n == 0 {
+        // tract's ratio of lengths is then 0 / 0.
+        y.fill(f32::NAN);
+        return Ok(());
+    }
+    let sum = (tract_onnx::tract_core::tract_linalg::ops().sum_f32)();
+    let norm = y.len() as f32 / x.len() as f32;
+    x.iter_mut().for_each(|v| *v *= *v);
+    for (acc, row) in y.iter_mut().zip(x.chunks_exact(n)) {
+        *acc = sum.run_with_params(row, ())? * norm;
+    }
+    Ok(())
 }
 
 /// `y` (outer×`inner`) ← `x` (outer×`n`×`inner`) folded over its middle axis from `start`,
@@ -139,8 +173,9 @@ impl TypedOp for AxisReduce {
 
 /// tract 0.21 runs an element-wise op whose operands differ in shape (and, after
 /// [`without_unicast_kernels`], every one) as its generic `TypedBinOp`, which walks the operands
-/// through ndarray's broadcasting, value by value: on our clip transformer's small tensors the
-/// largest share of its run after the matrix products (`models/EXPERIMENTS.md`). Every f32
+/// through ndarray's broadcasting, value by value, and one by a value per row (`OptBinByScalar`:
+/// a layer norm's centring and scaling) as a kernel call per row: on our clip transformer's
+/// small tensors the largest share of its run after the matrix products (`models/EXPERIMENTS.md`). Every f32
 /// `Add`, `Sub` and `Mul` runs as [`Broadcast`] instead: the same operation on the same pairs
 /// of values, in strided loops.
 fn with_broadcast_loops(mut model: TypedModel) -> TypedModel {
@@ -153,8 +188,13 @@ fn with_broadcast_loops(mut model: TypedModel) -> TypedModel {
         })
         .collect();
     for (node, f32_inputs) in model.nodes_mut().iter_mut().zip(f32_inputs) {
-        let Some(TypedBinOp(binop, out_type)) = node.op_as::<TypedBinOp>() else { continue };
-        if !f32_inputs || out_type.is_some_and(|t| t != f32::datum_type()) {
+        let binop = match (node.op_as::<TypedBinOp>(), node.op_as::<OptBinByScalar>()) {
+            (Some(TypedBinOp(binop, None)), _) => binop,
+            (Some(TypedBinOp(binop, Some(out_type))), _) if *out_type == f32::datum_type() => binop,
+            (_, Some(by_scalar)) => &by_scalar.binop,
+            _ => continue,
+        };
+        if !f32_inputs {
             continue;
         }
         let kind = match binop.name() {
@@ -355,6 +395,121 @@ impl Walk {
     }
 }
 
+/// tract 0.21 copies a `Slice` of a tensor through ndarray's strided assignment, and a `Gather`
+/// at one index value by value, building each value's coordinates: our clip transformer's slices
+/// of the attention's queries, keys and values, and its pick of the last frame's tokens. Where
+/// the tensor is f32 (and a `Slice`'s bounds known at load), each runs as [`AxisRange`]: the same
+/// values, copied a run at a time.
+fn with_copied_ranges(mut model: TypedModel) -> TypedModel {
+    let f32_data: Vec<bool> = model
+        .nodes()
+        .iter()
+        .map(|node| {
+            let fact = |k: usize| node.inputs.get(k).and_then(|i| model.outlet_fact(*i).ok());
+            let data = fact(0).is_some_and(|f| f.datum_type == f32::datum_type());
+            // A Gather's index: one value (rank 0) of i64.
+            let index =
+                node.op_is::<Slice>() || fact(1).is_some_and(|f| f.datum_type == i64::datum_type() && f.rank() == 0);
+            data && index
+        })
+        .collect();
+    for (node, f32_data) in model.nodes_mut().iter_mut().zip(f32_data) {
+        if !f32_data {
+            continue;
+        }
+        let range = if let Some(slice) = node.op_as::<Slice>() {
+            match (slice.start.to_usize(), slice.end.to_usize()) {
+                (Ok(start), Ok(end)) if start <= end => AxisRange { axis: slice.axis, at: At::Range(start, end) },
+                _ => continue,
+            }
+        } else if let Some(gather) = node.op_as::<Gather>() {
+            AxisRange { axis: gather.axis, at: At::Index }
+        } else {
+            continue;
+        };
+        node.op = Box::new(range);
+    }
+    model
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum At {
+    /// The indices `start..end`, the axis kept (a `Slice`).
+    Range(usize, usize),
+    /// The index given as the second input, the axis dropped (a `Gather` at one index; a
+    /// negative one counts from the end).
+    Index,
+}
+
+/// Part of an f32 tensor along one axis.
+#[derive(Clone, Debug)]
+pub(super) struct AxisRange {
+    pub axis: usize,
+    pub at: At,
+}
+
+impl Op for AxisRange {
+    fn name(&self) -> Cow<'_, str> {
+        format!("AxisRange<{:?}>", self.at).into()
+    }
+
+    op_as_typed_op!();
+}
+
+impl EvalOp for AxisRange {
+    fn is_stateless(&self) -> bool {
+        true
+    }
+
+    fn eval(&self, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+        let shape = inputs[0].shape();
+        ensure!(self.axis < shape.len(), "AxisRange on axis {} of shape {shape:?}", self.axis);
+        let n = shape[self.axis];
+        let (start, end) = match self.at {
+            At::Range(start, end) => (start, end),
+            At::Index => {
+                let k = *inputs.get(1).context("a Gather's index")?.to_scalar::<i64>()?;
+                let k = if k < 0 { k + n as i64 } else { k };
+                ensure!((0..n as i64).contains(&k), "Gather at {k} of an axis of {n}");
+                (k as usize, k as usize + 1)
+            }
+        };
+        ensure!(start <= end && end <= n, "range {start}..{end} of an axis of {n}");
+        let mut out_shape: TVec<usize> = shape.into();
+        out_shape[self.axis] = end - start;
+        let mut out = Tensor::zero::<f32>(&out_shape)?;
+        let inner: usize = shape[self.axis + 1..].iter().product();
+        let (x, y) = (inputs[0].as_slice::<f32>()?, out.as_slice_mut::<f32>()?);
+        let run = (end - start) * inner;
+        if run > 0 {
+            for (o, dst) in y.chunks_exact_mut(run).enumerate() {
+                dst.copy_from_slice(&x[(o * n + start) * inner..][..run]);
+            }
+        }
+        if self.at == At::Index {
+            out_shape.remove(self.axis);
+            out = out.into_shape(&out_shape)?;
+        }
+        Ok(tvec!(out.into_tvalue()))
+    }
+}
+
+impl TypedOp for AxisRange {
+    fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
+        let input = inputs[0];
+        ensure!(input.datum_type == f32::datum_type(), "AxisRange takes an f32 tensor");
+        ensure!(self.axis < input.rank(), "AxisRange on axis {} of a rank {} tensor", self.axis, input.rank());
+        let mut shape: TVec<TDim> = input.shape.to_tvec();
+        match self.at {
+            At::Range(start, end) => shape[self.axis] = (end - start).to_dim(),
+            At::Index => drop(shape.remove(self.axis)),
+        }
+        Ok(tvec!(f32::fact(shape)))
+    }
+
+    as_op!();
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -378,6 +533,11 @@ mod tests {
                 .insert_axis(tract_ndarray::Axis(axis));
             assert_eq!(max, expected.into_tensor(), "max over axis {axis}");
         }
+        // The mean of squares over the last axis, against tract's own op to the bit.
+        let rows =
+            tract_ndarray::Array3::from_shape_fn((2, 3, 37), |(a, b, c)| ((a * 37 + b * 5 + c) as f32).sin() * 3.0);
+        let tracts = Reduce::new(tvec![2], Reducer::MeanOfSquares).eval(tvec!(rows.clone().into_tvalue())).unwrap();
+        assert_eq!(reduce(rows.into_tensor(), 2, Reduction::MeanOfSquaresOfRows), tracts[0].clone().into_tensor());
         let nan = tensor1(&[f32::NAN, 4.0, f32::NAN]);
         assert_eq!(reduce(nan, 0, Reduction::Max).as_slice::<f32>().unwrap(), [4.0]);
         let empty = Tensor::zero::<f32>(&[2, 0]).unwrap();
@@ -436,6 +596,32 @@ mod tests {
                 let ours = Broadcast { kind: *kind }.eval(inputs()).unwrap().remove(0).into_tensor();
                 assert_eq!(ours, tracts, "{kind:?} of {sa:?} and {sb:?}");
             }
+        }
+    }
+
+    #[test]
+    fn ranges_and_picks_along_an_axis_give_tracts_values() {
+        use tract_onnx::tract_core::plan::SessionState;
+        let x =
+            tract_ndarray::Array4::from_shape_fn((3, 4, 5, 2), |(a, b, c, d)| (1000 * a + 100 * b + 10 * c + d) as f32)
+                .into_tensor();
+        let session = SessionState::default();
+        for axis in 0..4 {
+            let n = x.shape()[axis];
+            for (start, end) in [(0, n), (1, n), (0, 1), (n - 1, n), (1, 1)] {
+                let tracts = Slice::new(axis, start, end).eval_with_session(&session, tvec!(x.clone().into_tvalue()));
+                let ours = AxisRange { axis, at: At::Range(start, end) }.eval(tvec!(x.clone().into_tvalue()));
+                assert_eq!(ours.unwrap()[0], tracts.unwrap()[0], "slice {start}..{end} of axis {axis}");
+            }
+            for k in [0, n as i64 - 1, -1, -(n as i64)] {
+                let inputs = || tvec!(x.clone().into_tvalue(), tensor0(k).into_tvalue());
+                let tracts = Gather::new(axis).eval(inputs()).unwrap();
+                let ours = AxisRange { axis, at: At::Index }.eval(inputs()).unwrap();
+                assert_eq!(ours[0], tracts[0], "pick {k} of axis {axis}");
+            }
+            let beyond =
+                AxisRange { axis, at: At::Index }.eval(tvec!(x.clone().into_tvalue(), tensor0(n as i64).into_tvalue()));
+            assert!(beyond.is_err(), "an index past the axis is an error, not a read past the tensor");
         }
     }
 }
