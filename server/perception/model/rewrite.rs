@@ -34,7 +34,8 @@ pub(super) fn without_unicast_kernels(mut model: TypedModel) -> TypedModel {
 /// `Sum` over one axis runs as [`AxisReduce`] instead: one allocation, its output, and a plain
 /// loop. `MeanOfSquares` over the last axis (a layer norm's variance) squares a copy of the
 /// whole input and sums its rows with tract's vectorised kernel, boxing a new kernel for each
-/// row: [`AxisReduce`] squares a row at a time and sums it with that same kernel, boxed once.
+/// row: [`AxisReduce`] squares its input in place (unless it is shared) and sums the rows with
+/// that same kernel, boxed once.
 fn with_axis_reductions(mut model: TypedModel) -> TypedModel {
     // Each node's first input's rank, where it is f32.
     let f32_input: Vec<Option<usize>> = model
@@ -175,9 +176,9 @@ impl TypedOp for AxisReduce {
 /// [`without_unicast_kernels`], every one) as its generic `TypedBinOp`, which walks the operands
 /// through ndarray's broadcasting, value by value, and one by a value per row (`OptBinByScalar`:
 /// a layer norm's centring and scaling) as a kernel call per row: on our clip transformer's
-/// small tensors the largest share of its run after the matrix products (`models/EXPERIMENTS.md`). Every f32
-/// `Add`, `Sub` and `Mul` runs as [`Broadcast`] instead: the same operation on the same pairs
-/// of values, in strided loops.
+/// small tensors the largest share of its run after the matrix products
+/// (`models/EXPERIMENTS.md`). Every f32 `Add`, `Sub` and `Mul` runs as [`Broadcast`] instead:
+/// the same operation on the same pairs of values, in strided loops.
 fn with_broadcast_loops(mut model: TypedModel) -> TypedModel {
     let f32_inputs: Vec<bool> = model
         .nodes()
