@@ -144,7 +144,8 @@ struct ClosedLoopArgs {
     /// time.
     #[arg(long)]
     real_path: bool,
-    /// Record every grasp's frames, as rendered and with their ground truth, under DIR (new or
+    /// Record every grasp's frames as the detectors saw them (as rendered, or with --real-path
+    /// as decoded), with their ground truth, under DIR (new or
     /// empty), as a labelled dataset laid out like the real recordings: `grasps.csv` and one
     /// video per grasp, labelled `slip` if the object slid. `eval features` and the training
     /// scripts read it (models/README.md).

@@ -53,8 +53,9 @@ pub struct Options {
     /// Frames take the real sensor's path: the camera's 3280×2464 MJPEG, its USB transfer and
     /// the decode (`sim::tactile::VirtualCamera::real_path`).
     pub real_path: bool,
-    /// Record every grasp's frames (as rendered, with their ground truth) under this folder, as
-    /// a labelled dataset for training ([`record`]).
+    /// Record every grasp's frames as the detectors saw them (as rendered, or decoded on the
+    /// real path), with their ground truth, under this folder, as a labelled dataset for
+    /// training ([`record`]).
     pub record: Option<PathBuf>,
 }
 

@@ -182,8 +182,9 @@ impl VirtualCamera {
         self.exposed.clone()
     }
 
-    /// Keeps a copy of every exposed frame, with its ground truth, as rendered (before the real
-    /// path, if the frames take it); returns where they gather. The taker empties it.
+    /// Keeps a copy of every exposed frame, with its ground truth, as the detectors get it: as
+    /// rendered, or on the real path as decoded (a frame the decoder dropped is not kept);
+    /// returns where they gather. The taker empties it.
     pub fn tap(&mut self) -> Arc<Mutex<Vec<Frame>>> {
         let frames = Arc::new(Mutex::new(Vec::new()));
         self.tap = Some(frames.clone());
@@ -210,7 +211,7 @@ impl VirtualCamera {
     /// Puts `frame`, exposed and encoded as `jpeg`, on the real path: over the wire, then
     /// through the decoder once it is free (see [`CameraPath`]), which decodes over its pixels.
     fn send(&mut self, mut frame: Frame, jpeg: &[u8]) {
-        let (period, clock) = (self.period, &self.clock);
+        let (period, clock, tap) = (self.period, &self.clock, &self.tap);
         let Some(path) = self.path.as_mut() else { return };
         let arrives = frame.captured + Duration::from_secs_f64(jpeg.len() as f64 / USB_BYTES_PER_S);
         let starts = path.decoder_free.map_or(arrives, |free| free.max(arrives));
@@ -229,10 +230,20 @@ impl VirtualCamera {
         stats.jpeg_bytes.push(jpeg.len() as f64);
         stats.transfer_ms.push((arrives - frame.captured).as_secs_f64() * 1e3);
         stats.decode_ms.push(took.as_secs_f64() * 1e3);
+        if decoded.is_ok() {
+            keep(tap, clock, &frame);
+        }
         let frame = decoded
             .map(|()| frame)
             .map_err(|e| SensorError::Lost(format!("the simulated camera's frame did not decode: {e}")));
         path.in_flight.push_back((frame, ready));
+    }
+}
+
+/// Puts a copy of `frame` where `tap` gathers them, if someone records them; off the clock.
+fn keep(tap: &Option<Arc<Mutex<Vec<Frame>>>>, clock: &VirtualClock, frame: &Frame) {
+    if let Some(tap) = tap {
+        clock.excluding(|| tap.lock().unwrap_or_else(|e| e.into_inner()).push(frame.clone()));
     }
 }
 
@@ -331,10 +342,8 @@ impl TactileSource for VirtualCamera {
             exposed.push_back((seq, captured));
         }
         let frame = Frame { seq, captured, width: FRAME_WIDTH, height: FRAME_HEIGHT, rgb, truth: Some(truth) };
-        if let Some(tap) = &self.tap {
-            self.clock.excluding(|| tap.lock().unwrap_or_else(|e| e.into_inner()).push(frame.clone()));
-        }
         if self.path.is_none() {
+            keep(&self.tap, &self.clock, &frame);
             return Ok(Some(frame));
         }
         let jpeg = self.clock.excluding(|| camera_mjpeg(&frame.rgb));
@@ -409,6 +418,7 @@ mod tests {
         let sim = Sim::new(&SimConfig::default(), clock.now());
         let mut camera = VirtualCamera::new(sim, clock.clone(), 25.0, 1);
         let stats = camera.real_path();
+        let tap = camera.tap();
         // Exposed at once, but its bytes are still on the wire, then in the decoder.
         let before = clock.now();
         assert!(camera.poll_frame(clock.now()).unwrap().is_none());
@@ -442,5 +452,10 @@ mod tests {
         let mse = frame.rgb.iter().zip(&rendered.rgb).map(|(a, b)| (*a as f64 - *b as f64).powi(2)).sum::<f64>()
             / frame.rgb.len() as f64;
         assert!(10.0 * (255.0f64.powi(2) / mse).log10() > 35.0, "MSE {mse:.1}");
+        // A recording keeps the frame the detectors got, decoded, with its truth.
+        let kept = std::mem::take(&mut *tap.lock().unwrap());
+        let first = kept.first().expect("the tap kept the exposed frame");
+        assert_eq!((first.seq, &first.rgb, first.truth), (frame.seq, &frame.rgb, frame.truth));
+        assert_ne!(first.rgb, rendered.rgb, "the decoded frame, not the rendered one");
     }
 }
