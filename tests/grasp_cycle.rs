@@ -6,9 +6,23 @@ mod common;
 
 use common::state_is;
 use serde_json::json;
+use tokio::sync::{RwLock, RwLockReadGuard, RwLockWriteGuard};
+
+/// The tests that start a service share the two cores; the one that times the loop has them to
+/// itself, or another test's grasp could delay a frame by as much as the tick it looks for.
+static CORES: RwLock<()> = RwLock::const_new(());
+
+async fn shared() -> RwLockReadGuard<'static, ()> {
+    CORES.read().await
+}
+
+async fn alone() -> RwLockWriteGuard<'static, ()> {
+    CORES.write().await
+}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn pouring_into_a_held_cup_raises_the_grip_until_it_holds() {
+    let _cores = shared().await;
     let s = common::start().await;
     let (code, cup) = s.post("/api/v1/objects", json!({"name": "paper cup", "mass_g": 200})).await;
     assert_eq!(code, 201, "{cup}");
@@ -119,6 +133,7 @@ async fn pouring_into_a_held_cup_raises_the_grip_until_it_holds() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_second_start_while_holding_is_refused_with_a_reason() {
+    let _cores = shared().await;
     let s = common::start().await;
     s.wait_for(5.0, "a first frame", |t| !t["frame_seq"].is_null()).await;
     let (code, _) = s.press("/api/v1/grasp/start").await;
@@ -131,6 +146,7 @@ async fn a_second_start_while_holding_is_refused_with_a_reason() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_simulated_indenter_is_touched_and_held() {
+    let _cores = shared().await;
     use sixthfinger::sim::gel::Indenter;
     for indenter in [Indenter::Sphere, Indenter::Cylinder, Indenter::Box, Indenter::Textured] {
         let s = common::start_with(move |c| c.sim.indenter = indenter).await;
@@ -149,6 +165,7 @@ async fn every_simulated_indenter_is_touched_and_held() {
 /// only looked for frames on its tick would leave every other frame waiting 50 ms or more.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_frame_is_perceived_when_it_arrives_not_at_the_next_tick() {
+    let _cores = alone().await;
     let s = common::start_with(|c| {
         c.control.tick_ms = 100;
         c.control.contact_lost_ms = 1000;
