@@ -5,6 +5,7 @@
 #
 #   models/train/retrain.sh [DATASET]          (default ../shared/data/gelsight-mini-slip)
 #   RETRAIN_SIM=0 models/train/retrain.sh ...  (the real recordings alone, see below)
+#   RETRAIN_CAMERA=1 models/train/retrain.sh ... (the simulated grasps through the camera's path)
 #
 # Needs python3 (venv) and ffmpeg. Seeded: a rerun on the same data gives the same numbers.
 # The cross-validation results go to target/train/*.json; the model card quotes them.
@@ -19,6 +20,10 @@
 # from the per-frame truth (`--truth`), and every figure is reported for the real recordings and
 # the simulated grasps apart. They are recorded once into target/train/sim-*; delete those folders
 # to record anew. RETRAIN_SIM=0 leaves them out (models/EXPERIMENTS.md has what that gave).
+# RETRAIN_CAMERA=1 records them the real sensor's way instead (`--real-path`: scaled up to the
+# camera's size, encoded as its MJPEG, decoded as the service decodes a GelSight Mini's frame,
+# recorded as decoded), into target/train/sim-camera-*; about 3 CPU-hours, run side by side.
+# The shipped models were not trained so: EXPERIMENTS.md has what it gave.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 dataset=${1:-../shared/data/gelsight-mini-slip}
@@ -35,16 +40,20 @@ truth=()
 if [ "${RETRAIN_SIM:-1}" = 1 ]; then
     tuned=(--object "paper cup" --object "plastic bottle" --object "ceramic mug" --object "drink can"
            --object tomato --object "bread roll" --object apple --object "tennis ball" --object "remote control")
+    sim=sim path=()
+    [ "${RETRAIN_CAMERA:-0}" = 1 ] && sim=sim-camera path=(--real-path)
     record() {  # SEED POURS SETTINGS
-        [ -f "$out/sim-$1/grasps.csv" ] && return
-        rm -rf "$out/sim-$1"
+        [ -f "$out/$sim-$1/grasps.csv" ] && return
+        rm -rf "$out/$sim-$1"
         target/release/sixthfinger eval closed-loop --deterministic --seed "$1" --grasps-per-object 12 \
-            --pours "$2" --threads 2 --settings "$3" "${tuned[@]}" --record "$out/sim-$1"
+            --pours "$2" --threads 2 --settings "$3" "${tuned[@]}" "${path[@]}" --record "$out/$sim-$1"
     }
-    record 101 20 '{}'
-    record 102 10 '{"initial_current_ma": 700}'
-    datasets+=(sim-101:"$out/sim-101" sim-102:"$out/sim-102")
-    truth=(--truth "$out/sim-101" --truth "$out/sim-102")
+    # Side by side: one run's last objects do not keep both cores busy.
+    record 101 20 '{}' & first=$!
+    record 102 10 '{"initial_current_ma": 700}' & second=$!
+    wait "$first"; wait "$second"
+    datasets+=($sim-101:"$out/$sim-101" $sim-102:"$out/$sim-102")
+    truth=(--truth "$out/$sim-101" --truth "$out/$sim-102")
 fi
 clip_sets=()
 for d in "${datasets[@]}"; do
