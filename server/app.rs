@@ -93,6 +93,19 @@ fn open_servo(
 /// Time the virtual MX-64 may take to answer.
 const VIRTUAL_SERVO_ALLOWANCE: Duration = Duration::from_millis(50);
 
+/// The time a servo on `port` may take to answer. A pseudo-terminal's other end is a program on
+/// this host (`sixthfinger sim servo`, or a bridge such as socat to a servo elsewhere), which a
+/// busy host schedules late, so it gets the virtual servo's allowance; a serial port gets a
+/// real servo's.
+fn answer_allowance(port: &str) -> Duration {
+    let path = std::fs::canonicalize(port).unwrap_or_else(|_| port.into());
+    if path.starts_with("/dev/pts") {
+        VIRTUAL_SERVO_ALLOWANCE
+    } else {
+        Bus::<SerialPort>::SERVO_ALLOWANCE
+    }
+}
+
 /// The in-process virtual MX-64's Bus Watchdog. It dies with the service, so the watchdog guards
 /// nothing there; it is armed all the same, so the simulated mode runs the real sequence, but
 /// long enough that a busy host's scheduling never fires it.
@@ -170,7 +183,7 @@ fn build_hardware(config: &Config) -> anyhow::Result<(Hardware, Option<Simulator
         (ServoKind::Sim, None) => unreachable!("a simulated servo makes a simulator"),
         (ServoKind::Mx64, _) => {
             let (port, baud, watchdog) = (&config.servo.port, config.servo.baud, config.servo.bus_watchdog());
-            (open_servo(config, port, baud, Bus::<SerialPort>::SERVO_ALLOWANCE, watchdog)?, None)
+            (open_servo(config, port, baud, answer_allowance(port), watchdog)?, None)
         }
     };
     let simulator = sim.map(|sim| Simulator { sim, _servo: virtual_servo });
@@ -385,4 +398,24 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         Ok(())
     });
     Ok(Running { addr, control_stopped: Some(stopped_rx), url, first_run_link, shutdown, task })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_pty_servo_gets_the_virtual_allowance_and_a_serial_port_a_real_ones() {
+        assert_eq!(answer_allowance("/dev/pts/ptmx"), VIRTUAL_SERVO_ALLOWANCE);
+        // socat and the like name their pty with a link.
+        let dir = tempfile::tempdir().unwrap();
+        let link = dir.path().join("ttyVIRT0");
+        std::os::unix::fs::symlink("/dev/pts/ptmx", &link).unwrap();
+        assert_eq!(answer_allowance(link.to_str().unwrap()), VIRTUAL_SERVO_ALLOWANCE);
+        assert_eq!(answer_allowance("/dev/ttyUSB0"), Bus::<SerialPort>::SERVO_ALLOWANCE);
+        assert_eq!(
+            answer_allowance("/dev/serial/by-id/usb-FTDI_USB__-__Serial_Converter-if00-port0"),
+            Bus::<SerialPort>::SERVO_ALLOWANCE
+        );
+    }
 }

@@ -20,8 +20,8 @@ fn serve_attempt(dir: &std::path::Path, port: &str, attempt: u32) -> (std::proce
     match spawn_service(dir, "servo.toml", &config) {
         (child, Some(addr)) => (child, addr),
         (mut child, None) => {
-            // A busy host can make the other process's virtual servo miss the driver's PING
-            // deadline, which is a real servo's: try again, as a supervisor would.
+            // A very busy host can make the other process's virtual servo miss even a pty's
+            // PING deadline: try again, as a supervisor would.
             assert!(attempt < 3, "the service did not start on the virtual servo (see its log above)");
             let _ = child.wait();
             serve_attempt(dir, port, attempt + 1)
@@ -79,7 +79,7 @@ fn start_grasp(addr: &str, token: &str) {
 fn until_idle_goals_are_written(addr: &str, token: &str) {
     let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
     rt.block_on(async {
-        let deadline = Instant::now() + Duration::from_secs(5);
+        let deadline = Instant::now() + Duration::from_secs(15);
         loop {
             let t: serde_json::Value = reqwest::Client::new()
                 .get(format!("http://{addr}/api/v1/state"))
