@@ -512,6 +512,7 @@ fn closed_loop(args: ClosedLoopArgs) -> anyhow::Result<()> {
         objects: args.objects,
         real_path: args.real_path,
         record: args.record,
+        ..Options::default()
     };
     if let Some(n) = args.faults {
         let r = closed_loop::faults::run(&options, n, |g| {

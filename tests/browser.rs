@@ -188,7 +188,7 @@ impl Browser {
 
     /// Evaluates `script` until it returns true.
     async fn until(&self, secs: f64, what: &str, script: &str) {
-        let deadline = Instant::now() + Duration::from_secs_f64(secs);
+        let deadline = Instant::now() + common::patience(secs);
         loop {
             // A script may meet a page being replaced (after a click that navigates): try again.
             let body = json!({"script": script, "args": []});

@@ -7,9 +7,9 @@ use sixthfinger::control::settings::GraspSettings;
 use sixthfinger::units::Milliamps;
 use std::sync::{RwLock, RwLockReadGuard, RwLockWriteGuard};
 
-/// The rig charges the wall time of its work to the virtual clock, so runs side by side on two
-/// cores slow each other's simulated computer. The real-path run, the heaviest, faulted under a
-/// loaded CI machine; it runs alone, the others side by side.
+/// The rig charges the loop thread's CPU time to the virtual clock, so runs side by side on two
+/// cores slow each other's simulated computer (shared caches and memory). The real-path run, the
+/// heaviest, faulted under a loaded CI machine; it runs alone, the others side by side.
 static CORES: RwLock<()> = RwLock::new(());
 
 fn shared() -> RwLockReadGuard<'static, ()> {
@@ -20,8 +20,13 @@ fn alone() -> RwLockWriteGuard<'static, ()> {
     CORES.write().unwrap_or_else(|e| e.into_inner())
 }
 
+/// Short runs on two threads. The debug build's loop thread was seen to spend over 100 ms of
+/// CPU time between two servo packets on a loaded CI host, which fired the servo's watchdog in a
+/// grasp; these runs check the grasps, so their watchdog allows a second (the watchdog itself is
+/// tested in `host_death.rs`, and the release build's full runs keep the configured 100 ms).
 fn options(grasps: usize, pours: usize) -> Options {
-    Options { grasps_per_object: grasps, pours, threads: 2, ..Options::default() }
+    let bus_watchdog = std::time::Duration::from_millis(if cfg!(debug_assertions) { 1000 } else { 100 });
+    Options { grasps_per_object: grasps, pours, threads: 2, bus_watchdog, ..Options::default() }
 }
 
 #[test]

@@ -160,9 +160,10 @@ async fn every_simulated_indenter_is_touched_and_held() {
     }
 }
 
-/// A frame is perceived when it arrives, not at the next tick. With a slow 100 ms tick and the
-/// camera at 4 fps, the frames fall at two phases of the tick grid 50 ms apart, so a loop that
-/// only looked for frames on its tick would leave every other frame waiting 50 ms or more.
+/// A frame is perceived when it arrives, not at the next tick. With a slow 100 ms tick and a
+/// frame every 130 ms, the frames fall on every phase of the tick grid in turn, so a loop that
+/// only looked for frames on its tick would leave them waiting half a tick (50 ms) in the
+/// median. The median, not the worst frame: one frame held up by a busy host must not fail it.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_frame_is_perceived_when_it_arrives_not_at_the_next_tick() {
     let _cores = alone().await;
@@ -170,22 +171,16 @@ async fn a_frame_is_perceived_when_it_arrives_not_at_the_next_tick() {
         c.control.tick_ms = 100;
         c.control.contact_lost_ms = 1000;
         c.control.sensor_timeout_ms = 2000;
-        c.sim.fps = 4.0;
+        c.sim.fps = 1000.0 / 130.0;
     })
     .await;
-    let mut latency = serde_json::Value::Null;
-    for _ in 0..50 {
-        tokio::time::sleep(std::time::Duration::from_millis(200)).await;
-        latency = s.state().await["latency"].clone();
-        if latency["frames"].as_u64().unwrap_or(0) >= 10 {
-            break;
-        }
-    }
-    assert!(latency["frames"].as_u64().unwrap() >= 10, "frames were perceived: {latency}");
-    let worst = latency["decision_ms_p99"].as_f64().unwrap();
-    assert!(worst < 40.0, "capture → decision waited for a tick: {latency}");
-    // The loop still ticks about on its period between frames (4 or 5 ticks a frame: 100 ms,
-    // and one early tick for each frame that comes between).
-    let ticks = s.state().await["tick_stats"].clone();
-    assert!(ticks["period_ms_median"].as_f64().unwrap() > 50.0, "{ticks}");
+    let frames = |t: &serde_json::Value| t["latency"]["frames"].as_u64().unwrap_or(0);
+    let t = s.wait_for(5.0, "20 frames perceived", |t| frames(t) >= 20).await;
+    let latency = &t["latency"];
+    let median = latency["decision_ms_median"].as_f64().unwrap();
+    assert!(median < 20.0, "capture → decision waited for a tick: {latency}");
+    // The loop still ticks on its period between frames, and once more for each frame: two
+    // ticks a frame (100 ms, then 30), not a loop that spins.
+    let (ticks, seq) = (t["tick"].as_f64().unwrap(), t["frame_seq"].as_f64().unwrap());
+    assert!(ticks / seq < 3.0, "{ticks} ticks for {seq} frames: {}", t["tick_stats"]);
 }

@@ -79,7 +79,7 @@ async fn connections_beyond_the_cap_are_closed_at_once() {
     assert!((9..=11).contains(&closed), "the 10 beyond 20 are closed, the others kept: {closed}");
     drop(conns);
     // Once they are gone, new ones are served again.
-    let deadline = Instant::now() + Duration::from_secs(3);
+    let deadline = Instant::now() + common::patience(3.0);
     while s.http.get(s.url("/api/v1/state")).send().await.is_err() {
         assert!(Instant::now() < deadline, "served again once the idle connections closed");
     }

@@ -520,7 +520,7 @@ async fn old_and_surplus_recordings_are_deleted_oldest_first_and_partials_kept()
         c.recording.max_total_mb = 3;
     })
     .await;
-    let deadline = Instant::now() + Duration::from_secs(5);
+    let deadline = Instant::now() + common::patience(5.0);
     while second.exists() && Instant::now() < deadline {
         tokio::time::sleep(Duration::from_millis(20)).await;
     }

@@ -57,6 +57,8 @@ pub struct Options {
     /// real path), with their ground truth, under this folder, as a labelled dataset for
     /// training ([`record`]).
     pub record: Option<PathBuf>,
+    /// The virtual MX-64's Bus Watchdog: the servo configuration's (`[servo] bus_watchdog_ms`).
+    pub bus_watchdog: Duration,
 }
 
 impl Default for Options {
@@ -73,6 +75,7 @@ impl Default for Options {
             objects: Vec::new(),
             real_path: false,
             record: None,
+            bus_watchdog: crate::servo::finger::Config::default().bus_watchdog(),
         }
     }
 }
@@ -252,7 +255,7 @@ impl Rig {
         let servo = crate::servo::finger::Config::default();
         let hard_max = crate::control::safety::Config::default().hard_max_current_ma;
         let finger = Mx64Finger::init(Bus::new(port, USB_LATENCY), 1, servo.range(), hard_max, servo.profile())
-            .and_then(|f| f.with_bus_watchdog(servo.bus_watchdog()))
+            .and_then(|f| f.with_bus_watchdog(options.bus_watchdog))
             .map_err(|e| EvalError::Dataset(format!("the in-process virtual MX-64 did not start: {e}")))?;
         let perception = crate::eval::perception(&options.detector, &options.models_dir)?;
         let (records, rx) = crate::trial::RecordQueue::new(crate::trial::RECORD_QUEUE);

@@ -10,6 +10,17 @@ use sixthfinger::config::Config;
 use std::time::Duration;
 use tokio_tungstenite::tungstenite::Message;
 
+/// How long to wait for something that must happen: `secs` (what it takes on a quiet machine,
+/// with room to spare) times this. A deadline here says "eventually", not "this fast" (speed is
+/// measured in the benchmarks), and a loaded 2-core CI host runs the debug build several times
+/// slower than a quiet one. A wait that succeeds ends when it does; only a failure waits longer.
+pub const PATIENCE: f64 = 3.0;
+
+/// `secs` of a quiet machine, with [`PATIENCE`].
+pub fn patience(secs: f64) -> Duration {
+    Duration::from_secs_f64(secs * PATIENCE)
+}
+
 pub struct TestServer {
     pub running: Running,
     pub base: String,
@@ -105,7 +116,7 @@ impl TestServer {
 
     /// Polls `/state` until `pred` holds; panics with the last state after `secs`.
     pub async fn wait_for(&self, secs: f64, what: &str, pred: impl Fn(&Value) -> bool) -> Value {
-        let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(secs);
+        let deadline = tokio::time::Instant::now() + patience(secs);
         loop {
             let s = self.state().await;
             if pred(&s) {
@@ -183,7 +194,7 @@ pub struct Viewer {
 impl Viewer {
     /// Reads messages until a telemetry message satisfies `pred`; returns it.
     pub async fn until(&mut self, secs: f64, what: &str, pred: impl Fn(&Value) -> bool) -> Value {
-        let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(secs);
+        let deadline = tokio::time::Instant::now() + patience(secs);
         let mut last = Value::Null;
         loop {
             let msg = match tokio::time::timeout_at(deadline, self.ws.next()).await {
@@ -222,11 +233,11 @@ impl Viewer {
 
     /// Reads until an event of `kind` has arrived (or had already).
     pub async fn until_event(&mut self, secs: f64, kind: &str) {
-        let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(secs);
+        let deadline = tokio::time::Instant::now() + patience(secs);
         while !self.has_event(kind) {
             let left = deadline.saturating_duration_since(tokio::time::Instant::now()).as_secs_f64();
-            assert!(left > 0.0, "no {kind} event within {secs} s; events: {:?}", self.events);
-            let _ = tokio::time::timeout(Duration::from_millis(50), self.until(left + 1.0, kind, |_| false)).await;
+            assert!(left > 0.0, "no {kind} event within {secs} s ×{PATIENCE}; events: {:?}", self.events);
+            let _ = tokio::time::timeout(Duration::from_millis(50), self.until(left, kind, |_| false)).await;
         }
     }
 
