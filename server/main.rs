@@ -144,6 +144,10 @@ struct ClosedLoopArgs {
     /// time.
     #[arg(long)]
     real_path: bool,
+    /// With --real-path: decode each frame while its bytes arrive rather than once the whole
+    /// frame is in. A what-if: the camera's driver (V4L2) hands over whole frames only.
+    #[arg(long, requires = "real_path")]
+    overlap_decode: bool,
     /// Record every grasp's frames as the detectors saw them (as rendered, or with --real-path
     /// as decoded), with their ground truth, under DIR (new or
     /// empty), as a labelled dataset laid out like the real recordings: `grasps.csv` and one
@@ -511,6 +515,7 @@ fn closed_loop(args: ClosedLoopArgs) -> anyhow::Result<()> {
         threads: args.threads.max(1),
         objects: args.objects,
         real_path: args.real_path,
+        overlap_decode: args.overlap_decode,
         record: args.record,
         ..Options::default()
     };

@@ -53,6 +53,9 @@ pub struct Options {
     /// Frames take the real sensor's path: the camera's 3280×2464 MJPEG, its USB transfer and
     /// the decode (`sim::tactile::VirtualCamera::real_path`).
     pub real_path: bool,
+    /// With `real_path`: decode each frame while its bytes arrive, a what-if the camera's
+    /// driver does not offer (`sim::tactile::VirtualCamera::overlap_decode`).
+    pub overlap_decode: bool,
     /// Record every grasp's frames as the detectors saw them (as rendered, or decoded on the
     /// real path), with their ground truth, under this folder, as a labelled dataset for
     /// training ([`record`]).
@@ -74,6 +77,7 @@ impl Default for Options {
             threads: 1,
             objects: Vec::new(),
             real_path: false,
+            overlap_decode: false,
             record: None,
             bus_watchdog: crate::servo::finger::Config::default().bus_watchdog(),
         }
@@ -247,6 +251,9 @@ impl Rig {
         let mut camera = VirtualCamera::new(sim.clone(), clock.clone(), sim_config.fps, seed);
         let exposures = Exposures { start_s: sim.seconds(clock.now()), period_s: 1.0 / sim_config.fps };
         let path = options.real_path.then(|| camera.real_path());
+        if options.overlap_decode {
+            camera.overlap_decode();
+        }
         let tap = options.record.is_some().then(|| camera.tap());
         let exposed = camera.exposed();
         let device = VirtualMx64::new(sim.clone(), 1, TendonRange::default());

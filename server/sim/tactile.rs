@@ -147,6 +147,10 @@ struct CameraPath {
     in_flight: std::collections::VecDeque<(Result<Frame, SensorError>, Instant)>,
     /// When the decoder is done with the frames it has been given.
     decoder_free: Option<Instant>,
+    /// What if the decoder were handed the bytes as they arrive: a frame's decode starts with
+    /// its first byte, and the frame is ready once both its last byte arrived and its decode's
+    /// time passed. V4L2 hands over whole frames only; this measures what that costs.
+    overlapped: bool,
     stats: Arc<Mutex<PathStats>>,
 }
 
@@ -195,8 +199,21 @@ impl VirtualCamera {
     /// are counted.
     pub fn real_path(&mut self) -> Arc<Mutex<PathStats>> {
         let stats = Arc::new(Mutex::new(PathStats::default()));
-        self.path = Some(CameraPath { in_flight: Default::default(), decoder_free: None, stats: stats.clone() });
+        self.path = Some(CameraPath {
+            in_flight: Default::default(),
+            decoder_free: None,
+            overlapped: false,
+            stats: stats.clone(),
+        });
         stats
+    }
+
+    /// On the real path, decodes each frame while its bytes arrive (see [`CameraPath`]): a
+    /// what-if, not a path the GelSight Mini's driver offers.
+    pub fn overlap_decode(&mut self) {
+        if let Some(path) = self.path.as_mut() {
+            path.overlapped = true;
+        }
     }
 
     /// The decoded frame in flight that is ready by `now`.
@@ -214,8 +231,9 @@ impl VirtualCamera {
         let (period, clock, tap) = (self.period, &self.clock, &self.tap);
         let Some(path) = self.path.as_mut() else { return };
         let arrives = frame.captured + Duration::from_secs_f64(jpeg.len() as f64 / USB_BYTES_PER_S);
-        let starts = path.decoder_free.map_or(arrives, |free| free.max(arrives));
-        if starts > arrives + period {
+        let first_byte = if path.overlapped { frame.captured } else { arrives };
+        let starts = path.decoder_free.map_or(first_byte, |free| free.max(first_byte));
+        if starts > first_byte + period {
             return;
         }
         let (decoded, took) = clock.excluding(|| {
@@ -224,7 +242,7 @@ impl VirtualCamera {
             // On a pure clock work takes no time, the decode's included.
             (decoded, if clock.counts_work() { wall.elapsed() } else { Duration::ZERO })
         });
-        let ready = starts + took;
+        let ready = (starts + took).max(arrives);
         path.decoder_free = Some(ready);
         let mut stats = path.stats.lock().unwrap_or_else(|e| e.into_inner());
         stats.jpeg_bytes.push(jpeg.len() as f64);
@@ -457,5 +475,27 @@ mod tests {
         let first = kept.first().expect("the tap kept the exposed frame");
         assert_eq!((first.seq, &first.rgb, first.truth), (frame.seq, &frame.rgb, frame.truth));
         assert_ne!(first.rgb, rendered.rgb, "the decoded frame, not the rendered one");
+    }
+
+    #[test]
+    fn a_decode_overlapped_with_the_transfer_is_ready_when_both_are_done() {
+        let clock = VirtualClock::default();
+        let sim = Sim::new(&SimConfig::default(), clock.now());
+        let mut camera = VirtualCamera::new(sim, clock.clone(), 25.0, 1);
+        let stats = camera.real_path();
+        camera.overlap_decode();
+        let frame = loop {
+            camera.wait_until(clock.now() + Duration::from_secs(1));
+            if let Some(frame) = camera.poll_frame(clock.now()).unwrap() {
+                break frame;
+            }
+        };
+        let s = stats.lock().unwrap().clone();
+        let (wire, decode) =
+            (Duration::from_secs_f64(s.transfer_ms[0] / 1e3), Duration::from_secs_f64(s.decode_ms[0] / 1e3));
+        let took = clock.now() - frame.captured;
+        assert!(took >= wire.max(decode), "not before its last byte nor its decode's time: {took:?}");
+        // In series they would take the sum: the overlap saves most of the shorter.
+        assert!(took + wire.min(decode) / 2 < wire + decode, "{took:?}: wire {wire:?}, decode {decode:?}");
     }
 }
