@@ -25,7 +25,8 @@ fn alone() -> RwLockWriteGuard<'static, ()> {
 /// grasp; these runs check the grasps, so their watchdog allows a second (the watchdog itself is
 /// tested in `host_death.rs`, and the release build's full runs keep the configured 100 ms).
 fn options(grasps: usize, pours: usize) -> Options {
-    let bus_watchdog = std::time::Duration::from_millis(if cfg!(debug_assertions) { 1000 } else { 100 });
+    let bus_watchdog =
+        if cfg!(debug_assertions) { std::time::Duration::from_secs(1) } else { Options::default().bus_watchdog };
     Options { grasps_per_object: grasps, pours, threads: 2, bus_watchdog, ..Options::default() }
 }
 
