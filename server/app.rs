@@ -6,7 +6,7 @@ use crate::auth::{self, lease::Lease, limits::SignInLimits};
 use crate::config::{Config, SensorKind, ServoKind};
 use crate::control::trial_recording::TrialRecorder;
 use crate::control::{self, ControlSetup, Hardware};
-use crate::perception::Perception;
+use crate::perception::detector_set::InForce;
 use crate::sensor::TactileSource;
 use crate::servo::bus::{Bus, SerialPort};
 use crate::servo::finger::Mx64Finger;
@@ -230,27 +230,25 @@ impl FingerActuator for PanicAfter {
     }
 }
 
-/// The detectors of `perception.detector`, built once at start-up (before any hardware is
-/// touched, so a broken model file stops the service at once). Logs which run and what fell back.
-fn build_perception(config: &Config) -> anyhow::Result<Perception> {
-    let set = config.detectors();
-    let choice = String::from(config.perception.detector);
-    let built = set.build(&config.perception.models_dir).with_context(|| {
-        format!(
-            "cannot set up the `{}` detectors (perception.detector = \"{choice}\"): fix the model file, \
-             or remove it to run the baseline detector instead",
-            set.name()
-        )
-    })?;
-    for f in &built.fallbacks {
-        tracing::warn!("perception: {f}");
-    }
-    let (touch, slip) = built.perception.names();
+/// The detectors of `perception.detector`, built once at start-up, before the control thread
+/// starts: a missing or broken model file stops the service at once. Logs which run.
+pub fn build_perception(config: &Config) -> anyhow::Result<InForce> {
+    let in_force = config.perception.build(config.real_gel())?;
+    let s = &in_force.status;
+    let files: Vec<String> = s.provenance.models.iter().map(|m| format!("{} {}", m.file, &m.sha256[..12])).collect();
     tracing::info!(
-        "perception: `{}` detectors (perception.detector = \"{choice}\"): touch {touch}, slip {slip}",
-        set.name()
+        "perception: `{}` detectors (perception.detector = \"{}\"): touch {}, slip {}{}{}",
+        s.provenance.set,
+        s.choice,
+        s.provenance.touch,
+        s.provenance.slip,
+        if files.is_empty() { "" } else { "; models " },
+        files.join(", ")
     );
-    Ok(built.perception)
+    if let Some(alarm) = s.alarm {
+        tracing::warn!("perception: {alarm}");
+    }
+    Ok(in_force)
 }
 
 /// Validates `config` and starts everything; returns once the server listens.
@@ -263,7 +261,7 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
     // The servo first: its set-up turns the torque off before anything else can fail or wait,
     // so a finger left closed by a killed or hung run opens by its own elasticity.
     let (hardware, simulator) = build_hardware(&config)?;
-    let perception = build_perception(&config)?;
+    let InForce { perception, status: detectors } = build_perception(&config)?;
     let db_path = config.database_path();
     let store = Store::open(&db_path)
         .await
@@ -352,6 +350,7 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         access,
         limits: config.http.clone(),
         button: virtual_button,
+        detectors: Arc::new(detectors),
     };
     let router = api::app(state, config.server.static_dir.clone());
     let bind = config.server.bind;

@@ -11,7 +11,7 @@
 //! used.
 
 use crate::control::settings::GraspSettings;
-use crate::perception::detector_set::UnknownDetectorSet;
+use crate::perception::detector_set::{BuildError, UnknownDetectorSet};
 use crate::perception::model::ModelError;
 use crate::perception::{DetectorSet, Perception, SlipEvents};
 use crate::sensor::import::{read_labels, ImportError, VideoFrames};
@@ -30,6 +30,8 @@ pub enum EvalError {
     Detector(#[from] UnknownDetectorSet),
     #[error(transparent)]
     Model(#[from] ModelError),
+    #[error(transparent)]
+    Detectors(#[from] BuildError),
     #[error("{0}")]
     Dataset(String),
 }
@@ -42,15 +44,11 @@ pub fn default_models_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("models")
 }
 
-/// The perception stack `name` stands for, its models loaded from `models_dir` (a missing model
-/// falls back to the baseline, with a warning).
+/// The perception stack `name` stands for, its models loaded from `models_dir`: a model file
+/// that is missing or does not load is an error naming it.
 pub fn perception(name: &str, models_dir: &Path) -> Result<Perception, EvalError> {
     let set: DetectorSet = name.parse()?;
-    let built = set.build(models_dir)?;
-    for f in &built.fallbacks {
-        tracing::warn!("--detector {name}: {f}");
-    }
-    Ok(built.perception)
+    Ok(set.build(models_dir)?)
 }
 
 #[derive(Clone, Debug, Serialize)]

@@ -74,6 +74,16 @@ enum Command {
     /// Make a TLS certificate for serving HTTPS on the clinic LAN.
     #[command(subcommand)]
     Cert(admin::CertCommand),
+    /// Check a configuration as `serve` would start with it: every key, and the detectors it
+    /// chooses with their model files. Exits non-zero, naming the key or file, if serve would
+    /// refuse it.
+    CheckConfig {
+        /// The configuration file (the same as --config).
+        #[arg(value_name = "FILE")]
+        file: Option<PathBuf>,
+        #[command(flatten)]
+        serve: ServeArgs,
+    },
 }
 
 #[derive(Subcommand)]
@@ -172,7 +182,7 @@ struct EvalArgs {
     dataset: PathBuf,
     /// Which detectors: the non-learned baselines, the touch CNN with the feature GRU (model),
     /// with the clip transformer (timesformer), or with the mean of both slip models (fused).
-    /// A missing model file falls back to its baseline, with a warning.
+    /// A model file that is missing or does not load stops the command, naming it.
     #[arg(long, value_name = "NAME", default_value = "baseline",
           value_parser = clap::builder::PossibleValuesParser::new(sixthfinger::eval::DETECTORS.iter().copied()))]
     detector: String,
@@ -247,6 +257,10 @@ fn main() -> std::process::ExitCode {
         Some(Command::User(c)) => admin::user(c),
         Some(Command::Token(c)) => admin::token(c),
         Some(Command::Cert(c)) => admin::cert(c),
+        Some(Command::CheckConfig { file, mut serve }) => {
+            serve.config = file.or(serve.config);
+            check_config(serve)
+        }
         None => run(cli.serve),
     };
     match result {
@@ -258,7 +272,8 @@ fn main() -> std::process::ExitCode {
     }
 }
 
-fn run(args: ServeArgs) -> anyhow::Result<()> {
+/// The configuration `serve` runs with: the file, then the flags over it.
+fn load_config(args: ServeArgs) -> anyhow::Result<Config> {
     let mut config = match &args.config {
         Some(path) => Config::from_file(path)?,
         None => Config::default(),
@@ -276,6 +291,30 @@ fn run(args: ServeArgs) -> anyhow::Result<()> {
         config.hardware.sensor = sixthfinger::config::SensorKind::Replay;
         config.replay.path = path;
     }
+    Ok(config)
+}
+
+fn check_config(args: ServeArgs) -> anyhow::Result<()> {
+    let config = load_config(args)?;
+    config.validate()?;
+    let detectors = sixthfinger::app::build_perception(&config)?.status;
+    let p = &detectors.provenance;
+    println!("The configuration is valid.");
+    println!(
+        "Detectors: `{}` (perception.detector = \"{}\"): touch {}, slip {}",
+        p.set, detectors.choice, p.touch, p.slip
+    );
+    for m in &p.models {
+        println!("  {}  {}", m.sha256, config.perception.models_dir.join(&m.file).display());
+    }
+    if let Some(alarm) = detectors.alarm {
+        println!("Warning: {alarm}");
+    }
+    Ok(())
+}
+
+fn run(args: ServeArgs) -> anyhow::Result<()> {
+    let config = load_config(args)?;
     let runtime =
         tokio::runtime::Builder::new_multi_thread().enable_all().build().context("cannot start the async runtime")?;
     runtime.block_on(async {

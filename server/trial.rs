@@ -62,9 +62,29 @@ pub struct Event {
 /// What the control thread asks the store to persist, in order.
 #[derive(Clone, Debug)]
 pub enum Record {
-    GraspStarted { id: i64, at_ms: i64, object_id: Option<i64>, patient_id: Option<i64>, settings: GraspSettings },
-    Event { grasp_id: i64, at_ms: i64, kind: EventKind, message: String, current: Option<Milliamps> },
-    GraspEnded { id: i64, at_ms: i64, reason: EndReason, peak_current: Milliamps, slip_count: u32 },
+    GraspStarted {
+        id: i64,
+        at_ms: i64,
+        object_id: Option<i64>,
+        patient_id: Option<i64>,
+        settings: GraspSettings,
+        /// The detectors and model files that judge the grasp.
+        detectors: std::sync::Arc<crate::provenance::Provenance>,
+    },
+    Event {
+        grasp_id: i64,
+        at_ms: i64,
+        kind: EventKind,
+        message: String,
+        current: Option<Milliamps>,
+    },
+    GraspEnded {
+        id: i64,
+        at_ms: i64,
+        reason: EndReason,
+        peak_current: Milliamps,
+        slip_count: u32,
+    },
 }
 
 /// The control thread's queue of records to the store: bounded, so that a stuck database cannot

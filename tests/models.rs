@@ -1,8 +1,7 @@
 //! The shipped models (`models/`, trained by `models/train/`) through tract, as the service and
 //! `eval` run them: each loads with the declared shapes; the slip GRU and the clip model give what
 //! PyTorch gave at export; the clip model never reads a later frame; the touch model needs no
-//! reference image. A missing model falls back to its baseline and says so; a broken one stops
-//! start-up, named.
+//! reference image. A missing or broken model stops start-up, named (more in `tests/detectors.rs`).
 
 mod common;
 #[path = "common/ffmpeg.rs"]
@@ -202,17 +201,17 @@ fn eval_touch_with_the_model_needs_the_reference_column_only_if_the_model_has_th
 }
 
 #[test]
-fn every_detector_set_builds_from_the_shipped_models_without_falling_back() {
+fn every_detector_set_builds_from_the_shipped_models() {
     for set in DetectorSet::ALL {
         let built = set.build(&models()).unwrap_or_else(|e| panic!("{}: {e}", set.name()));
-        assert!(built.fallbacks.is_empty(), "{}: {:?}", set.name(), built.fallbacks);
+        assert_eq!(built.provenance().set, set.name());
         let expected = match set {
             DetectorSet::Baseline => ("diff-baseline", "marker-flow-baseline"),
             DetectorSet::Model => ("touch-cnn", "slip-gru"),
             DetectorSet::Timesformer => ("touch-cnn", "slip-timesformer"),
             DetectorSet::Fused => ("touch-cnn", "slip-fused"),
         };
-        assert_eq!(built.perception.names(), expected);
+        assert_eq!(built.names(), expected);
     }
 }
 
@@ -287,24 +286,22 @@ fn the_fused_detector_rates_a_frame_with_the_mean_of_the_two_slip_models_or_the_
 }
 
 #[test]
-fn the_fused_set_runs_the_slip_model_that_is_there_when_the_other_is_missing() {
-    for (present, missing, alone) in [
-        (&["slip.onnx"][..], "slip_timesformer.onnx", "slip-gru"),
-        (&["slip_timesformer.onnx", "slip_timesformer.json"], "slip.onnx", "slip-timesformer"),
+fn the_fused_set_with_one_slip_model_missing_is_refused_naming_it() {
+    for (present, missing) in [
+        (&["slip.onnx"][..], "slip_timesformer.onnx, slip_timesformer.json"),
+        (&["slip_timesformer.onnx", "slip_timesformer.json"], "slip.onnx"),
     ] {
         let dir = tempfile::tempdir().unwrap();
         for file in ["touch.onnx"].iter().chain(present) {
             std::fs::copy(models().join(file), dir.path().join(file)).unwrap();
         }
-        let built = DetectorSet::Fused.build(dir.path()).unwrap();
-        assert_eq!(built.perception.names(), ("touch-cnn", alone));
-        let notes: Vec<String> = built.fallbacks.iter().map(|f| f.to_string()).collect();
-        assert_eq!(notes, [format!("{} not found: falling back to {alone}", dir.path().join(missing).display())]);
+        let e = DetectorSet::Fused.build(dir.path()).err().expect("half of `fused` is refused").to_string();
+        assert!(e.contains(&format!("need {missing} in {}", dir.path().display())), "{e}");
     }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_service_runs_the_models_it_is_told_to_and_falls_back_without_them() {
+async fn the_service_runs_the_models_it_is_told_to_and_does_not_start_without_them() {
     let with_models = common::start_with(|c| {
         c.perception.detector = DetectorChoice::Fixed(DetectorSet::Model);
         c.perception.models_dir = models();
@@ -314,19 +311,17 @@ async fn the_service_runs_the_models_it_is_told_to_and_falls_back_without_them()
     assert_eq!((t["touch_detector"].as_str(), t["slip_detector"].as_str()), (Some("touch-cnn"), Some("slip-gru")));
     with_models.stop().await;
 
-    let empty = tempfile::tempdir().unwrap();
-    let without = common::start_with(|c| {
-        c.perception.detector = DetectorChoice::Fixed(DetectorSet::Model);
-        c.perception.models_dir = empty.path().to_path_buf();
-    })
-    .await;
-    let t = without.state().await;
-    assert_eq!(
-        (t["touch_detector"].as_str(), t["slip_detector"].as_str()),
-        (Some("diff-baseline"), Some("marker-flow-baseline")),
-        "no model files: the baselines run"
-    );
-    without.stop().await;
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = Config::default();
+    config.server.bind = "127.0.0.1:0".parse().unwrap();
+    config.server.data_dir = dir.path().join("data");
+    config.perception.detector = DetectorChoice::Fixed(DetectorSet::Model);
+    config.perception.models_dir = dir.path().join("empty");
+    let e = match sixthfinger::app::start(config).await {
+        Ok(_) => panic!("started `model` without its files"),
+        Err(e) => format!("{e:#}"),
+    };
+    assert!(e.contains("touch.onnx, slip.onnx") && e.contains("perception.detector = \"model\""), "{e}");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -335,6 +330,7 @@ async fn a_broken_model_file_stops_start_up_naming_it() {
     let models = dir.path().join("models");
     std::fs::create_dir(&models).unwrap();
     std::fs::write(models.join("touch.onnx"), "not a model, a text file\n").unwrap();
+    std::fs::copy(self::models().join("slip.onnx"), models.join("slip.onnx")).unwrap();
     let mut config = Config::default();
     config.server.bind = "127.0.0.1:0".parse().unwrap();
     config.server.data_dir = dir.path().join("data");

@@ -5,6 +5,7 @@ mod common;
 
 use common::state_is;
 use sixthfinger::control::settings::GraspSettings;
+use sixthfinger::provenance::{ModelFile, Provenance};
 use sixthfinger::store::{NewObject, Store};
 use sixthfinger::trial::Record;
 
@@ -12,6 +13,12 @@ use sixthfinger::trial::Record;
 async fn a_grasp_running_at_a_crash_is_marked_aborted_at_the_next_start() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("nested/folder/sixthfinger.db");
+    let judges = Provenance {
+        set: "model".into(),
+        touch: "touch-cnn".into(),
+        slip: "slip-gru".into(),
+        models: vec![ModelFile { file: "touch.onnx".into(), sha256: "ab".repeat(32) }],
+    };
     {
         let store = Store::open(&path).await.unwrap();
         store.add_object(&NewObject { name: "mug".into(), mass_g: Some(300.0), notes: String::new() }).await.unwrap();
@@ -21,6 +28,7 @@ async fn a_grasp_running_at_a_crash_is_marked_aborted_at_the_next_start() {
             object_id: Some(1),
             patient_id: None,
             settings: GraspSettings::default(),
+            detectors: std::sync::Arc::new(judges.clone()),
         };
         store.apply(&started).await.unwrap();
         assert_eq!(store.grasp(7).await.unwrap().end_reason, None, "running");
@@ -31,6 +39,8 @@ async fn a_grasp_running_at_a_crash_is_marked_aborted_at_the_next_start() {
     let g = store.grasp(7).await.unwrap();
     assert_eq!(g.end_reason.as_deref(), Some("aborted"));
     assert_eq!((g.peak_current_ma, g.slip_count), (None, None), "what was never measured stays unknown");
+    assert_eq!(g.detectors.as_deref(), Some("model"), "the row says which detectors judged it");
+    assert_eq!(g.models.map(|m| m.0), Some(judges.models), "and which model files, by hash");
     assert_eq!(store.objects().await.unwrap().len(), 1, "committed rows survive");
     assert_eq!(store.next_grasp_id().await.unwrap(), 8);
     // Nothing is known of how it went: it is no trial's default target, nor can it be named.

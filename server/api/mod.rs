@@ -22,7 +22,7 @@ use axum::extract::State;
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::routing::{delete, get, post, put};
 use axum::{Json, Router};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 use std::sync::Arc;
 use tower_http::services::ServeDir;
@@ -55,6 +55,8 @@ pub struct AppState {
     pub limits: crate::http::Config,
     /// The simulator's patient's button; `None` on real hardware.
     pub button: Option<crate::sim::button::VirtualButtonHandle>,
+    /// The detectors in force, their model files and any alarm about them.
+    pub detectors: Arc<crate::perception::detector_set::Status>,
 }
 
 /// The whole application as a router, for a server or for in-process tests.
@@ -137,8 +139,17 @@ async fn not_found(uri: axum::http::Uri) -> axum::response::Response {
     }
 }
 
-async fn get_state(State(s): State<AppState>) -> Json<Telemetry> {
-    Json(s.control.telemetry.borrow().clone())
+/// `GET /state`: the latest telemetry, and the detectors in force.
+#[derive(Serialize)]
+struct StateView {
+    #[serde(flatten)]
+    telemetry: Telemetry,
+    detectors: Arc<crate::perception::detector_set::Status>,
+}
+
+async fn get_state(State(s): State<AppState>) -> Json<StateView> {
+    let telemetry = s.control.telemetry.borrow().clone();
+    Json(StateView { telemetry, detectors: s.detectors.clone() })
 }
 
 #[derive(Debug, Default, Deserialize)]

@@ -5,6 +5,7 @@
 use super::access::{self, Caller};
 use super::{AppError, AppState};
 use crate::auth::{accounts, digest, Principal, Role};
+use crate::perception::detector_set::Status;
 use askama::Template;
 use askama_web::WebTemplate;
 use axum::extract::{Query, Request, State};
@@ -13,6 +14,7 @@ use axum::middleware::Next;
 use axum::response::{IntoResponse, Redirect, Response};
 use axum::Extension;
 use serde::Deserialize;
+use std::sync::Arc;
 
 const VERSION: &str = env!("CARGO_PKG_VERSION");
 
@@ -36,6 +38,21 @@ pub struct Dashboard {
     version: &'static str,
     sim: bool,
     who: Option<Who>,
+    detectors: Arc<Status>,
+}
+
+impl Dashboard {
+    /// The model files as `touch.onnx 3f2a9c01b2d4`, for the Grasp card.
+    fn model_line(&self) -> String {
+        let files = self.detectors.provenance.models.iter().filter(|m| m.file.ends_with(".onnx"));
+        files.map(|m| format!("{} {}", m.file, &m.sha256[..12])).collect::<Vec<_>>().join(" · ")
+    }
+
+    /// Every file with its whole SHA-256, one a line, for the line's tooltip.
+    fn model_hashes(&self) -> String {
+        let files = self.detectors.provenance.models.iter();
+        files.map(|m| format!("{}  {}", m.sha256, m.file)).collect::<Vec<_>>().join("\n")
+    }
 }
 
 pub struct StatRow {
@@ -142,7 +159,7 @@ pub async fn signed_in(State(s): State<AppState>, mut request: Request, next: Ne
 }
 
 pub async fn dashboard(State(s): State<AppState>, Extension(Caller(p)): Extension<Caller>) -> Dashboard {
-    Dashboard { version: VERSION, sim: s.sim.is_some(), who: Some(Who::from(&p)) }
+    Dashboard { version: VERSION, sim: s.sim.is_some(), who: Some(Who::from(&p)), detectors: s.detectors.clone() }
 }
 
 pub async fn stats(State(s): State<AppState>, Extension(Caller(p)): Extension<Caller>) -> Result<StatsPage, AppError> {

@@ -19,7 +19,7 @@ use super::trial_recording::{FrameTelemetry, TrialRecorder};
 use super::Config;
 use crate::clock::Clock;
 use crate::perception::rating::{InlineRating, Rated, Rating, RatingThread, Restart};
-use crate::perception::{Gates, Percept};
+use crate::perception::{Gates, Percept, Provenance};
 use crate::sensor::recording::Meta;
 use crate::sensor::Frame;
 use crate::servo::{ActuatorError, ActuatorStatus, FingerActuator, HardwareFault};
@@ -78,6 +78,8 @@ pub(super) struct Controller {
     recorder: Option<TrialRecorder>,
     reads: ServoReads,
     button: ButtonTelemetry,
+    /// The detectors and model files that judge every grasp, for its row and its recording.
+    judges: Arc<Provenance>,
 }
 
 impl Controller {
@@ -86,6 +88,7 @@ impl Controller {
         let timing = Timing::from(&setup.config);
         let ms = |v: u32| Duration::from_millis(v as u64);
         let (tick, sensor_timeout) = (ms(setup.config.tick_ms), ms(setup.config.sensor_timeout_ms));
+        let judges = Arc::new(setup.perception.provenance().clone());
         let (detectors, gates) = setup.perception.into_parts();
         let source = setup.hardware.source;
         let rating: Box<dyn Rating> = if apart {
@@ -120,6 +123,7 @@ impl Controller {
             recorder: setup.recorder,
             button: ButtonTelemetry::default(),
             reads: ServoReads::new(tick),
+            judges,
         })
     }
 
@@ -433,10 +437,19 @@ impl Controller {
         if let Some(r) = self.recorder.as_mut() {
             let mut meta = Meta::new(self.rating.source_name(), reference.width, reference.height, 25.0);
             (meta.grasp_id, meta.object_id, meta.patient_id) = (Some(id), object_id, patient_id);
+            meta.detectors = Some(Provenance::clone(&self.judges));
             r.start(id, meta);
         }
         let settings = self.machine.settings().clone();
-        self.records.push(Record::GraspStarted { id, at_ms: unix_ms_now(), object_id, patient_id, settings });
+        let detectors = self.judges.clone();
+        self.records.push(Record::GraspStarted {
+            id,
+            at_ms: unix_ms_now(),
+            object_id,
+            patient_id,
+            settings,
+            detectors,
+        });
         Ok(id)
     }
 

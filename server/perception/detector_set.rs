@@ -2,20 +2,20 @@
 //! models folder — for the live service (`perception.detector`) and `sixthfinger eval`
 //! (`--detector`) alike.
 //!
-//! | name | touch | slip |
-//! |---|---|---|
-//! | `baseline` | [`DiffTouch`] | [`MarkerFlowSlip`] |
-//! | `model` | [`LearnedTouch`] (`touch.onnx`) | [`LearnedSlip`] (`slip.onnx`) |
-//! | `timesformer` | [`LearnedTouch`] (`touch.onnx`) | [`WindowSlip`] (`slip_timesformer.onnx` + `.json`) |
-//! | `fused` | [`LearnedTouch`] (`touch.onnx`) | [`FusedSlip`]: the mean of the two slip models |
+//! | name | touch | slip | files |
+//! |---|---|---|---|
+//! | `baseline` | [`DiffTouch`](super::baseline::DiffTouch) | [`MarkerFlowSlip`](super::baseline::MarkerFlowSlip) | none |
+//! | `model` | [`LearnedTouch`] | [`LearnedSlip`] | `touch.onnx`, `slip.onnx` |
+//! | `timesformer` | [`LearnedTouch`] | [`WindowSlip`] | `touch.onnx`, `slip_timesformer.onnx` + `.json` |
+//! | `fused` | [`LearnedTouch`] | [`FusedSlip`]: the mean of the two slip models | all four |
 //!
-//! A model file that is missing is replaced by the baseline detector (for `fused`, by the other
-//! slip model while that one is there), and [`Built::fallbacks`] says so; a file that is there
-//! but does not load is an error naming it.
+//! A set is built whole or not at all: a file that is missing, unreadable or of the wrong shape
+//! is an error naming it, never a silent swap for a baseline, which is at chance on real gel.
+//! What was built says which files, by SHA-256, judge every grasp ([`Provenance`]).
 
-use super::baseline::{DiffTouch, MarkerFlowSlip};
 use super::model::{FusedSlip, LearnedSlip, LearnedTouch, ModelError, WindowSlip};
-use super::{Perception, SlipDetector, TouchDetector};
+use super::Perception;
+use crate::provenance::{ModelFile, Provenance};
 use std::path::{Path, PathBuf};
 
 /// File of the touch model in the models folder.
@@ -24,6 +24,12 @@ pub const TOUCH_MODEL: &str = "touch.onnx";
 pub const SLIP_GRU_MODEL: &str = "slip.onnx";
 /// File of the clip slip model; its sidecar is the same name with `.json`.
 pub const SLIP_WINDOW_MODEL: &str = "slip_timesformer.onnx";
+/// The clip slip model's sidecar: its clip's frames, stride and block size.
+pub const SLIP_WINDOW_SIDECAR: &str = "slip_timesformer.json";
+
+/// What the dashboard and the state say while the baselines rate real gel.
+pub const BASELINE_ON_REAL_GEL: &str = "slip detection is the non-learned baseline: it is at chance on real gel \
+     (set [perception] models_dir to the folder of the model files to run the learned detectors)";
 
 /// Which touch and slip detectors run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -49,90 +55,89 @@ impl DetectorSet {
         NAMES[self as usize]
     }
 
-    /// Builds the detectors, loading (and trying once) the models they need from `models_dir`.
-    pub fn build(self, models_dir: &Path) -> Result<Built, ModelError> {
-        let mut fallbacks = Vec::new();
+    /// The files of the models folder this set loads.
+    pub fn files(self) -> &'static [&'static str] {
+        match self {
+            DetectorSet::Baseline => &[],
+            DetectorSet::Model => &[TOUCH_MODEL, SLIP_GRU_MODEL],
+            DetectorSet::Timesformer => &[TOUCH_MODEL, SLIP_WINDOW_MODEL, SLIP_WINDOW_SIDECAR],
+            DetectorSet::Fused => &[TOUCH_MODEL, SLIP_GRU_MODEL, SLIP_WINDOW_MODEL, SLIP_WINDOW_SIDECAR],
+        }
+    }
+
+    /// Builds the detectors, loading (and trying once) every model they need from `models_dir`.
+    pub fn build(self, models_dir: &Path) -> Result<Perception, BuildError> {
+        let missing: Vec<&'static str> =
+            self.files().iter().copied().filter(|f| !models_dir.join(f).is_file()).collect();
+        if !missing.is_empty() {
+            return Err(BuildError::Missing { set: self.name(), dir: absolute(models_dir), missing });
+        }
+        let hash = |file: &&str| {
+            let path = models_dir.join(file);
+            ModelFile::hash(&path).map_err(|e| ModelError::new(&path, e))
+        };
+        let models = self.files().iter().map(hash).collect::<Result<Vec<_>, _>>()?;
+        let path = |file: &str| models_dir.join(file);
         let perception = match self {
             DetectorSet::Baseline => Perception::baseline(),
             DetectorSet::Model => Perception::new(
-                touch(models_dir, &mut fallbacks)?,
-                slip(models_dir, SLIP_GRU_MODEL, LearnedSlip::load, &mut fallbacks)?,
+                Box::new(LearnedTouch::load(&path(TOUCH_MODEL))?),
+                Box::new(LearnedSlip::load(&path(SLIP_GRU_MODEL))?),
             ),
             DetectorSet::Timesformer => Perception::new(
-                touch(models_dir, &mut fallbacks)?,
-                slip(models_dir, SLIP_WINDOW_MODEL, WindowSlip::load, &mut fallbacks)?,
+                Box::new(LearnedTouch::load(&path(TOUCH_MODEL))?),
+                Box::new(WindowSlip::load(&path(SLIP_WINDOW_MODEL))?),
             ),
-            DetectorSet::Fused => {
-                Perception::new(touch(models_dir, &mut fallbacks)?, fused(models_dir, &mut fallbacks)?)
-            }
+            DetectorSet::Fused => Perception::new(
+                Box::new(LearnedTouch::load(&path(TOUCH_MODEL))?),
+                Box::new(FusedSlip::new(
+                    LearnedSlip::load(&path(SLIP_GRU_MODEL))?,
+                    WindowSlip::load(&path(SLIP_WINDOW_MODEL))?,
+                )),
+            ),
         };
-        Ok(Built { perception, fallbacks })
+        let (touch, slip) = perception.names();
+        let provenance = Provenance { set: self.name().into(), touch: touch.into(), slip: slip.into(), models };
+        Ok(perception.judged_by(provenance))
     }
 }
 
-/// The touch model of `dir` if it is there, else the baseline (noted in `fallbacks`).
-fn touch(dir: &Path, fallbacks: &mut Vec<Fallback>) -> Result<Box<dyn TouchDetector>, ModelError> {
-    let path = dir.join(TOUCH_MODEL);
-    if path.exists() {
-        return Ok(Box::new(LearnedTouch::load(&path)?));
-    }
-    let baseline = DiffTouch::new();
-    fallbacks.push(Fallback { missing: path, instead: baseline.name() });
-    Ok(Box::new(baseline))
+/// `path` made absolute against the working directory, for messages: a relative models folder
+/// is resolved against wherever the service was started, which is what the reader must see.
+fn absolute(path: &Path) -> PathBuf {
+    std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf())
 }
 
-/// The slip model `file` of `dir` if it is there, else the baseline (noted in `fallbacks`).
-fn slip<M: SlipDetector + 'static>(
-    dir: &Path,
-    file: &str,
-    load: fn(&Path) -> Result<M, ModelError>,
-    fallbacks: &mut Vec<Fallback>,
-) -> Result<Box<dyn SlipDetector>, ModelError> {
-    let path = dir.join(file);
-    if path.exists() {
-        return Ok(Box::new(load(&path)?));
-    }
-    let baseline = MarkerFlowSlip::new();
-    fallbacks.push(Fallback { missing: path, instead: baseline.name() });
-    Ok(Box::new(baseline))
+/// Why a detector set could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum BuildError {
+    #[error(
+        "the `{set}` detectors need {files} in {dir}, which {has}: point [perception] models_dir (or --models) at \
+         the folder that holds the model files (the source tree's models/ folder), or copy them there",
+        files = missing.join(", "),
+        dir = dir.display(),
+        has = if missing.len() == 1 { "is not there" } else { "are not there" },
+    )]
+    Missing { set: &'static str, dir: PathBuf, missing: Vec<&'static str> },
+    #[error(transparent)]
+    Load(#[from] ModelError),
 }
 
-/// Both slip models of `dir`, fused; with one missing, the other alone; with neither, the
-/// baseline (each missing file noted in `fallbacks`).
-fn fused(dir: &Path, fallbacks: &mut Vec<Fallback>) -> Result<Box<dyn SlipDetector>, ModelError> {
-    let (gru, clip) = (dir.join(SLIP_GRU_MODEL), dir.join(SLIP_WINDOW_MODEL));
-    let alone = |missing: PathBuf, detector: Box<dyn SlipDetector>, fallbacks: &mut Vec<Fallback>| {
-        fallbacks.push(Fallback { missing, instead: detector.name() });
-        Ok(detector)
-    };
-    match (gru.exists(), clip.exists()) {
-        (true, true) => Ok(Box::new(FusedSlip::new(LearnedSlip::load(&gru)?, WindowSlip::load(&clip)?))),
-        (true, false) => alone(clip, Box::new(LearnedSlip::load(&gru)?), fallbacks),
-        (false, true) => alone(gru, Box::new(WindowSlip::load(&clip)?), fallbacks),
-        (false, false) => {
-            let baseline = slip(dir, SLIP_GRU_MODEL, LearnedSlip::load, fallbacks)?;
-            alone(clip, baseline, fallbacks)
-        }
-    }
-}
-
-/// A [`Perception`] and what had to replace a missing model.
-pub struct Built {
+/// The detectors the service runs, and what it tells the dashboard about them.
+pub struct InForce {
     pub perception: Perception,
-    pub fallbacks: Vec<Fallback>,
+    pub status: Status,
 }
 
-/// A model file that was not there, and the baseline detector that runs instead.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct Fallback {
-    pub missing: PathBuf,
-    pub instead: &'static str,
-}
-
-impl std::fmt::Display for Fallback {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{} not found: falling back to {}", self.missing.display(), self.instead)
-    }
+/// The detectors in force, as `GET /api/v1/state` and the dashboard show them.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct Status {
+    /// `perception.detector` as configured: `auto` or a set's name.
+    pub choice: String,
+    #[serde(flatten)]
+    pub provenance: Provenance,
+    /// Set while a baseline rates real gel ([`BASELINE_ON_REAL_GEL`]): a standing alarm.
+    pub alarm: Option<&'static str>,
 }
 
 /// A name that is not a detector set.
@@ -190,14 +195,33 @@ pub struct Config {
     pub detector: DetectorChoice,
     /// Folder of touch.onnx, slip.onnx and slip_timesformer.onnx (with its .json). A relative
     /// path is resolved against the working directory of the process; an installation names an
-    /// absolute one. A missing model falls back to its baseline, with a warning.
+    /// absolute one. A model the detectors need that is missing or does not load stops start-up.
     pub models_dir: std::path::PathBuf,
+    /// Lets `auto` run the non-learned baselines on real gel when the models are missing, under
+    /// a standing dashboard alarm; without it, start-up stops.
+    pub allow_baselines_on_real_gel: bool,
 }
 
 impl Default for Config {
     fn default() -> Self {
-        Config { detector: DetectorChoice::Auto, models_dir: std::path::PathBuf::from("models") }
+        Config {
+            detector: DetectorChoice::Auto,
+            models_dir: std::path::PathBuf::from("models"),
+            allow_baselines_on_real_gel: false,
+        }
     }
+}
+
+/// The detectors of `[perception]` could not be set up.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot set up the `{set}` detectors (perception.detector = \"{choice}\"{why}): {problem}{hint}")]
+pub struct SetupError {
+    pub choice: String,
+    pub set: &'static str,
+    /// Why `auto` chose this set, if it did.
+    why: &'static str,
+    pub problem: Box<BuildError>,
+    hint: &'static str,
 }
 
 impl Config {
@@ -210,6 +234,39 @@ impl Config {
             ));
         }
         Ok(())
+    }
+
+    /// Builds the detectors for a sensor that shows real gel (`true`) or the simulator's: an
+    /// explicit choice is built or refused; `auto` builds `fused` on real gel, and only with
+    /// `allow_baselines_on_real_gel` runs the baselines instead when its files are missing.
+    /// Wherever the baselines rate real gel, the status carries the alarm.
+    pub fn build(&self, real_gel: bool) -> Result<InForce, SetupError> {
+        let set = self.detector.resolve(real_gel);
+        let auto = self.detector == DetectorChoice::Auto;
+        let perception = match set.build(&self.models_dir) {
+            Ok(p) => p,
+            Err(BuildError::Missing { .. }) if auto && real_gel && self.allow_baselines_on_real_gel => {
+                DetectorSet::Baseline.build(&self.models_dir).expect("the baselines need no file")
+            }
+            Err(problem) => {
+                let missing = matches!(problem, BuildError::Missing { .. });
+                return Err(SetupError {
+                    choice: self.detector.into(),
+                    set: set.name(),
+                    why: if auto && real_gel { ", with a sensor that shows real gel" } else { "" },
+                    problem: Box::new(problem),
+                    hint: if auto && real_gel && missing {
+                        "; only `allow_baselines_on_real_gel = true` in [perception] runs the non-learned \
+                         baselines instead, and they are at chance on real gel"
+                    } else {
+                        ""
+                    },
+                });
+            }
+        };
+        let provenance = perception.provenance().clone();
+        let alarm = (real_gel && provenance.set == DetectorSet::Baseline.name()).then_some(BASELINE_ON_REAL_GEL);
+        Ok(InForce { perception, status: Status { choice: self.detector.into(), provenance, alarm } })
     }
 }
 
@@ -228,6 +285,23 @@ impl std::str::FromStr for DetectorSet {
 mod tests {
     use super::*;
 
+    fn shipped() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("models")
+    }
+
+    /// A folder holding `files` copied from the shipped models.
+    fn with(files: &[&str]) -> tempfile::TempDir {
+        let dir = tempfile::tempdir().unwrap();
+        for f in files {
+            std::fs::copy(shipped().join(f), dir.path().join(f)).unwrap();
+        }
+        dir
+    }
+
+    fn config(detector: DetectorChoice, dir: &Path, allow: bool) -> Config {
+        Config { detector, models_dir: dir.to_path_buf(), allow_baselines_on_real_gel: allow }
+    }
+
     #[test]
     fn names_parse_back_and_an_unknown_one_lists_the_choices() {
         for d in DetectorSet::ALL {
@@ -238,37 +312,78 @@ mod tests {
     }
 
     #[test]
-    fn missing_models_fall_back_to_the_baselines_and_say_which_file() {
+    fn a_learned_set_with_a_file_missing_is_refused_naming_the_file_and_the_folder() {
         let empty = tempfile::tempdir().unwrap();
-        let note = |file: &str, instead: &str| {
-            format!("{} not found: falling back to {instead}", empty.path().join(file).display())
-        };
-        for (set, slip_files) in [
-            (DetectorSet::Model, &[SLIP_GRU_MODEL][..]),
-            (DetectorSet::Timesformer, &[SLIP_WINDOW_MODEL]),
-            (DetectorSet::Fused, &[SLIP_GRU_MODEL, SLIP_WINDOW_MODEL]),
-        ] {
-            let built = set.build(empty.path()).unwrap();
-            assert_eq!(built.perception.names(), ("diff-baseline", "marker-flow-baseline"));
-            let notes: Vec<String> = built.fallbacks.iter().map(|f| f.to_string()).collect();
-            let mut expected = vec![note(TOUCH_MODEL, "diff-baseline")];
-            expected.extend(slip_files.iter().map(|f| note(f, "marker-flow-baseline")));
-            assert_eq!(notes, expected, "{}", set.name());
+        for set in [DetectorSet::Model, DetectorSet::Timesformer, DetectorSet::Fused] {
+            let e = set.build(empty.path()).err().expect("no model files").to_string();
+            for file in set.files() {
+                assert!(e.contains(file), "{}: {e}", set.name());
+            }
+            assert!(e.contains(&empty.path().display().to_string()) && e.contains("models_dir"), "{e}");
         }
-        assert!(DetectorSet::Baseline.build(empty.path()).unwrap().fallbacks.is_empty());
+        // One file short of `fused`: refused, not run as the other slip model alone.
+        let three = with(&[TOUCH_MODEL, SLIP_WINDOW_MODEL, SLIP_WINDOW_SIDECAR]);
+        let e = DetectorSet::Fused.build(three.path()).err().expect("slip.onnx is missing").to_string();
+        assert!(e.contains("need slip.onnx in") && e.contains("is not there"), "{e}");
+        assert!(!e.contains(TOUCH_MODEL), "only the missing file is named: {e}");
+        let baseline = DetectorSet::Baseline.build(empty.path()).unwrap();
+        assert_eq!(baseline.names(), ("diff-baseline", "marker-flow-baseline"));
+        assert!(baseline.provenance().models.is_empty());
     }
 
     #[test]
     fn a_model_file_that_does_not_load_is_an_error_naming_it() {
-        let dir = tempfile::tempdir().unwrap();
+        let dir = with(&[SLIP_GRU_MODEL]);
         let touch = dir.path().join(TOUCH_MODEL);
         std::fs::write(&touch, "this is not an ONNX file\n").unwrap();
         let e = DetectorSet::Model.build(dir.path()).err().expect("a broken touch.onnx is refused").to_string();
         assert!(e.contains(&touch.display().to_string()), "{e}");
-        std::fs::remove_file(&touch).unwrap();
-        // A clip model without its sidecar cannot know its clip: the sidecar is named.
-        std::fs::write(dir.path().join(SLIP_WINDOW_MODEL), "not ONNX either").unwrap();
-        let e = DetectorSet::Timesformer.build(dir.path()).err().expect("no sidecar").to_string();
-        assert!(e.contains("slip_timesformer.json"), "{e}");
+    }
+
+    #[test]
+    fn auto_runs_the_baselines_on_simulated_gel_and_needs_the_models_on_real_gel() {
+        let empty = tempfile::tempdir().unwrap();
+        let sim = config(DetectorChoice::Auto, empty.path(), false).build(false).unwrap();
+        assert_eq!((sim.status.provenance.set.as_str(), sim.status.alarm), ("baseline", None));
+
+        let e = config(DetectorChoice::Auto, empty.path(), false).build(true).err().expect("refused").to_string();
+        assert!(e.contains("`fused`") && e.contains("perception.detector = \"auto\""), "{e}");
+        assert!(e.contains("touch.onnx") && e.contains("allow_baselines_on_real_gel = true"), "{e}");
+
+        let allowed = config(DetectorChoice::Auto, empty.path(), true).build(true).unwrap();
+        assert_eq!(allowed.status.provenance.set, "baseline");
+        assert_eq!(allowed.status.alarm, Some(BASELINE_ON_REAL_GEL));
+
+        // The allowance is `auto`'s alone: an explicit choice is built or refused.
+        let e = config(DetectorChoice::Fixed(DetectorSet::Model), empty.path(), true).build(true).err();
+        let e = e.expect("an explicit `model` without its files is refused").to_string();
+        assert!(e.contains("slip.onnx") && !e.contains("allow_baselines_on_real_gel"), "{e}");
+        // Chosen by name on real gel, the baselines run, under the same alarm.
+        let chosen = config(DetectorChoice::Fixed(DetectorSet::Baseline), empty.path(), false).build(true).unwrap();
+        assert_eq!(chosen.status.alarm, Some(BASELINE_ON_REAL_GEL));
+    }
+
+    #[test]
+    fn a_broken_model_is_refused_under_auto_even_where_the_baselines_are_allowed() {
+        let dir = with(&[SLIP_GRU_MODEL, SLIP_WINDOW_MODEL, SLIP_WINDOW_SIDECAR]);
+        std::fs::write(dir.path().join(TOUCH_MODEL), b"\x08\x07truncated").unwrap();
+        let e = config(DetectorChoice::Auto, dir.path(), true).build(true).err().expect("refused").to_string();
+        assert!(e.contains(&dir.path().join(TOUCH_MODEL).display().to_string()), "{e}");
+    }
+
+    #[test]
+    fn what_was_built_names_each_file_it_loaded_by_its_hash() {
+        let built = DetectorSet::Timesformer.build(&shipped()).unwrap();
+        let p = built.provenance();
+        assert_eq!(
+            (p.set.as_str(), p.touch.as_str(), p.slip.as_str()),
+            ("timesformer", "touch-cnn", "slip-timesformer")
+        );
+        let files: Vec<&str> = p.models.iter().map(|m| m.file.as_str()).collect();
+        assert_eq!(files, DetectorSet::Timesformer.files());
+        for m in &p.models {
+            assert!(m.sha256.len() == 64 && m.sha256.bytes().all(|b| b.is_ascii_hexdigit()), "{m:?}");
+        }
+        assert_ne!(p.models[0].sha256, p.models[1].sha256);
     }
 }

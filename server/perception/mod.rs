@@ -12,8 +12,9 @@ pub mod model;
 pub mod preprocess;
 pub mod rating;
 
+pub use crate::provenance::{ModelFile, Provenance};
 use crate::sensor::Frame;
-pub use detector_set::{Config, DetectorChoice, DetectorSet, Fallback};
+pub use detector_set::{Config, DetectorChoice, DetectorSet};
 pub use gate::{Gates, Hysteresis, SlipEvents};
 
 /// Decides contact in a frame, against a no-contact reference image where the detector needs one.
@@ -126,17 +127,31 @@ impl Detectors {
 pub struct Perception {
     detectors: Detectors,
     gates: Gates,
+    provenance: Provenance,
 }
 
 impl Perception {
     pub fn new(touch: Box<dyn TouchDetector>, slip: Box<dyn SlipDetector>) -> Perception {
         let gates = Gates::default();
-        Perception { detectors: Detectors { touch, slip }, gates }
+        let provenance = Provenance { touch: touch.name().into(), slip: slip.name().into(), ..Provenance::default() };
+        Perception { detectors: Detectors { touch, slip }, gates, provenance }
+    }
+
+    /// The same detectors, saying which set and files they are (see [`DetectorSet::build`]).
+    pub fn judged_by(self, provenance: Provenance) -> Perception {
+        Perception { provenance, ..self }
+    }
+
+    /// Which detectors and model files these are.
+    pub fn provenance(&self) -> &Provenance {
+        &self.provenance
     }
 
     /// The non-learned baselines.
     pub fn baseline() -> Perception {
-        Perception::new(Box::new(baseline::DiffTouch::new()), Box::new(baseline::MarkerFlowSlip::new()))
+        let p = Perception::new(Box::new(baseline::DiffTouch::new()), Box::new(baseline::MarkerFlowSlip::new()));
+        let provenance = Provenance { set: DetectorSet::Baseline.name().into(), ..p.provenance.clone() };
+        p.judged_by(provenance)
     }
 
     /// The detectors and the gates, to be run apart.

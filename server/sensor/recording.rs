@@ -53,6 +53,9 @@ pub struct Meta {
     pub camera: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub label: Option<String>,
+    /// For a grasp's recording: the detectors and model files (by SHA-256) that judged it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detectors: Option<crate::provenance::Provenance>,
     /// Frames in the recording (written at the end).
     pub frames: u64,
     /// Frames the writer could not keep up with (written at the end).

@@ -5,6 +5,7 @@ pub mod recorder;
 pub mod text;
 
 use crate::control::settings::GraspSettings;
+use crate::provenance::ModelFile;
 use crate::trial::{EventKind, Record};
 use crate::units::unix_ms_now;
 use serde::{Deserialize, Serialize};
@@ -76,6 +77,10 @@ pub struct Grasp {
     pub peak_current_ma: Option<i64>,
     pub slip_count: Option<i64>,
     pub trial_id: Option<i64>,
+    /// The detector set that judged the grasp, and its model files by SHA-256 (null for grasps
+    /// recorded before these were kept).
+    pub detectors: Option<String>,
+    pub models: Option<sqlx::types::Json<Vec<ModelFile>>>,
 }
 
 #[derive(Debug, Clone, Serialize, sqlx::FromRow)]
@@ -135,6 +140,9 @@ pub struct Trial {
     pub peak_current_ma: i64,
     pub slip_count: i64,
     pub created_at_ms: i64,
+    /// As [`Grasp::detectors`] and [`Grasp::models`]: which models judged the grasp.
+    pub detectors: Option<String>,
+    pub models: Option<sqlx::types::Json<Vec<ModelFile>>>,
 }
 
 #[derive(Debug, Clone, Serialize, sqlx::FromRow)]
@@ -151,7 +159,7 @@ pub struct ObjectStats {
 const TRIAL_SELECT: &str =
     "SELECT t.id, t.grasp_id, t.object_id, o.name AS object_name, t.patient_id, p.code AS patient_code, \
      t.outcome, t.notes, g.started_at_ms, g.ended_at_ms, g.ended_at_ms - g.started_at_ms AS duration_ms, g.end_reason, \
-     g.peak_current_ma, g.slip_count, t.created_at_ms \
+     g.peak_current_ma, g.slip_count, t.created_at_ms, g.detectors, g.models_json AS models \
      FROM trials t JOIN grasps g ON g.id = t.grasp_id JOIN objects o ON o.id = t.object_id \
      LEFT JOIN patients p ON p.id = t.patient_id";
 
@@ -299,7 +307,8 @@ impl Store {
 
     pub async fn grasps(&self, limit: i64) -> Result<Vec<Grasp>> {
         Ok(sqlx::query_as(
-            "SELECT g.id, g.object_id, g.patient_id, g.started_at_ms, g.ended_at_ms, g.end_reason, g.peak_current_ma, g.slip_count, t.id AS trial_id \
+            "SELECT g.id, g.object_id, g.patient_id, g.started_at_ms, g.ended_at_ms, g.end_reason, g.peak_current_ma, g.slip_count, t.id AS trial_id, \
+             g.detectors, g.models_json AS models \
              FROM grasps g LEFT JOIN trials t ON t.grasp_id = g.id ORDER BY g.id DESC LIMIT ?",
         )
         .bind(limit)
@@ -309,7 +318,8 @@ impl Store {
 
     pub async fn grasp(&self, id: i64) -> Result<Grasp> {
         sqlx::query_as(
-            "SELECT g.id, g.object_id, g.patient_id, g.started_at_ms, g.ended_at_ms, g.end_reason, g.peak_current_ma, g.slip_count, t.id AS trial_id \
+            "SELECT g.id, g.object_id, g.patient_id, g.started_at_ms, g.ended_at_ms, g.end_reason, g.peak_current_ma, g.slip_count, t.id AS trial_id, \
+             g.detectors, g.models_json AS models \
              FROM grasps g LEFT JOIN trials t ON t.grasp_id = g.id WHERE g.id = ?",
         )
         .bind(id)
@@ -329,15 +339,20 @@ impl Store {
     /// Persists one record from the control thread.
     pub async fn apply(&self, record: &Record) -> Result<()> {
         match record {
-            Record::GraspStarted { id, at_ms, object_id, patient_id, settings } => {
-                sqlx::query("INSERT INTO grasps (id, object_id, patient_id, started_at_ms, settings_json) VALUES (?, ?, ?, ?, ?)")
-                    .bind(id)
-                    .bind(object_id)
-                    .bind(patient_id)
-                    .bind(at_ms)
-                    .bind(serde_json::to_string(settings).expect("settings serialise"))
-                    .execute(&self.pool)
-                    .await?;
+            Record::GraspStarted { id, at_ms, object_id, patient_id, settings, detectors } => {
+                sqlx::query(
+                    "INSERT INTO grasps (id, object_id, patient_id, started_at_ms, settings_json, detectors, models_json) \
+                     VALUES (?, ?, ?, ?, ?, ?, ?)",
+                )
+                .bind(id)
+                .bind(object_id)
+                .bind(patient_id)
+                .bind(at_ms)
+                .bind(serde_json::to_string(settings).expect("settings serialise"))
+                .bind((!detectors.set.is_empty()).then_some(&detectors.set))
+                .bind(sqlx::types::Json(&detectors.models))
+                .execute(&self.pool)
+                .await?;
             }
             Record::Event { grasp_id, at_ms, kind, message, current } => {
                 sqlx::query(

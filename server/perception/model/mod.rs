@@ -62,6 +62,11 @@ fn parse(path: &Path) -> Result<InferenceModel, ModelError> {
     tract_onnx::onnx().model_for_path(path).map_err(|e| ModelError::new(path, format!("{e:#}")))
 }
 
+/// The shape that input `k` of `model` declares, where each of its dimensions is a number.
+fn declared_shape(model: &InferenceModel, k: usize) -> Option<Vec<usize>> {
+    model.input_fact(k).ok()?.shape.as_concrete_finite().ok().flatten().map(|s| s.to_vec())
+}
+
 /// Loads the ONNX file `path`, checks that its inputs are one of `signatures` (by name, in
 /// order), fixes their shapes, optimises it and tries it once with `check(plan, signature)`.
 /// Returns the plan and which signature the file has.
@@ -89,7 +94,13 @@ fn load_parsed(
             signatures.iter().map(|s| format!("{:?}", s.iter().map(|(n, _)| *n).collect::<Vec<_>>())).collect();
         return Err(ModelError::new(path, format!("its inputs are {names:?}; expected {}", expected.join(" or "))));
     };
-    for (k, (_, shape)) in signatures[which].iter().enumerate() {
+    for (k, (name, shape)) in signatures[which].iter().enumerate() {
+        if let Some(declared) = declared_shape(&model, k).filter(|d| d != shape) {
+            return Err(ModelError::new(
+                path,
+                format!("its input `{name}` is declared as {declared:?}; this detector feeds it {shape:?}"),
+            ));
+        }
         model = model.with_input_fact(k, f32::fact(shape.iter().copied()).into()).map_err(err)?;
     }
     let optimised = model.into_optimized().map_err(err)?;

@@ -7,7 +7,7 @@
 //! one is the reference itself, all zeros. Only frames already seen are used: a decision never
 //! waits for, or reads, a later frame.
 
-use super::{load_plan, run_logit, ModelError, Plan};
+use super::{declared_shape, load_parsed, parse, run_logit, ModelError, Plan};
 use crate::perception::preprocess::{block_grid, block_mean, PreprocessError};
 use crate::perception::{sigmoid, SlipDetector};
 use crate::sensor::{Frame, FRAME_HEIGHT, FRAME_WIDTH};
@@ -137,8 +137,22 @@ impl WindowSlip {
         let spec = WindowSpec::read(&sidecar_path(path))?;
         let (rows, cols) = block_grid(FRAME_WIDTH, FRAME_HEIGHT, spec.block).map_err(|e| ModelError::new(path, e))?;
         let shape = [1, spec.frames, 3, rows, cols];
+        let model = parse(path)?;
+        if let Some(declared) = declared_shape(&model, 0).filter(|d| d[..] != shape) {
+            return Err(ModelError::new(
+                path,
+                format!(
+                    "it declares its `clip` input as {declared:?}, but its sidecar {} (frames {}, block {}) gives \
+                     {shape:?}: the two files come from different exports; copy both from the same training run",
+                    sidecar_path(path).display(),
+                    spec.frames,
+                    spec.block
+                ),
+            ));
+        }
         let input = Arc::new(Tensor::zero::<f32>(&shape).map_err(|e| ModelError::new(path, e))?);
-        let (plan, _) = load_plan(path, &[&[("clip", &shape)]], |plan, _| run_logit(plan, &[&input]).map(drop))?;
+        let check = |plan: &Plan, _| run_logit(plan, &[&input]).map(drop);
+        let (plan, _) = load_parsed(model, path, &[&[("clip", &shape)]], check)?;
         let window = ClipWindow::new(spec, FRAME_WIDTH, FRAME_HEIGHT).map_err(|e| ModelError::new(path, e))?;
         Ok(WindowSlip { plan, window, input })
     }
