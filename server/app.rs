@@ -1,7 +1,8 @@
 //! Wiring: opens the database, builds the devices the config names, starts the control thread,
 //! the recorder, the JPEG encoder and the HTTP server — and stops them in the safe order.
 
-use crate::api::{self, access::Access, stream, AppState};
+use crate::api::access::{Access, FirstRun};
+use crate::api::{self, stream, AppState};
 use crate::auth::{self, lease::Lease, limits::SignInLimits};
 use crate::config::{Config, SensorKind, ServoKind};
 use crate::control::trial_recording::TrialRecorder;
@@ -28,8 +29,11 @@ pub struct Running {
     control_stopped: Option<oneshot::Receiver<()>>,
     /// The dashboard's address: `http://` or, under TLS, `https://`, with a name it answers to.
     pub url: String,
-    /// While no account exists: the one-time link that creates the first admin and signs them in.
+    /// While no account exists: the one-time link that creates the first admin and signs them in
+    /// (from this PC only, for [`FirstRun::LIFETIME`]).
     pub first_run_link: Option<String>,
+    /// Under systemd: the file (0600, in the data dir) that holds the link instead of the log.
+    pub first_run_file: Option<std::path::PathBuf>,
     shutdown: oneshot::Sender<()>,
     task: JoinHandle<anyhow::Result<()>>,
 }
@@ -112,7 +116,7 @@ fn answer_allowance(port: &str) -> Duration {
 const VIRTUAL_SERVO_WATCHDOG: Duration = Duration::from_secs(1);
 
 /// The patient's button's thread: a recorded session where `[trigger] replay` names one, else
-/// the simulator's virtual button where anything is simulated, else the input device
+/// the simulator's virtual button where the servo is simulated, else the input device
 /// `[trigger] device` names (none when it is empty).
 fn start_button(
     config: &crate::trigger::Config,
@@ -251,9 +255,13 @@ pub fn build_perception(config: &Config) -> anyhow::Result<InForce> {
     Ok(in_force)
 }
 
+/// The file in the data dir that holds the first-run link under systemd.
+pub const FIRST_RUN_FILE: &str = "first-run-link";
+
 /// Validates `config` and starts everything; returns once the server listens.
 pub async fn start(config: Config) -> anyhow::Result<Running> {
     config.validate()?;
+    crate::private_files::restrict_umask();
     let tls = match (&config.server.tls_cert, &config.server.tls_key) {
         (Some(cert), Some(key)) => Some(crate::http::tls_config(cert, key)?),
         _ => None,
@@ -267,6 +275,12 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         .await
         .with_context(|| format!("cannot open the database {}", db_path.display()))?
         .with(&config.store);
+    // Made by an older version, or by hand, under a wider umask: narrowed to the service's user.
+    for path in [config.server.data_dir.as_path(), db_path.as_path()] {
+        if let Err(e) = crate::private_files::narrow(path) {
+            tracing::warn!("cannot make {} private to this user: {e}", path.display());
+        }
+    }
     let hard_max = config.safety.hard_max_current_ma;
     let settings = match store.load_settings().await? {
         Some(saved) => match saved.validate(hard_max) {
@@ -319,6 +333,11 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
     let accounts = store.accounts();
     // Nobody can sign in yet: a one-time link creates the first admin.
     let first_run = (accounts.user_count().await? == 0).then(|| auth::new_secret(""));
+    let first_run_state = Arc::new(Mutex::new(first_run.as_deref().map(|secret| FirstRun {
+        digest: auth::digest(secret),
+        expires: Instant::now() + FirstRun::LIFETIME,
+        file: None,
+    })));
     let access = Access {
         audit: auth::audit::AuditLog::spawn(accounts.clone()),
         accounts,
@@ -326,12 +345,15 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         limits: SignInLimits::new(&config.auth),
         idle: config.auth.idle(),
         secure_cookies: config.server.tls_cert.is_some(),
-        first_run: Arc::new(Mutex::new(first_run.as_deref().map(auth::digest))),
+        first_run: first_run_state.clone(),
     };
+    // The simulated world (load, slip, the virtual button) is the API's to change only where no
+    // real actuator moves: with a real MX-64 a faked pour or press would move a real finger.
+    let world = simulator.as_ref().filter(|_| config.hardware.servo == ServoKind::Sim).map(|s| s.sim.clone());
     let (button, virtual_button) = start_button(
         &config.trigger,
         &config.server.data_dir,
-        simulator.is_some(),
+        world.is_some(),
         config.control.short_time_slice,
         &handle,
         &access,
@@ -342,7 +364,7 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         store: store.clone(),
         hard_max_current: hard_max,
         stream: config.stream.clone(),
-        sim: simulator.as_ref().map(|s| s.sim.clone()),
+        sim: world,
         settings_edit: Arc::new(tokio::sync::Mutex::new(())),
         shutdown: viewers_stop,
         recordings: config.recording.enabled.then(|| config.recordings_path()),
@@ -371,6 +393,20 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
     };
     let url = format!("{}://{host}:{}", if tls.is_some() { "https" } else { "http" }, addr.port());
     let first_run_link = first_run.map(|secret| format!("{url}/first-run?token={secret}"));
+    // Under systemd standard output is the journal, which others may read: the link goes to a
+    // file only the service's user can read, and the log names the file.
+    let first_run_file = match &first_run_link {
+        Some(link) if supervisor::under_systemd() => {
+            let file = config.server.data_dir.join(FIRST_RUN_FILE);
+            crate::private_files::write_private(&file, format!("{link}\n").as_bytes())
+                .with_context(|| format!("cannot write the first-run link to {}", file.display()))?;
+            if let Some(f) = first_run_state.lock().unwrap_or_else(|e| e.into_inner()).as_mut() {
+                f.file = Some(file.clone());
+            }
+            Some(file)
+        }
+        _ => None,
+    };
     tracing::info!("dashboard on {url}/ (database {})", db_path.display());
     let handle = axum_server::Handle::new();
     let serving = tokio::spawn(crate::http::serve(listener, router, tls, config.http.clone(), handle.clone()));
@@ -396,7 +432,7 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         tracing::info!("stopped cleanly");
         Ok(())
     });
-    Ok(Running { addr, control_stopped: Some(stopped_rx), url, first_run_link, shutdown, task })
+    Ok(Running { addr, control_stopped: Some(stopped_rx), url, first_run_link, first_run_file, shutdown, task })
 }
 
 #[cfg(test)]

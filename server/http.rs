@@ -58,6 +58,14 @@ pub fn tls_config(cert: &Path, key: &Path) -> anyhow::Result<axum_server::tls_ru
     if certs.is_empty() {
         anyhow::bail!("the TLS certificate file {} holds no certificate ({fix})", cert.display());
     }
+    if let Some(mode) = crate::private_files::readable_by_others(key).ok().flatten() {
+        anyhow::bail!(
+            "the TLS private key {} may be read by others than its owner (mode {mode:03o}): whoever reads it can \
+             pose as this finger. `chmod 600 {}` (and `chown` it to the service's user), then start again",
+            key.display(),
+            key.display()
+        );
+    }
     let key = PrivateKeyDer::from_pem_file(key)
         .with_context(|| format!("cannot read the TLS private key {} ({fix})", key.display()))?;
     // ring rather than aws-lc-rs: it builds without cmake. It lacks the post-quantum key

@@ -18,6 +18,7 @@ pub mod eval;
 pub mod frame_arena;
 pub mod http;
 pub mod perception;
+pub mod private_files;
 pub mod provenance;
 pub mod sensor;
 pub mod servo;

@@ -319,12 +319,17 @@ fn run(args: ServeArgs) -> anyhow::Result<()> {
         tokio::runtime::Builder::new_multi_thread().enable_all().build().context("cannot start the async runtime")?;
     runtime.block_on(async {
         let mut running = sixthfinger::app::start(config).await?;
-        match &running.first_run_link {
-            Some(link) => println!(
-                "sixthfinger is running. There is no account yet: open this one-time link to sign in as the first \
-                 admin (Ctrl-C stops it):\n\n    {link}\n"
+        match (&running.first_run_link, &running.first_run_file) {
+            (Some(_), Some(file)) => println!(
+                "sixthfinger is running. There is no account yet: the one-time link that signs in the first admin is \
+                 in {} (readable by this service's user only). Open it in a browser on this PC within 30 minutes.",
+                file.display()
             ),
-            None => println!("sixthfinger is running: open {}/ and sign in (Ctrl-C stops it)", running.url),
+            (Some(link), None) => println!(
+                "sixthfinger is running. There is no account yet: open this one-time link in a browser on this PC \
+                 within 30 minutes to sign in as the first admin (Ctrl-C stops it):\n\n    {link}\n"
+            ),
+            (None, _) => println!("sixthfinger is running: open {}/ and sign in (Ctrl-C stops it)", running.url),
         }
         tokio::select! {
             _ = wait_for_signal() => running.stop().await,

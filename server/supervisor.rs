@@ -6,6 +6,12 @@
 use std::time::Duration;
 use tokio::sync::watch;
 
+/// Whether systemd runs this process as a service (it sets `$INVOCATION_ID` for each run), so
+/// that standard output goes to the journal.
+pub fn under_systemd() -> bool {
+    std::env::var_os("INVOCATION_ID").is_some()
+}
+
 /// Sends `state` (`READY=1`, `WATCHDOG=1`, `STOPPING=1`, `STATUS=…`) to the supervisor, if any.
 pub fn notify(state: &str) {
     let Some(path) = std::env::var_os("NOTIFY_SOCKET") else { return };

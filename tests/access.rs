@@ -101,7 +101,8 @@ async fn every_route_for_every_role() {
         (Method::PUT, "/api/v1/sim/object", Some(json!({"mass_g": 200, "friction": 0.5})), world),
         (Method::PUT, "/api/v1/sim/faults", Some(json!({})), world),
         (Method::POST, "/api/v1/sim/button", Some(json!({"pressed": false})), world),
-        (Method::POST, "/api/v1/estop", None, [Unauthenticated, Allowed, Allowed, Allowed, Allowed]),
+        // Stopping is always safe: the e-stop needs no session (tests/attacks.rs).
+        (Method::POST, "/api/v1/estop", None, [Allowed, Allowed, Allowed, Allowed, Allowed]),
         (Method::POST, "/api/v1/grasp/release", None, control),
         (Method::GET, "/api/v1/users", None, admin_only),
         (
@@ -254,12 +255,14 @@ async fn failed_sign_ins_are_limited_per_account_with_a_clear_wait() {
     let body: Value = r.json().await.unwrap();
     assert_eq!(code_of(&body), "too_many_sign_ins");
     assert!(body["error"]["message"].as_str().unwrap().contains("Try again in"), "{body}");
-    // The limit is the account's and the address's: every failure and refusal is in the audit log.
+    // The limit is the account's from this address: every failure and refusal is in the audit
+    // log, as nobody's (`-`), with the account's name in the detail.
     let (_, log) = call(&s, &Who::Token(admin), Method::GET, "/api/v1/audit", None).await;
-    let failed = log.as_array().unwrap().iter().filter(|e| e["detail"] == "sign-in failed").count();
+    let failed = log.as_array().unwrap().iter().filter(|e| e["detail"] == "sign-in failed for `bob`").count();
     assert_eq!(failed, 3, "{log:#}");
     let refused = &log[0];
-    assert_eq!((refused["actor"].as_str(), refused["status"].as_i64()), (Some("bob"), Some(429)), "{refused}");
+    assert_eq!((refused["actor"].as_str(), refused["status"].as_i64()), (Some("-"), Some(429)), "{refused}");
+    assert!(refused["detail"].as_str().unwrap().contains("`bob`"), "{refused}");
     assert_eq!(refused["address"], "127.0.0.1");
     s.stop().await;
 }

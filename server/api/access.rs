@@ -17,6 +17,9 @@ use std::time::Duration;
 
 /// The session cookie's name.
 pub const COOKIE: &str = "sixthfinger_session";
+/// Its name under TLS: the `__Host-` prefix makes the browser refuse it unless it is `Secure`,
+/// for this host alone and for every path, so that no other name on the LAN can set it.
+pub const TLS_COOKIE: &str = "__Host-sixthfinger_session";
 
 /// What a route needs of its caller.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -66,9 +69,25 @@ pub struct Access {
     pub idle: Duration,
     /// Cookies carry `Secure` (the service runs on TLS).
     pub secure_cookies: bool,
-    /// The digest of the one-time first-run secret, while no account exists.
-    pub first_run: Arc<Mutex<Option<String>>>,
+    /// The one-time first-run link, while no account exists and it has not expired.
+    pub first_run: Arc<Mutex<Option<FirstRun>>>,
     pub audit: AuditLog,
+}
+
+/// The one-time link that creates the first admin: accepted from this machine only, once,
+/// within [`FirstRun::LIFETIME`] of start-up.
+#[derive(Clone, Debug)]
+pub struct FirstRun {
+    /// The digest of the link's secret.
+    pub digest: String,
+    pub expires: std::time::Instant,
+    /// The file the link was written to (under systemd, instead of the journal); removed once
+    /// the link is used or expires.
+    pub file: Option<std::path::PathBuf>,
+}
+
+impl FirstRun {
+    pub const LIFETIME: Duration = Duration::from_secs(30 * 60);
 }
 
 /// The signed-in caller, as handlers find it in the request's extensions.
@@ -81,11 +100,18 @@ pub struct Caller(pub Principal);
 pub struct AuditNote {
     pub actor: Option<(String, Role)>,
     pub detail: String,
+    /// A read that is audited as a change is (patient records, exports).
+    pub audited_read: bool,
 }
 
 impl AuditNote {
     pub fn detail(detail: impl Into<String>) -> AuditNote {
-        AuditNote { actor: None, detail: detail.into() }
+        AuditNote { actor: None, detail: detail.into(), audited_read: false }
+    }
+
+    /// The audit line of a read of records: what was read.
+    pub fn read(detail: impl Into<String>) -> AuditNote {
+        AuditNote { actor: None, detail: detail.into(), audited_read: true }
     }
 }
 
@@ -111,7 +137,7 @@ impl Access {
         if let Some(token) = bearer {
             return Ok(self.accounts.token(token.trim()).await?);
         }
-        match cookie_value(headers, COOKIE) {
+        match cookie_value(headers, self.cookie_name()) {
             Some(secret) => Ok(self.accounts.session(secret, self.idle).await?),
             None => Ok(None),
         }
@@ -143,12 +169,21 @@ impl Access {
         })
     }
 
+    /// The session cookie's name: [`TLS_COOKIE`] under TLS, else [`COOKIE`].
+    pub fn cookie_name(&self) -> &'static str {
+        if self.secure_cookies {
+            TLS_COOKIE
+        } else {
+            COOKIE
+        }
+    }
+
     /// A `Set-Cookie` value for `secret`; `None` clears the cookie.
     pub fn cookie(&self, secret: Option<&str>) -> String {
-        let secure = if self.secure_cookies { "; Secure" } else { "" };
+        let (name, secure) = (self.cookie_name(), if self.secure_cookies { "; Secure" } else { "" });
         match secret {
-            Some(s) => format!("{COOKIE}={s}; Path=/; HttpOnly; SameSite=Strict{secure}"),
-            None => format!("{COOKIE}=; Path=/; HttpOnly; SameSite=Strict; Max-Age=0{secure}"),
+            Some(s) => format!("{name}={s}; Path=/; HttpOnly; SameSite=Strict{secure}"),
+            None => format!("{name}=; Path=/; HttpOnly; SameSite=Strict; Max-Age=0{secure}"),
         }
     }
 }
@@ -192,28 +227,67 @@ async fn permit(access: &Access, rule: Rule, caller: Option<&Principal>) -> Resu
     }
 }
 
-/// The middleware of the API's routes.
-pub async fn enforce(State(s): State<AppState>, matched: MatchedPath, mut request: Request, next: Next) -> Response {
+/// How long the e-stop's audit line waits to learn who pressed it, after the stop is done.
+const ESTOP_WHO_WAIT: Duration = Duration::from_secs(2);
+
+/// The middleware of the API's routes. What it lets through runs to its end, its audit line
+/// included, on a task of its own: a request cut by the deadline (or a client that hangs up)
+/// still has its effect audited.
+pub async fn enforce(State(s): State<AppState>, matched: MatchedPath, request: Request, next: Next) -> Response {
     let route = matched.as_str().trim_start_matches("/api/v1").to_string();
-    let method = request.method().clone();
-    let rule = rule(&method, &route);
-    let changes = !matches!(method, Method::GET | Method::HEAD);
-    let address = address(&request);
-    let action = format!("{method} {}", request.uri().path().trim_start_matches("/api/v1"));
-    let (caller, unknown) = match s.access.caller(request.headers()).await {
-        Ok(c) => (c, None),
-        Err(e) if rule == Rule::Stop => (None, Some(e)),
+    let rule = rule(request.method(), &route);
+    let work = async move {
+        if rule == Rule::Stop {
+            stop_first(s, request, next).await
+        } else {
+            checked(s, rule, request, next).await
+        }
+    };
+    match tokio::spawn(work).await {
+        Ok(response) => response,
+        Err(e) => {
+            tracing::error!("a request's handler failed: {e}");
+            AppError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", "the request failed; see the service log")
+                .into_response()
+        }
+    }
+}
+
+/// The e-stop reaches the control thread before anything waits on the database: stopping is
+/// always safe, so it needs no caller (the same-origin checks, which need no database, have
+/// passed). Who pressed it is looked up afterwards for the audit line: `unknown` where the
+/// session had ended or the database did not answer in time.
+async fn stop_first(s: AppState, request: Request, next: Next) -> Response {
+    let (headers, address, action) = (request.headers().clone(), address(&request), action(&request));
+    let response = next.run(request).await;
+    let (actor, role) = match tokio::time::timeout(ESTOP_WHO_WAIT, s.access.caller(&headers)).await {
+        Ok(Ok(Some(p))) => (p.label(), Some(p.role)),
+        Ok(Ok(None)) => ("unknown (not signed in)".to_string(), None),
+        Ok(Err(e)) => {
+            tracing::error!("e-stop from an unverified caller at {address}: {}", e.message);
+            ("unknown (the database did not say)".to_string(), None)
+        }
+        Err(_) => ("unknown (the database did not answer in time)".to_string(), None),
+    };
+    let note = response.extensions().get::<AuditNote>().cloned().unwrap_or_default();
+    let status = Some(response.status().as_u16());
+    s.access.audit.record(NewAudit { actor, role, address, action, detail: note.detail, status });
+    response
+}
+
+fn action(request: &Request) -> String {
+    format!("{} {}", request.method(), request.uri().path().trim_start_matches("/api/v1"))
+}
+
+/// Every route but the e-stop: the caller is found and the rule applied, then the handler runs.
+async fn checked(s: AppState, rule: Rule, mut request: Request, next: Next) -> Response {
+    let changes = !matches!(*request.method(), Method::GET | Method::HEAD);
+    let (address, action) = (address(&request), action(&request));
+    let caller = match s.access.caller(request.headers()).await {
+        Ok(c) => c,
         Err(e) => return e.into_response(),
     };
-    let permitted = match unknown {
-        // The database cannot say who this is; stopping is always safe, so the e-stop goes through.
-        Some(e) => {
-            tracing::error!("e-stop from an unverified caller at {address}: {}", e.message);
-            Ok(None)
-        }
-        None => permit(&s.access, rule, caller.as_ref()).await,
-    };
-    let (response, mut note) = match permitted {
+    let (response, mut note) = match permit(&s.access, rule, caller.as_ref()).await {
         Err(e) => (e.into_response(), AuditNote::default()),
         Ok(taken) => {
             if let Some(p) = &caller {
@@ -229,7 +303,7 @@ pub async fn enforce(State(s): State<AppState>, matched: MatchedPath, mut reques
             (response, note)
         }
     };
-    if changes {
+    if changes || note.audited_read {
         let (actor, role) = match (note.actor.take(), &caller) {
             (Some((name, role)), _) => (name, Some(role)),
             (None, Some(p)) => (p.label(), Some(p.role)),

@@ -56,40 +56,75 @@ pub async fn sign_in(State(s): State<AppState>, request: Request) -> Response {
         Err(e) => return e.into_response(),
     };
     let username = b.username.trim().to_string();
-    let note = |detail: String| AuditNote { actor: Some((username.clone(), Role::Observer)), detail };
-    if let Err(wait) = s.access.limits.check(&username, &address, Instant::now()) {
-        let secs = wait.as_secs().max(1);
-        let e = AppError::new(
-            StatusCode::TOO_MANY_REQUESTS,
-            "too_many_sign_ins",
-            format!(
-                "Too many failed sign-ins for {username} or from this computer ({address}). Try again in {secs} s, \
-                 or ask an admin to set a new password."
-            ),
-        );
+    // The audit line of a refused or failed attempt is nobody's (`-`): what was typed as the name
+    // goes into its detail only where it is an account's name, never as an actor that anybody
+    // could forge, nor a password typed into the wrong box.
+    let attempted = |s: &AppState| {
+        let (accounts, name) = (s.access.accounts.clone(), username.clone());
+        async move {
+            match accounts::check_name("username", &name) {
+                Ok(name) if accounts.user_exists(&name).await.unwrap_or(false) => format!("`{name}`"),
+                _ => "a name that is no account's".to_string(),
+            }
+        }
+    };
+    let refused = |e: AppError, retry: u64, detail: String| {
         let mut r = e.into_response();
-        r.headers_mut().insert(header::RETRY_AFTER, secs.into());
-        r.extensions_mut().insert(note("sign-in refused: too many failures".into()));
-        return r;
-    }
-    match s.access.accounts.sign_in(&username, &b.password, &address).await {
+        r.headers_mut().insert(header::RETRY_AFTER, retry.into());
+        r.extensions_mut().insert(AuditNote::detail(detail));
+        r
+    };
+    let attempt = match s.access.limits.begin(&username, &address, Instant::now()) {
+        Ok(attempt) => attempt,
+        Err(wait) => {
+            let secs = wait.as_secs().max(1);
+            let e = AppError::new(
+                StatusCode::TOO_MANY_REQUESTS,
+                "too_many_sign_ins",
+                format!(
+                    "Too many failed sign-ins for this name from this computer ({address}), or for this name from \
+                     elsewhere. Try again in {secs} s, or ask an admin to set a new password."
+                ),
+            );
+            return refused(e, secs, format!("sign-in refused for {}: too many failures", attempted(&s).await));
+        }
+    };
+    let verified = match s.access.limits.check_permit().await {
+        Ok(permit) => {
+            let result = s.access.accounts.sign_in(&username, &b.password, &address).await;
+            drop(permit);
+            result
+        }
+        Err(crate::auth::limits::Busy) => {
+            let e = AppError::new(
+                StatusCode::SERVICE_UNAVAILABLE,
+                "busy",
+                "Too many sign-ins are being checked at once. Try again in a moment.",
+            );
+            return refused(e, 1, "sign-in refused: too many at once".into());
+        }
+    };
+    match verified {
         Ok(Some((secret, p))) => {
-            s.access.limits.succeeded(&username);
+            s.access.limits.succeeded(attempt);
             let mut r = (StatusCode::OK, Json(who(&p))).into_response();
             r.headers_mut()
                 .insert(header::SET_COOKIE, s.access.cookie(Some(&secret)).parse().expect("cookie is ASCII"));
-            r.extensions_mut().insert(AuditNote { actor: Some((p.label(), p.role)), detail: "signed in".into() });
+            r.extensions_mut().insert(AuditNote {
+                actor: Some((p.label(), p.role)),
+                detail: "signed in".into(),
+                audited_read: false,
+            });
             r
         }
         Ok(None) => {
-            s.access.limits.failed(&username, &address, Instant::now());
             let mut r = AppError::new(
                 StatusCode::UNAUTHORIZED,
                 "bad_credentials",
                 "Wrong user name or password. An admin can set a new password on the Accounts page.",
             )
             .into_response();
-            r.extensions_mut().insert(note("sign-in failed".into()));
+            r.extensions_mut().insert(AuditNote::detail(format!("sign-in failed for {}", attempted(&s).await)));
             r
         }
         Err(e) => AppError::from(e).into_response(),

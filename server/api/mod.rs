@@ -38,7 +38,8 @@ pub struct AppState {
     pub hard_max_current: Milliamps,
     /// What viewers of the stream get, and how many there may be.
     pub stream: stream::Config,
-    /// The simulator's test hooks, where anything is simulated; `None` on real hardware.
+    /// The simulated world's hooks, where the servo is simulated; `None` wherever a real MX-64
+    /// moves, also with a simulated sensor.
     pub sim: Option<Sim>,
     /// Held while settings change, so that two edits cannot interleave. The settings in force
     /// are the control thread's, as its telemetry publishes them.
@@ -90,6 +91,8 @@ pub fn app(state: AppState, static_dir: PathBuf) -> Router {
         .route("/sim/faults", put(sim_faults))
         .route("/sim/button", post(sim_button))
         .route_layer(axum::middleware::from_fn_with_state(state.clone(), access::enforce))
+        // Records (patients, trials, accounts, the audit log) stay out of browser and proxy caches.
+        .layer(SetResponseHeaderLayer::overriding(header::CACHE_CONTROL, HeaderValue::from_static("no-store")))
         .layer(axum::extract::DefaultBodyLimit::max(state.limits.max_body_bytes as usize))
         .fallback(|| async { AppError::not_found("no such API endpoint: see README.md for the API") })
         .method_not_allowed_fallback(method_not_allowed);
@@ -113,7 +116,17 @@ pub fn app(state: AppState, static_dir: PathBuf) -> Router {
         .fallback(not_found)
         .layer(axum::middleware::from_fn(move |request, next| crate::http::deadline(timeout, request, next)))
         .layer(axum::middleware::from_fn_with_state(state.hosts.clone(), guard::guard))
-        .layer(TraceLayer::new_for_http())
+        // Under TLS browsers are told to come back over HTTPS only.
+        .layer(tower::util::option_layer(state.access.secure_cookies.then(|| {
+            SetResponseHeaderLayer::overriding(
+                header::STRICT_TRANSPORT_SECURITY,
+                HeaderValue::from_static("max-age=31536000"),
+            )
+        })))
+        // The path only: a query string can carry a secret (the first-run link's token).
+        .layer(TraceLayer::new_for_http().make_span_with(|r: &axum::http::Request<axum::body::Body>| {
+            tracing::debug_span!("request", method = %r.method(), path = %r.uri().path())
+        }))
         .with_state(state)
 }
 
@@ -280,8 +293,9 @@ fn simulator(s: &AppState) -> ApiResult<&Sim> {
         AppError::new(
             StatusCode::NOT_FOUND,
             "not_simulated",
-            "this service runs on real hardware: the simulator's routes (/api/v1/sim/…) exist only when \
-             hardware.sensor or hardware.servo is \"sim\"",
+            "this service drives real hardware: the simulator's routes (/api/v1/sim/…), which fake the \
+             object's load, slip and the patient's button, exist only with hardware.servo = \"sim\", where no \
+             real finger moves",
         )
     })
 }

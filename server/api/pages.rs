@@ -184,9 +184,55 @@ pub struct NextQuery {
     next: Option<String>,
 }
 
-/// Only a path on this site: `/stats`, never `//evil.example` or `https://…`.
+/// Only a path on this site: `/stats`, never `//evil.example`, `https://…` or `/\t/evil.example`
+/// (which a browser reads as `//evil.example`): one `/`, then a path character, and no space or
+/// control character anywhere.
 fn local_path(next: Option<String>) -> String {
-    next.filter(|n| n.starts_with('/') && !n.starts_with("//") && !n.contains('\\')).unwrap_or_else(|| "/".into())
+    let ok = |n: &str| {
+        let second = n.chars().nth(1);
+        n.starts_with('/')
+            && second.is_none_or(|c| c.is_ascii_alphanumeric() || "-._~%!$&'()*+,;=:@?#".contains(c))
+            && n.chars().all(|c| c.is_ascii_graphic() && c != '\\')
+    };
+    next.filter(|n| ok(n)).unwrap_or_else(|| "/".into())
+}
+
+/// Why a first-run request is refused.
+#[derive(Debug, PartialEq, Eq)]
+enum FirstRunRefusal {
+    /// No link is waiting, or this is not it: a wrong secret is answered as a used link, so that
+    /// nobody learns whether a link is waiting.
+    Used,
+    /// Not from this PC.
+    NotLoopback,
+    Expired,
+}
+
+fn first_run_refusal(
+    expected: Option<&access::FirstRun>,
+    token: Option<&str>,
+    address: &str,
+    now: std::time::Instant,
+) -> Option<FirstRunRefusal> {
+    let Some(expected) = expected.filter(|e| token.is_some_and(|got| e.digest == digest(got))) else {
+        return Some(FirstRunRefusal::Used);
+    };
+    if !is_loopback(address) {
+        return Some(FirstRunRefusal::NotLoopback);
+    }
+    (now >= expected.expires).then_some(FirstRunRefusal::Expired)
+}
+
+fn is_loopback(address: &str) -> bool {
+    address.parse::<std::net::IpAddr>().is_ok_and(|ip| ip.is_loopback())
+}
+
+/// The first-run link is used up or expired: it is forgotten, and its file removed.
+fn end_first_run(s: &AppState) {
+    let ended = s.access.first_run.lock().unwrap_or_else(|e| e.into_inner()).take();
+    if let Some(file) = ended.and_then(|f| f.file) {
+        let _ = std::fs::remove_file(file);
+    }
 }
 
 pub async fn sign_in(State(s): State<AppState>, Query(q): Query<NextQuery>) -> SignInPage {
@@ -202,28 +248,44 @@ pub struct FirstRunQuery {
 /// (`admin`, no password yet) and signs them in.
 pub async fn first_run(State(s): State<AppState>, Query(q): Query<FirstRunQuery>, request: Request) -> Response {
     let address = access::address(&request);
-    let expected = s.access.first_run.lock().expect("first-run lock").clone();
-    let matches = match (&expected, &q.token) {
-        (Some(want), Some(got)) => *want == digest(got),
-        _ => false,
-    };
-    let used = || {
-        message(
-            &s,
-            StatusCode::GONE,
-            None,
-            "This link has been used",
-            "The first-run link works once, while there is no account. Sign in at /signin, or create an account \
-             on the server with `sixthfinger user add NAME --role admin`."
-                .into(),
-        )
-    };
-    if !matches {
-        return used();
+    let expected = s.access.first_run.lock().unwrap_or_else(|e| e.into_inner()).clone();
+    let refuse = |status: StatusCode, title: &str, text: String| message(&s, status, None, title, text);
+    match first_run_refusal(expected.as_ref(), q.token.as_deref(), &address, std::time::Instant::now()) {
+        Some(FirstRunRefusal::Used) => {
+            return refuse(
+                StatusCode::GONE,
+                "This link has been used",
+                "The first-run link works once, while there is no account. Sign in at /signin, or create an \
+                 account on the server with `sixthfinger user add NAME --role admin`."
+                    .into(),
+            )
+        }
+        Some(FirstRunRefusal::NotLoopback) => {
+            return refuse(
+                StatusCode::FORBIDDEN,
+                "Open this link on the finger's own PC",
+                format!(
+                    "The first-run link makes whoever opens it an admin, so it works only in a browser on the PC \
+                     that runs sixthfinger (this request came from {address}). Open it there, or create an account \
+                     on that PC with `sixthfinger user add NAME --role admin`."
+                ),
+            )
+        }
+        Some(FirstRunRefusal::Expired) => {
+            end_first_run(&s);
+            return refuse(
+                StatusCode::GONE,
+                "This link has expired",
+                "The first-run link works for 30 minutes after start-up. Restart the service for a new one, or \
+                 create an account on the server with `sixthfinger user add NAME --role admin`."
+                    .into(),
+            );
+        }
+        None => {}
     }
     match s.access.accounts.first_admin("admin", &address).await {
         Ok(Some((secret, p))) => {
-            *s.access.first_run.lock().expect("first-run lock") = None;
+            end_first_run(&s);
             let entry = accounts::NewAudit {
                 actor: p.label(),
                 role: Some(p.role),
@@ -239,8 +301,8 @@ pub async fn first_run(State(s): State<AppState>, Query(q): Query<FirstRunQuery>
             r
         }
         Ok(None) => {
-            *s.access.first_run.lock().expect("first-run lock") = None;
-            used()
+            end_first_run(&s);
+            refuse(StatusCode::GONE, "This link has been used", "An account exists already: sign in at /signin.".into())
         }
         Err(e) => AppError::from(e).into_response(),
     }
@@ -312,9 +374,36 @@ mod tests {
     }
 
     #[test]
+    fn the_first_run_link_works_from_this_pc_only_until_it_expires() {
+        let now = std::time::Instant::now();
+        let link = access::FirstRun { digest: digest("s3cret"), expires: now + access::FirstRun::LIFETIME, file: None };
+        let verdict = |token, address, at| first_run_refusal(Some(&link), token, address, at);
+        assert_eq!(verdict(Some("s3cret"), "127.0.0.1", now), None);
+        assert_eq!(verdict(Some("s3cret"), "::1", now), None);
+        assert_eq!(verdict(Some("guess"), "127.0.0.1", now), Some(FirstRunRefusal::Used));
+        assert_eq!(verdict(None, "127.0.0.1", now), Some(FirstRunRefusal::Used));
+        assert_eq!(verdict(Some("s3cret"), "192.168.1.40", now), Some(FirstRunRefusal::NotLoopback));
+        assert_eq!(verdict(Some("s3cret"), "-", now), Some(FirstRunRefusal::NotLoopback));
+        let later = now + access::FirstRun::LIFETIME;
+        assert_eq!(verdict(Some("s3cret"), "127.0.0.1", later), Some(FirstRunRefusal::Expired));
+        assert_eq!(first_run_refusal(None, Some("s3cret"), "127.0.0.1", now), Some(FirstRunRefusal::Used));
+    }
+
+    #[test]
     fn after_signing_in_the_page_goes_only_to_a_path_of_this_site() {
         assert_eq!(local_path(Some("/stats".into())), "/stats");
-        for evil in ["//evil.example/", "https://evil.example/", "/\\evil.example", "stats"] {
+        assert_eq!(local_path(Some("/".into())), "/");
+        assert_eq!(local_path(Some("/audit?page=2".into())), "/audit?page=2");
+        // A tab, newline or space is dropped by the browser: `/\t/evil.example` is `//evil.example`.
+        for evil in [
+            "//evil.example/",
+            "https://evil.example/",
+            "/\\evil.example",
+            "stats",
+            "/\t/evil.example",
+            "/\n/x",
+            "/ /x",
+        ] {
             assert_eq!(local_path(Some(evil.into())), "/", "{evil}");
         }
         assert_eq!(local_path(None), "/");

@@ -1,9 +1,11 @@
 //! Patients, objects, trials, grasps and success rates: thin handlers over the store.
 
+use super::access::AuditNote;
 use super::{ApiJson, ApiPath, ApiQuery, ApiResult, AppError, AppState};
 use crate::store::{Grasp, GraspEvent, NewObject, NewPatient, NewTrial, Object, ObjectStats, Patient, Trial};
 use axum::extract::State;
 use axum::http::StatusCode;
+use axum::response::{IntoResponse, Response};
 use axum::Json;
 use serde::{Deserialize, Serialize};
 
@@ -39,8 +41,11 @@ pub async fn add_object(
     Ok((StatusCode::CREATED, Json(s.store.add_object(&o).await?)))
 }
 
-pub async fn patients(State(s): State<AppState>) -> ApiResult<Json<Vec<Patient>>> {
-    Ok(Json(s.store.patients().await?))
+/// An audited read: the patient registry.
+pub async fn patients(State(s): State<AppState>) -> ApiResult<Response> {
+    let patients = s.store.patients().await?;
+    let note = AuditNote::read(format!("read {} patient record(s)", patients.len()));
+    Ok(with_note(Json(patients), note))
 }
 
 pub async fn add_patient(
@@ -50,8 +55,17 @@ pub async fn add_patient(
     Ok((StatusCode::CREATED, Json(s.store.add_patient(&p).await?)))
 }
 
-pub async fn trials(State(s): State<AppState>, ApiQuery(l): ApiQuery<Limit>) -> ApiResult<Json<Vec<Trial>>> {
-    Ok(Json(s.store.trials(l.get()?).await?))
+/// An audited read: trials name their patients.
+pub async fn trials(State(s): State<AppState>, ApiQuery(l): ApiQuery<Limit>) -> ApiResult<Response> {
+    let trials = s.store.trials(l.get()?).await?;
+    let note = AuditNote::read(format!("read {} trial(s)", trials.len()));
+    Ok(with_note(Json(trials), note))
+}
+
+fn with_note(body: impl IntoResponse, note: AuditNote) -> Response {
+    let mut r = body.into_response();
+    r.extensions_mut().insert(note);
+    r
 }
 
 pub async fn add_trial(

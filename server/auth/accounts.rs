@@ -116,6 +116,13 @@ impl Accounts {
         .await?)
     }
 
+    /// Whether an account is named `username`.
+    pub async fn user_exists(&self, username: &str) -> Result<bool> {
+        let row: Option<(i64,)> =
+            sqlx::query_as("SELECT id FROM users WHERE username = ?").bind(username).fetch_optional(&self.pool).await?;
+        Ok(row.is_some())
+    }
+
     pub async fn user_count(&self) -> Result<i64> {
         Ok(sqlx::query_as::<_, (i64,)>("SELECT COUNT(*) FROM users").fetch_one(&self.pool).await?.0)
     }

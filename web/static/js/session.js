@@ -1,5 +1,5 @@
 // The signed-in session, on every page that has one (base.html loads this module): who is
-// signed in, signing out, leaving for the sign-in page once the session has ended, and the
+// signed in, signing out, what a page does once the session has ended, and the
 // first password of an account that has none yet.
 
 import { api, whenSignedOut } from "./api.js";
@@ -19,8 +19,28 @@ function leave(url) {
 }
 
 // Signed out in another tab, expired, or the account removed: sign in again, then come back.
+// The dashboard stays where it is, because its E-STOP works without a session (the server
+// stops first and asks who later); a banner says so and links to the sign-in page.
 whenSignedOut(() => {
-  if (!leaving) leave(`/signin?next=${encodeURIComponent(location.pathname + location.search)}`);
+  if (leaving) return;
+  const signIn = `/signin?next=${encodeURIComponent(location.pathname + location.search)}`;
+  if (!$("estop")) {
+    leave(signIn);
+    return;
+  }
+  if ($("session-ended")) return;
+  const banner = document.createElement("div");
+  banner.id = "session-ended";
+  banner.className = "banner banner-warn";
+  banner.setAttribute("role", "alert");
+  const text = document.createElement("p");
+  text.innerHTML = "<strong>Your session has ended.</strong> The E-STOP still works; sign in again to control the finger.";
+  const link = document.createElement("a");
+  link.href = signIn;
+  link.className = "btn-primary";
+  link.textContent = "Sign in again";
+  banner.append(text, link);
+  $("notices").before(banner);
 });
 
 $("sign-out").addEventListener("click", async (ev) => {

@@ -1,0 +1,313 @@
+//! Attacks from the clinic LAN, each tried against the running service: what an attacker who can
+//! reach the port, or holds an account of their own, would try first. Each test fails against a
+//! service without the rule it names (docs/access.md).
+
+mod common;
+
+use serde_json::Value;
+use sixthfinger::auth::Role;
+use sixthfinger::config::ServoKind;
+use sixthfinger::servo::mx64::TendonRange;
+use sixthfinger::sim::button::NAME as VIRTUAL_BUTTON;
+use sixthfinger::sim::{mx64::VirtualMx64, pty::PtyServo, Config as SimConfig, Sim};
+
+/// The README's bring-up step: a real MX-64 (here a virtual one on a pty that the test owns, so
+/// that nothing the service drives is simulated) with the default simulated sensor. A second
+/// therapist, without the lease, must not be able to press the simulator's button, pour or load
+/// the object: each would move the real finger.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_simulated_world_cannot_move_a_real_finger() {
+    let sim = Sim::new(&SimConfig::default(), std::time::Instant::now());
+    let servo = PtyServo::spawn(VirtualMx64::new(sim.clone(), 1, TendonRange::default()), sim).unwrap();
+    let port = servo.path().to_string_lossy().into_owned();
+    let s = common::start_with(move |c| {
+        c.hardware.servo = ServoKind::Mx64;
+        c.servo.port = port;
+    })
+    .await;
+    let t = s.wait_for(3.0, "frames", |t| t["frame_seq"].as_u64() > Some(2)).await;
+    assert!(t["servo"].as_str().unwrap().starts_with("mx64"), "{t}");
+    // The button is the configured input device (`auto`, none plugged in here), not the simulator's.
+    let detail = t["button"]["detail"].as_str().unwrap();
+    assert!(!t["button"]["connected"].as_bool().unwrap() && !detail.contains(VIRTUAL_BUTTON), "{t}");
+    let stranger = s.client(Role::Therapist).await;
+    for (method, path, body) in [
+        (reqwest::Method::POST, "/api/v1/sim/button", serde_json::json!({"pressed": true})),
+        (reqwest::Method::POST, "/api/v1/sim/button", serde_json::json!({"pressed": false})),
+        (reqwest::Method::POST, "/api/v1/sim/pour", serde_json::json!({"grams": 200})),
+        (reqwest::Method::PUT, "/api/v1/sim/object", serde_json::json!({"mass_g": 900, "friction": 0.2})),
+        (reqwest::Method::PUT, "/api/v1/sim/faults", serde_json::json!({"servo_silent": true})),
+    ] {
+        let r = stranger.request(method.clone(), s.url(path)).json(&body).send().await.unwrap();
+        let code = r.status().as_u16();
+        let answer: serde_json::Value = r.json().await.unwrap();
+        assert_eq!(code, 404, "{method} {path}: {answer}");
+        assert_eq!(answer["error"]["code"], "not_simulated", "{method} {path}: {answer}");
+        assert!(answer["error"]["message"].as_str().unwrap().contains("hardware.servo = \"sim\""), "{answer}");
+    }
+    let t = s.state().await;
+    assert_eq!((t["state"].as_str(), t["grasp_id"].as_i64()), (Some("idle"), None), "nothing started: {t}");
+    let page = s.http.get(s.url("/")).send().await.unwrap().text().await.unwrap();
+    assert!(!page.contains("Pour water"), "no simulator panel where a real finger moves");
+    s.stop().await;
+    drop(servo);
+}
+
+/// A sign-in attempt from the local address `from` (another loopback address stands for another
+/// PC on the LAN): the status and the answer.
+async fn sign_in_from(s: &common::TestServer, from: &str, username: &str, password: &str) -> (u16, Value) {
+    let client = reqwest::Client::builder().local_address(from.parse::<std::net::IpAddr>().unwrap()).build().unwrap();
+    let r = client
+        .post(s.url("/api/v1/session"))
+        .json(&serde_json::json!({"username": username, "password": password}))
+        .send()
+        .await
+        .unwrap();
+    let code = r.status().as_u16();
+    (code, r.json().await.unwrap_or(Value::Null))
+}
+
+async fn add_user(s: &common::TestServer, username: &str) {
+    let admin = common::client_with(&common::add_token(&s.db(), Role::Admin).await);
+    let body = serde_json::json!({"username": username, "role": "therapist", "password": "a long password"});
+    let r = admin.post(s.url("/api/v1/users")).json(&body).send().await.unwrap();
+    assert_eq!(r.status().as_u16(), 201);
+}
+
+/// The audit log, newest first, once it holds at least `n` lines.
+async fn audit(s: &common::TestServer, n: usize) -> Vec<Value> {
+    let admin = common::client_with(&common::add_token(&s.db(), Role::Admin).await);
+    let deadline = std::time::Instant::now() + common::patience(5.0);
+    loop {
+        let log: Value = admin.get(s.url("/api/v1/audit")).send().await.unwrap().json().await.unwrap();
+        let lines = log.as_array().cloned().unwrap_or_default();
+        if lines.len() >= n || std::time::Instant::now() > deadline {
+            return lines;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn wrong_passwords_from_another_pc_do_not_lock_the_owner_out() {
+    let s = common::start().await;
+    add_user(&s, "alice").await;
+    assert_eq!(sign_in_from(&s, "127.0.0.1", "alice", "a long password").await.0, 200, "alice's own PC");
+    let mut refused = 0;
+    for _ in 0..12 {
+        let (code, answer) = sign_in_from(&s, "127.0.0.2", "alice", "guess guess").await;
+        assert!(code == 401 || code == 429, "{code}: {answer}");
+        refused += usize::from(code == 429);
+    }
+    assert!(refused > 0, "the attacker's PC is refused after its failures");
+    let (code, answer) = sign_in_from(&s, "127.0.0.1", "alice", "a long password").await;
+    assert_eq!(code, 200, "alice's right password from her own PC is not refused: {answer}");
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn forty_guesses_at_once_are_counted_before_they_are_checked() {
+    let s = std::sync::Arc::new(common::start().await);
+    add_user(&s, "alice").await;
+    let guesses: Vec<_> = (0..40)
+        .map(|i| {
+            let s = s.clone();
+            tokio::spawn(async move { sign_in_from(&s, "127.0.0.3", "alice", &format!("guess number {i}")).await.0 })
+        })
+        .collect();
+    let mut codes = Vec::new();
+    for g in guesses {
+        codes.push(g.await.unwrap());
+    }
+    let checked = codes.iter().filter(|c| **c == 401).count();
+    assert!(checked <= 5, "at most the limit's 5 guesses are checked, not {checked}: {codes:?}");
+    assert!(codes.iter().all(|c| [401, 429, 503].contains(c)), "{codes:?}");
+    std::sync::Arc::into_inner(s).expect("the guesses are done").stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_failed_sign_in_cannot_forge_an_actor_nor_store_what_was_typed() {
+    let s = common::start().await;
+    let long = "x".repeat(60_000);
+    for name in ["token:ward-script", "Tr0ub4dor&3", &long] {
+        assert_eq!(
+            sign_in_from(&s, "127.0.0.1", name, "a long password").await.0,
+            401,
+            "{}",
+            &name[..10.min(name.len())]
+        );
+    }
+    let log = audit(&s, 3).await;
+    let failed: Vec<&Value> = log.iter().filter(|e| e["action"] == "POST /session").collect();
+    assert_eq!(failed.len(), 3, "{log:?}");
+    for line in failed {
+        assert_eq!(line["actor"], "-", "a failed sign-in is nobody's: {line}");
+        let text = line.to_string();
+        assert!(text.len() < 600, "a short line, not {} bytes", text.len());
+        for typed in ["token:ward-script", "Tr0ub4dor&3", "xxxxxxxxxx"] {
+            assert!(!text.contains(typed), "what was typed is not stored: {line}");
+        }
+    }
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_e_stop_stops_without_a_session_and_is_audited_afterwards() {
+    let s = common::start().await;
+    let (_, body) = s.press("/api/v1/grasp/start").await;
+    assert!(body["grasp_id"].is_i64(), "{body}");
+    // The bedside page's session ended (a password change elsewhere, an expiry): its cookie is
+    // stale, or it has none at all. Its E-STOP still stops the finger.
+    for cookie in [None, Some("sixthfinger_session=ended-long-ago")] {
+        let mut request =
+            reqwest::Client::new().post(s.url("/api/v1/estop")).header("content-type", "application/json");
+        if let Some(c) = cookie {
+            request = request.header("cookie", c);
+        }
+        let r = request.send().await.unwrap();
+        assert_eq!(r.status().as_u16(), 200, "cookie {cookie:?}: {}", r.text().await.unwrap());
+    }
+    let t = s.wait_for(3.0, "stopped", |t| common::state_is(t, "fault")).await;
+    assert!(t["fault"].as_str().unwrap().contains("e-stop"), "{t}");
+    let log = audit(&s, 3).await;
+    let stops: Vec<&Value> = log.iter().filter(|e| e["action"] == "POST /estop").collect();
+    assert_eq!(stops.len(), 2, "both presses are audited: {log:?}");
+    for line in stops {
+        assert_eq!((line["actor"].as_str(), line["status"].as_i64()), (Some("unknown (not signed in)"), Some(200)));
+    }
+    // A page from another site still cannot press it: the same-origin checks come first.
+    let r = reqwest::Client::new().post(s.url("/api/v1/estop")).header("content-type", "text/plain").send().await;
+    assert_eq!(r.unwrap().status().as_u16(), 415);
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_redirect_after_sign_in_stays_on_this_site_and_records_stay_out_of_caches() {
+    let s = common::start().await;
+    for next in ["/%09/evil.example", "//evil.example", "/%0A/evil.example", "https://evil.example"] {
+        let page = reqwest::get(s.url(&format!("/signin?next={next}"))).await.unwrap().text().await.unwrap();
+        assert!(page.contains("data-next=\"/\"") && !page.contains("evil.example"), "{next}: {page}");
+    }
+    for path in ["/api/v1/patients", "/api/v1/trials", "/api/v1/state", "/api/v1/grasps"] {
+        let r = s.http.get(s.url(path)).send().await.unwrap();
+        assert_eq!(r.headers().get("cache-control").map(|v| v.to_str().unwrap()), Some("no-store"), "{path}");
+    }
+    s.stop().await;
+}
+
+fn mode(path: &std::path::Path) -> u32 {
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::metadata(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())).permissions().mode() & 0o777
+}
+
+/// Under systemd, as the packaged service runs, with a umask that lets everybody read what it
+/// writes and every debug log line on.
+#[test]
+fn under_systemd_what_the_service_writes_is_its_users_alone_and_no_secret_reaches_the_journal() {
+    use std::io::{BufRead, Read};
+    let data = tempfile::tempdir().unwrap();
+    let dir = data.path().join("data");
+    let mut child = std::process::Command::new("sh")
+        .arg("-c")
+        .arg(format!(
+            "umask 000; exec {} serve --bind 127.0.0.1:0 --data-dir {}",
+            env!("CARGO_BIN_EXE_sixthfinger"),
+            dir.display()
+        ))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .env("INVOCATION_ID", "0123456789abcdef")
+        .env("RUST_LOG", "debug")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The journal is standard output and standard error: the log's lines up to the one that
+    // says the service runs.
+    let mut stdout = std::io::BufReader::new(child.stdout.take().unwrap());
+    let mut journal = String::new();
+    while !journal.contains("sixthfinger is running") {
+        assert!(stdout.read_line(&mut journal).unwrap() > 0, "the service ended: {journal}");
+    }
+    let file = dir.join(sixthfinger::app::FIRST_RUN_FILE);
+    let running = journal.lines().find(|l| l.contains("sixthfinger is running")).unwrap();
+    assert!(running.contains(&file.display().to_string()), "the log names the file: {running}");
+    // The rest is read as it comes, so that a full pipe never holds the service up.
+    let rest = std::thread::spawn(move || {
+        let mut rest = String::new();
+        stdout.read_to_string(&mut rest).unwrap();
+        rest
+    });
+    let mut stderr = child.stderr.take().unwrap();
+    let errors = std::thread::spawn(move || {
+        let mut text = String::new();
+        stderr.read_to_string(&mut text).unwrap();
+        text
+    });
+    let link = std::fs::read_to_string(&file).unwrap().trim().to_string();
+    assert!(link.contains("/first-run?token="), "{link}");
+    assert_eq!(mode(&file), 0o600, "the first-run file");
+    assert_eq!(mode(&dir), 0o700, "the data folder");
+    for db in ["sixthfinger.db", "sixthfinger.db-wal", "sixthfinger.db-shm"] {
+        if dir.join(db).exists() {
+            assert_eq!(mode(&dir.join(db)), 0o600, "{db}");
+        }
+    }
+    assert_eq!(mode(&dir.join("recordings")), 0o700, "the recordings folder");
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    let status = rt.block_on(async {
+        let client = reqwest::Client::builder().redirect(reqwest::redirect::Policy::none()).build().unwrap();
+        client.get(&link).send().await.unwrap().status().as_u16()
+    });
+    assert_eq!(status, 303, "the link signs the first admin in");
+    assert!(!file.exists(), "a used link's file is removed");
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    child.wait().unwrap();
+    journal += &rest.join().unwrap();
+    journal += &errors.join().unwrap();
+    let secret = link.split("token=").nth(1).unwrap();
+    assert!(journal.contains("/first-run"), "the request is logged, by its path: {journal}");
+    assert!(!journal.contains(secret), "the link's secret is in no log line");
+}
+
+#[test]
+fn a_tls_key_that_others_may_read_is_refused_and_a_new_one_is_private() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = tempfile::tempdir().unwrap();
+    let tls = dir.path().join("tls");
+    let sixthfinger = |args: &[&str]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_sixthfinger"))
+            .args(args)
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .env("RUST_LOG", "warn")
+            .output()
+            .unwrap();
+        (
+            out.status.success(),
+            format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr)),
+        )
+    };
+    let (ok, text) = sixthfinger(&["cert", "self-signed", "--host", "localhost", "--out", tls.to_str().unwrap()]);
+    assert!(ok, "{text}");
+    let key = tls.join("key.pem");
+    assert_eq!(mode(&key), 0o600);
+    std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o644)).unwrap();
+    let config = dir.path().join("tls.toml");
+    std::fs::write(&config, format!("[server]\ntls_cert = {:?}\ntls_key = {:?}\n", tls.join("cert.pem"), key)).unwrap();
+    let data = dir.path().join("data");
+    let (ok, text) = sixthfinger(&[
+        "serve",
+        "--config",
+        config.to_str().unwrap(),
+        "--bind",
+        "127.0.0.1:0",
+        "--data-dir",
+        data.to_str().unwrap(),
+    ]);
+    assert!(!ok, "started with a key others may read: {text}");
+    assert!(text.contains("mode 644") && text.contains(&format!("chmod 600 {}", key.display())), "{text}");
+    // Writing the pair again over the wide key narrows it.
+    let (ok, text) = sixthfinger(&["cert", "self-signed", "--host", "localhost", "--out", tls.to_str().unwrap()]);
+    assert!(ok, "{text}");
+    assert_eq!(mode(&key), 0o600, "an existing key file is narrowed too");
+}
