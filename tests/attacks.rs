@@ -275,17 +275,10 @@ fn a_tls_key_that_others_may_read_is_refused_and_a_new_one_is_private() {
     use std::os::unix::fs::PermissionsExt;
     let dir = tempfile::tempdir().unwrap();
     let tls = dir.path().join("tls");
+    let cwd = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let sixthfinger = |args: &[&str]| {
-        let out = std::process::Command::new(env!("CARGO_BIN_EXE_sixthfinger"))
-            .args(args)
-            .current_dir(env!("CARGO_MANIFEST_DIR"))
-            .env("RUST_LOG", "warn")
-            .output()
-            .unwrap();
-        (
-            out.status.success(),
-            format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr)),
-        )
+        let (ok, text, _) = common::run_to_exit(args, cwd);
+        (ok, text)
     };
     let (ok, text) = sixthfinger(&["cert", "self-signed", "--host", "localhost", "--out", tls.to_str().unwrap()]);
     assert!(ok, "{text}");

@@ -10,7 +10,7 @@ use serde_json::Value;
 use sixthfinger::config::SensorKind;
 use sixthfinger::perception::{DetectorChoice, DetectorSet};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::Instant;
 
 fn shipped() -> PathBuf {
@@ -35,34 +35,6 @@ fn sha256sum(path: &Path) -> String {
     String::from_utf8(out.stdout).unwrap().split_whitespace().next().unwrap().to_string()
 }
 
-/// Runs `sixthfinger ARGS` until it exits (it must, within the patience's deadline): whether it
-/// succeeded, what it printed, and how long it took.
-fn run_to_exit(args: &[&str], cwd: &Path) -> (bool, String, f64) {
-    let started = Instant::now();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_sixthfinger"))
-        .args(args)
-        .current_dir(cwd)
-        .env("RUST_LOG", "warn")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let deadline = started + common::patience(10.0);
-    let status = loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            break status;
-        }
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            panic!("sixthfinger {args:?} was still running after {:?}: it started", common::patience(10.0));
-        }
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    };
-    let out = child.wait_with_output().unwrap();
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    (status.success(), text, started.elapsed().as_secs_f64())
-}
-
 /// A config file in `dir` with this `[perception]` section, bound to a free port.
 fn config_file(dir: &Path, perception: &str) -> PathBuf {
     let path = dir.join("sixthfinger.toml");
@@ -81,7 +53,7 @@ fn each_explicit_choice_without_its_files_stops_start_up_within_seconds_naming_t
     for set in [DetectorSet::Model, DetectorSet::Timesformer, DetectorSet::Fused] {
         let config = config_file(cwd.path(), &format!("detector = \"{}\"\nmodels_dir = \"models\"", set.name()));
         for command in ["serve", "check-config"] {
-            let (ok, text, secs) = run_to_exit(&[command, "--config", config.to_str().unwrap()], cwd.path());
+            let (ok, text, secs) = common::run_to_exit(&[command, "--config", config.to_str().unwrap()], cwd.path());
             assert!(!ok, "{command} with `{}` and no model files succeeded: {text}", set.name());
             assert!(secs < 10.0, "{command} took {secs:.1} s to refuse");
             for file in set.files() {
@@ -101,7 +73,7 @@ fn a_truncated_model_and_a_sidecar_of_another_shape_are_refused_with_their_names
     let config =
         config_file(cwd.path(), &format!("detector = \"fused\"\nmodels_dir = \"{}\"", models.path().display()));
     let config = config.to_str().unwrap();
-    let (ok, text, _) = run_to_exit(&["check-config", config], cwd.path());
+    let (ok, text, _) = common::run_to_exit(&["check-config", config], cwd.path());
     assert!(ok, "the shipped models pass: {text}");
     for file in ALL_FILES {
         let hash = sha256sum(&models.path().join(file));
@@ -112,7 +84,7 @@ fn a_truncated_model_and_a_sidecar_of_another_shape_are_refused_with_their_names
     let whole = std::fs::read(&touch).unwrap();
     std::fs::write(&touch, &whole[..whole.len() / 2]).unwrap();
     for command in ["check-config", "serve"] {
-        let (ok, text, _) = run_to_exit(&[command, "--config", config], cwd.path());
+        let (ok, text, _) = common::run_to_exit(&[command, "--config", config], cwd.path());
         assert!(!ok && text.contains(&touch.display().to_string()), "{command}: a truncated touch.onnx: {text}");
     }
     std::fs::write(&touch, &whole).unwrap();
@@ -121,7 +93,7 @@ fn a_truncated_model_and_a_sidecar_of_another_shape_are_refused_with_their_names
     let sidecar = models.path().join("slip_timesformer.json");
     std::fs::write(&sidecar, r#"{"frames": 8, "stride": 6, "block": 5}"#).unwrap();
     for command in ["check-config", "serve"] {
-        let (ok, text, _) = run_to_exit(&[command, "--config", config], cwd.path());
+        let (ok, text, _) = common::run_to_exit(&[command, "--config", config], cwd.path());
         assert!(!ok, "{command}: a sidecar of another shape is refused: {text}");
         assert!(text.contains("slip_timesformer.onnx") && text.contains(&sidecar.display().to_string()), "{text}");
         assert!(text.contains("[1, 4, 3, 48, 64]") && text.contains("[1, 8, 3, 48, 64]"), "both shapes: {text}");

@@ -21,6 +21,36 @@ pub fn patience(secs: f64) -> Duration {
     Duration::from_secs_f64(secs * PATIENCE)
 }
 
+/// Runs `sixthfinger ARGS` in `cwd` until it exits, which it must within `patience(10.0)` (a
+/// service that starts where it should refuse is killed and fails the test): whether it
+/// succeeded, what it printed, and how long it took in seconds.
+pub fn run_to_exit(args: &[&str], cwd: &std::path::Path) -> (bool, String, f64) {
+    use std::process::{Command, Stdio};
+    let started = std::time::Instant::now();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_sixthfinger"))
+        .args(args)
+        .current_dir(cwd)
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = started + patience(10.0);
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if std::time::Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("sixthfinger {args:?} was still running after {:?}: it started", patience(10.0));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let out = child.wait_with_output().unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    (status.success(), text, started.elapsed().as_secs_f64())
+}
+
 pub struct TestServer {
     pub running: Running,
     pub base: String,
