@@ -110,16 +110,74 @@ pub enum CertCommand {
     },
 }
 
+#[derive(Subcommand)]
+pub enum AuditCommand {
+    /// Check that no line of the audit log was changed or removed since it was written: each
+    /// line's hash must follow from its fields and the line before it. Names the first broken
+    /// line and exits non-zero.
+    Verify {
+        #[command(flatten)]
+        db: DbArgs,
+    },
+}
+
 fn parse_role(s: &str) -> Result<Role, String> {
     s.parse()
 }
 
-/// Who made a change on the command line, for the audit log.
+/// Who made a change on the command line, for the audit log: the user of the process's real
+/// uid (the environment's `$USER` can say anything), and who ran `sudo` where root did it.
 fn cli_actor() -> String {
-    format!(
-        "cli:{}",
-        std::env::var("SUDO_USER").or_else(|_| std::env::var("USER")).unwrap_or_else(|_| "unknown".into())
-    )
+    // SAFETY: getuid(2) always succeeds.
+    let uid = unsafe { libc::getuid() };
+    let name = user_name(uid).unwrap_or_else(|| format!("uid {uid}"));
+    match std::env::var("SUDO_USER") {
+        Ok(by) if uid == 0 && !by.is_empty() => format!("cli:{name} (sudo from {by})"),
+        _ => format!("cli:{name}"),
+    }
+}
+
+/// The account name of `uid` in the password database.
+fn user_name(uid: libc::uid_t) -> Option<String> {
+    let mut buffer = vec![0 as libc::c_char; 4096];
+    let mut entry: libc::passwd = unsafe { std::mem::zeroed() };
+    let mut found: *mut libc::passwd = std::ptr::null_mut();
+    // SAFETY: getpwuid_r writes the entry and its strings into `entry` and `buffer`, which
+    // outlive the read of `pw_name` below; `found` is null unless the entry was found.
+    let r = unsafe { libc::getpwuid_r(uid, &mut entry, buffer.as_mut_ptr(), buffer.len(), &mut found) };
+    if r != 0 || found.is_null() {
+        return None;
+    }
+    // SAFETY: pw_name points into `buffer`, a NUL-terminated string.
+    Some(unsafe { std::ffi::CStr::from_ptr(entry.pw_name) }.to_string_lossy().into_owned())
+}
+
+/// `sixthfinger audit verify`: checks the audit log's chain of hashes.
+pub fn audit(command: AuditCommand) -> anyhow::Result<()> {
+    let AuditCommand::Verify { db } = command;
+    runtime()?.block_on(async {
+        let (store, accounts) = open(&db).await?;
+        let check = accounts.verify_audit().await?;
+        store.close().await;
+        if check.unchained > 0 {
+            println!("{} line(s) at the start were written before the log was chained: not checked", check.unchained);
+        }
+        match check.broken {
+            None => {
+                println!(
+                    "the audit log is intact: {} chained line(s), each following from the one before",
+                    check.chained
+                );
+                Ok(())
+            }
+            Some(id) => anyhow::bail!(
+                "the audit log is broken at line #{id}: its hash does not follow from its fields and the line \
+                 before it, so it, or a line before it, was changed or removed after it was written \
+                 ({} line(s) before it are intact). Keep this database as evidence and restore a backup",
+                check.chained
+            ),
+        }
+    })
 }
 
 fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
@@ -133,7 +191,7 @@ async fn open(db: &DbArgs) -> anyhow::Result<(Store, Accounts)> {
     Ok((store, accounts))
 }
 
-async fn audit(accounts: &Accounts, action: &str, detail: String) -> anyhow::Result<()> {
+async fn audit_line(accounts: &Accounts, action: &str, detail: String) -> anyhow::Result<()> {
     let entry = NewAudit {
         actor: cli_actor(),
         role: None,
@@ -172,7 +230,7 @@ pub fn user(command: UserCommand) -> anyhow::Result<()> {
                 let password = read_password(password_stdin, &name)?;
                 let (store, accounts) = open(&db).await?;
                 accounts.add_user(&name, role, Some(&password)).await?;
-                audit(&accounts, "user add", format!("added account {name} ({role})")).await?;
+                audit_line(&accounts, "user add", format!("added account {name} ({role})")).await?;
                 store.close().await;
                 println!("added {name} ({role})");
             }
@@ -191,7 +249,7 @@ pub fn user(command: UserCommand) -> anyhow::Result<()> {
             UserCommand::Remove { name, db } => {
                 let (store, accounts) = open(&db).await?;
                 accounts.remove_user(&name).await?;
-                audit(&accounts, "user remove", format!("removed account {name}")).await?;
+                audit_line(&accounts, "user remove", format!("removed account {name}")).await?;
                 store.close().await;
                 println!("removed {name}; their sessions have ended");
             }
@@ -199,7 +257,7 @@ pub fn user(command: UserCommand) -> anyhow::Result<()> {
                 let password = read_password(password_stdin, &name)?;
                 let (store, accounts) = open(&db).await?;
                 accounts.set_password(&name, &password, None).await?;
-                audit(&accounts, "user passwd", format!("set the password of {name}")).await?;
+                audit_line(&accounts, "user passwd", format!("set the password of {name}")).await?;
                 store.close().await;
                 println!("set the password of {name}; their sessions have ended");
             }
@@ -214,7 +272,7 @@ pub fn token(command: TokenCommand) -> anyhow::Result<()> {
             TokenCommand::Add { name, role, db } => {
                 let (store, accounts) = open(&db).await?;
                 let secret = accounts.add_token(&name, role).await?;
-                audit(&accounts, "token add", format!("added token {name} ({role})")).await?;
+                audit_line(&accounts, "token add", format!("added token {name} ({role})")).await?;
                 store.close().await;
                 eprintln!("added token {name} ({role}); it is shown once, on the next line, and stored only hashed:");
                 println!("{secret}");
@@ -233,7 +291,7 @@ pub fn token(command: TokenCommand) -> anyhow::Result<()> {
             TokenCommand::Revoke { name, db } => {
                 let (store, accounts) = open(&db).await?;
                 accounts.revoke_token(&name).await?;
-                audit(&accounts, "token revoke", format!("revoked token {name}")).await?;
+                audit_line(&accounts, "token revoke", format!("revoked token {name}")).await?;
                 store.close().await;
                 println!("revoked {name}");
             }

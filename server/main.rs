@@ -74,6 +74,9 @@ enum Command {
     /// Make a TLS certificate for serving HTTPS on the clinic LAN.
     #[command(subcommand)]
     Cert(admin::CertCommand),
+    /// The audit log's integrity (works while the service runs).
+    #[command(subcommand)]
+    Audit(admin::AuditCommand),
     /// Check a configuration as `serve` would start with it: every key, and the detectors it
     /// chooses with their model files. Exits non-zero, naming the key or file, if serve would
     /// refuse it.
@@ -257,6 +260,7 @@ fn main() -> std::process::ExitCode {
         Some(Command::User(c)) => admin::user(c),
         Some(Command::Token(c)) => admin::token(c),
         Some(Command::Cert(c)) => admin::cert(c),
+        Some(Command::Audit(c)) => admin::audit(c),
         Some(Command::CheckConfig { file, mut serve }) => {
             serve.config = file.or(serve.config);
             check_config(serve)

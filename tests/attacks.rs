@@ -304,3 +304,68 @@ fn a_tls_key_that_others_may_read_is_refused_and_a_new_one_is_private() {
     assert!(ok, "{text}");
     assert_eq!(mode(&key), 0o600, "an existing key file is narrowed too");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_changed_or_removed_audit_line_is_found_and_the_cli_cannot_say_who_it_is() {
+    let s = common::start().await;
+    let t = s.press("/api/v1/estop").await;
+    assert_eq!(t.0, 200);
+    for _ in 0..2 {
+        sign_in_from(&s, "127.0.0.1", "nobody-here", "a long password").await;
+    }
+    audit(&s, 3).await;
+    let data = s.stop().await;
+    let dir = data.path().to_str().unwrap().to_string();
+    let cwd = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    // A change on the command line is the real user's, whatever $USER says.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_sixthfinger"))
+        .args(["user", "add", "carol", "--role", "observer", "--password-stdin", "--data-dir", &dir])
+        .env("USER", "forged-name")
+        .env_remove("SUDO_USER")
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .and_then(|mut child| {
+            use std::io::Write;
+            child.stdin.take().unwrap().write_all(b"a long password\n")?;
+            child.wait()
+        })
+        .unwrap();
+    assert!(out.success());
+    let (ok, text, _) = common::run_to_exit(&["audit", "verify", "--data-dir", &dir], cwd);
+    assert!(ok && text.contains("intact"), "{text}");
+
+    let db = data.path().join("sixthfinger.db");
+    let pool = sqlx::SqlitePool::connect(&format!("sqlite://{}", db.display())).await.unwrap();
+    let (actor,): (String,) =
+        sqlx::query_as("SELECT actor FROM audit WHERE action = 'user add'").fetch_one(&pool).await.unwrap();
+    assert!(actor.starts_with("cli:") && !actor.contains("forged-name"), "{actor}");
+    // Someone with the database file rewrites who pressed the e-stop.
+    let (id, pressed_by): (i64, String) =
+        sqlx::query_as("SELECT id, actor FROM audit WHERE action = 'POST /estop'").fetch_one(&pool).await.unwrap();
+    sqlx::query("UPDATE audit SET actor = 'alice' WHERE id = ?").bind(id).execute(&pool).await.unwrap();
+    let (ok, text, _) = common::run_to_exit(&["audit", "verify", "--data-dir", &dir], cwd);
+    assert!(!ok && text.contains(&format!("broken at line #{id}")), "{text}");
+    // Put back, then a line removed: the next one no longer follows.
+    sqlx::query("UPDATE audit SET actor = ? WHERE id = ?").bind(pressed_by).bind(id).execute(&pool).await.unwrap();
+    assert!(common::run_to_exit(&["audit", "verify", "--data-dir", &dir], cwd).0, "restored, it is intact again");
+    sqlx::query("DELETE FROM audit WHERE id = ?").bind(id + 1).execute(&pool).await.unwrap();
+    let (ok, text, _) = common::run_to_exit(&["audit", "verify", "--data-dir", &dir], cwd);
+    assert!(!ok && text.contains(&format!("broken at line #{}", id + 2)), "{text}");
+    pool.close().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn look_alike_names_are_refused() {
+    let s = common::start().await;
+    for name in ["paper cup\u{202e}", "pa\u{200b}per cup", "\u{2066}cup"] {
+        let (code, answer) = s.post("/api/v1/objects", serde_json::json!({"name": name})).await;
+        assert_eq!(code, 422, "{name:?}: {answer}");
+        assert_eq!(answer["error"]["field"], "name", "{answer}");
+        let (code, answer) = s.post("/api/v1/patients", serde_json::json!({"code": format!("P-1{name}")})).await;
+        assert_eq!(code, 422, "{name:?}: {answer}");
+    }
+    let (code, answer) = s.post("/api/v1/objects", serde_json::json!({"name": "paper cup"})).await;
+    assert_eq!(code, 201, "{answer}");
+    s.stop().await;
+}

@@ -314,9 +314,10 @@ async fn a_service_killed_mid_grasp_and_mid_write_keeps_every_trial_and_the_reco
     assert!(g["peak_current_ma"].is_null() && g["slip_count"].is_null(), "an aborted grasp has no statistics: {g}");
     let rec = api.get(&format!("/api/v1/grasps/{cut_short}/recording")).await;
     assert_eq!(rec["complete"], false, "{rec}");
-    let recording =
-        sixthfinger::sensor::recording::Recording::open(std::path::Path::new(rec["path"].as_str().unwrap()))
-            .expect("the recording cut short opens");
+    let recording = sixthfinger::sensor::recording::Recording::open(
+        &dir.path().join("recordings").join(rec["id"].as_str().unwrap()),
+    )
+    .expect("the recording cut short opens");
     assert!(
         recording.index.len() >= 25,
         "it holds the grasp up to a second before the kill: {} frames",

@@ -248,7 +248,9 @@ async fn every_grasp_is_recorded_with_telemetry_and_ground_truth() {
     assert_eq!(code, 404, "{body}");
     let data = s.stop().await;
     let dir = data.path().join(format!("recordings/grasp-{id:06}"));
-    assert_eq!(Path::new(info["path"].as_str().unwrap()), dir);
+    // The folder's name and size, not the server's path.
+    assert_eq!(info["id"], format!("grasp-{id:06}"), "{info}");
+    assert!(info["size_bytes"].as_u64() > Some(10_000) && info.get("path").is_none(), "{info}");
     let rec = Recording::open(&dir).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(rec.meta.grasp_id, Some(id));
     assert_eq!(rec.meta.sensor, "sim");

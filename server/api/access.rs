@@ -40,8 +40,9 @@ pub enum Rule {
     Admin,
 }
 
-/// The rule of `method` on `route` (the route as registered under `/api/v1`). A change the
-/// table does not name is for admins only, so that a new route is never open by mistake.
+/// The rule of `method` on `route` (the route as registered under `/api/v1`). A route the
+/// table does not name, a read as well as a change, is for admins only, so that a new route is
+/// never open by mistake.
 pub fn rule(method: &Method, route: &str) -> Rule {
     use Rule::*;
     match (method.as_str(), route) {
@@ -55,7 +56,23 @@ pub fn rule(method: &Method, route: &str) -> Rule {
         // One's own password: any role (the handler allows another's to admins only).
         ("PUT", "/users/{name}/password") => Read,
         (_, r) if r.starts_with("/users") || r.starts_with("/tokens") || r == "/audit" => Admin,
-        ("GET" | "HEAD", _) | ("DELETE", "/session") => Read,
+        (
+            "GET" | "HEAD",
+            "/session"
+            | "/lease"
+            | "/state"
+            | "/settings"
+            | "/objects"
+            | "/patients"
+            | "/trials"
+            | "/grasps"
+            | "/grasps/{id}"
+            | "/grasps/{id}/recording"
+            | "/stats/objects"
+            | "/stream"
+            | "/sim",
+        )
+        | ("DELETE", "/session") => Read,
         _ => Admin,
     }
 }
@@ -333,6 +350,8 @@ mod tests {
         assert_eq!(r(Method::POST, "/lease"), Rule::Lease);
         assert_eq!(r(Method::GET, "/audit"), Rule::Admin);
         assert_eq!(r(Method::GET, "/users"), Rule::Admin);
+        assert_eq!(r(Method::GET, "/a-route-added-later"), Rule::Admin, "a read the table does not name");
+        assert_eq!(r(Method::GET, "/grasps/{id}/recording"), Rule::Read);
         assert_eq!(r(Method::PUT, "/users/{name}/password"), Rule::Read);
         assert_eq!(r(Method::POST, "/something/new"), Rule::Admin, "an unlisted change is closed");
     }

@@ -97,8 +97,11 @@ pub async fn grasp(
 
 #[derive(Serialize)]
 pub struct RecordingInfo {
-    /// The recording folder on the control PC (replay it with `sixthfinger serve --replay PATH`).
-    path: String,
+    /// The recording's folder name in the recordings folder (`grasp-000012`, or with
+    /// `.partial` while or where it was cut short); the server's own paths stay on the server.
+    id: String,
+    /// Bytes of the recording on the disk.
+    size_bytes: u64,
     /// False while the grasp is still being recorded.
     complete: bool,
     meta: crate::sensor::recording::Meta,
@@ -114,13 +117,19 @@ pub async fn grasp_recording(
         return Err(AppError::not_found("recording is off on this installation ([recording] enabled = false)"));
     };
     let dir = crate::control::trial_recording::grasp_dir(root, id);
-    let found = tokio::task::spawn_blocking(move || crate::sensor::recording::locate(&dir)).await.map_err(|e| {
+    let found = tokio::task::spawn_blocking(move || {
+        let (dir, complete, meta) = crate::sensor::recording::locate(&dir)?;
+        Some((crate::control::trial_recording::folder_size(&dir), dir, complete, meta))
+    })
+    .await
+    .map_err(|e| {
         AppError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", format!("looking for the recording: {e}"))
     })?;
-    let (dir, complete, meta) = found.ok_or_else(|| {
+    let (size_bytes, dir, complete, meta) = found.ok_or_else(|| {
         AppError::not_found(format!("grasp {id} has no recording (it was made while recording was off, or deleted)"))
     })?;
-    Ok(Json(RecordingInfo { path: dir.display().to_string(), complete, meta }))
+    let id = dir.file_name().unwrap_or_default().to_string_lossy().into_owned();
+    Ok(Json(RecordingInfo { id, size_bytes, complete, meta }))
 }
 
 pub async fn object_stats(State(s): State<AppState>) -> ApiResult<Json<Vec<ObjectStats>>> {

@@ -51,6 +51,42 @@ pub struct AuditEntry {
     pub status: Option<i64>,
 }
 
+/// SHA-256 (hex) of the previous line's hash (empty for the first) and `line`'s fields, as one
+/// JSON array: the chain's link for `line`.
+pub fn audit_hash(previous: Option<&str>, line: &AuditEntry) -> String {
+    let fields = serde_json::json!([
+        previous.unwrap_or(""),
+        line.id,
+        line.at_ms,
+        line.actor,
+        line.role,
+        line.address,
+        line.action,
+        line.detail,
+        line.status
+    ]);
+    digest(&fields.to_string())
+}
+
+/// An audit line with its link in the chain.
+#[derive(sqlx::FromRow)]
+struct ChainedLine {
+    #[sqlx(flatten)]
+    line: AuditEntry,
+    hash: Option<String>,
+}
+
+/// What `verify_audit` found.
+#[derive(Debug, Default, PartialEq, Eq)]
+pub struct AuditCheck {
+    /// Lines whose hash follows from the line before.
+    pub chained: usize,
+    /// Lines from before the chain (an older version wrote them), at the start of the log.
+    pub unchained: usize,
+    /// The first line that does not follow: it, or one before it, was changed or removed.
+    pub broken: Option<i64>,
+}
+
 /// An audit line before it is written.
 #[derive(Debug, Clone)]
 pub struct NewAudit {
@@ -381,20 +417,69 @@ impl Accounts {
         Ok(Some(Principal { credential: Credential::Token(id), name, role: role_of(&role), has_password: true }))
     }
 
+    /// Appends a line, chained to the one before it. The write lock is taken first (`BEGIN
+    /// IMMEDIATE`), so that the service and a command line running beside it chain their lines
+    /// one after the other.
     pub async fn audit(&self, e: NewAudit) -> Result<()> {
-        sqlx::query(
-            "INSERT INTO audit (at_ms, actor, role, address, action, detail, status) VALUES (?, ?, ?, ?, ?, ?, ?)",
+        let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
+        let (previous,): (Option<String>,) =
+            sqlx::query_as("SELECT (SELECT hash FROM audit ORDER BY id DESC LIMIT 1)").fetch_one(&mut *tx).await?;
+        let line = AuditEntry {
+            id: 0,
+            at_ms: unix_ms_now(),
+            actor: e.actor,
+            role: e.role.map(|r| r.as_str().to_string()),
+            address: e.address,
+            action: e.action,
+            detail: e.detail,
+            status: e.status.map(i64::from),
+        };
+        let (id,): (i64,) = sqlx::query_as(
+            "INSERT INTO audit (at_ms, actor, role, address, action, detail, status) VALUES (?, ?, ?, ?, ?, ?, ?) \
+             RETURNING id",
         )
-        .bind(unix_ms_now())
-        .bind(e.actor)
-        .bind(e.role.map(Role::as_str))
-        .bind(e.address)
-        .bind(e.action)
-        .bind(e.detail)
-        .bind(e.status)
-        .execute(&self.pool)
+        .bind(line.at_ms)
+        .bind(&line.actor)
+        .bind(&line.role)
+        .bind(&line.address)
+        .bind(&line.action)
+        .bind(&line.detail)
+        .bind(line.status)
+        .fetch_one(&mut *tx)
         .await?;
+        let hash = audit_hash(previous.as_deref(), &AuditEntry { id, ..line });
+        sqlx::query("UPDATE audit SET hash = ? WHERE id = ?").bind(hash).bind(id).execute(&mut *tx).await?;
+        tx.commit().await?;
         Ok(())
+    }
+
+    /// Checks the chain of the whole log: the first line whose hash does not follow from its
+    /// fields and the line before it, if any.
+    pub async fn verify_audit(&self) -> Result<AuditCheck> {
+        let rows: Vec<ChainedLine> = sqlx::query_as(
+            "SELECT id, at_ms, actor, role, address, action, detail, status, hash FROM audit ORDER BY id",
+        )
+        .fetch_all(&self.pool)
+        .await?;
+        let mut check = AuditCheck::default();
+        let mut previous: Option<String> = None;
+        for ChainedLine { line, hash } in rows {
+            let Some(hash) = hash else {
+                if previous.is_none() {
+                    check.unchained += 1;
+                    continue;
+                }
+                check.broken = Some(line.id);
+                return Ok(check);
+            };
+            if audit_hash(previous.as_deref(), &line) != hash {
+                check.broken = Some(line.id);
+                return Ok(check);
+            }
+            check.chained += 1;
+            previous = Some(hash);
+        }
+        Ok(check)
     }
 
     /// The newest `limit` lines, before line `before` if given (to page back).

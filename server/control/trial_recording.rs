@@ -124,7 +124,8 @@ fn prune(root: &Path, limits: Limits) {
     }
 }
 
-fn folder_size(dir: &Path) -> u64 {
+/// Bytes of the files in `dir` (a recording's folder).
+pub fn folder_size(dir: &Path) -> u64 {
     std::fs::read_dir(dir)
         .map(|entries| entries.filter_map(|e| e.ok()?.metadata().ok()).map(|m| m.len()).sum())
         .unwrap_or(0)

@@ -58,11 +58,29 @@ fn clean(field: &'static str, value: &str, max: usize, lines: bool) -> Result<St
     Ok(v)
 }
 
-/// A name: one line, not empty.
+/// Characters that change how the text around them shows, or show as nothing: bidirectional
+/// overrides, embeddings, isolates and marks, and zero-width characters. In a name they make
+/// look-alikes ("cup" and "cu\u{200b}p", or a name that reads backwards).
+fn invisible(c: char) -> bool {
+    matches!(c, '\u{061C}' | '\u{200B}'..='\u{200F}' | '\u{202A}'..='\u{202E}' | '\u{2060}'..='\u{2064}'
+        | '\u{2066}'..='\u{2069}' | '\u{FEFF}')
+}
+
+/// A name: one line, not empty, without invisible or direction-changing characters.
 pub fn name(field: &'static str, value: &str, max: usize) -> Result<String> {
     let v = clean(field, value, max, false)?;
     if v.is_empty() {
         return Err(invalid(field, "must not be empty".into()));
+    }
+    if let Some(c) = v.chars().find(|c| invisible(*c)) {
+        return Err(invalid(
+            field,
+            format!(
+                "must not contain invisible or text-direction characters (found U+{:04X}): they make names that \
+                 look alike but differ",
+                c as u32
+            ),
+        ));
     }
     Ok(v)
 }
@@ -97,6 +115,11 @@ mod tests {
         assert!(name("name", "cup\u{0}", 100).is_err());
         assert!(name("name", "cup\nmug", 100).is_err(), "a name is one line");
         assert!(name("name", &"x".repeat(101), 100).is_err());
+        for look_alike in ["cup\u{202e}gum", "cu\u{200b}p", "\u{2067}cup", "cup\u{feff}", "cup\u{200f}"] {
+            let e = name("name", look_alike, 100).unwrap_err().to_string();
+            assert!(e.contains("text-direction"), "{look_alike:?}: {e}");
+        }
+        assert_eq!(name("name", "Ümlaut-Tasse 2", 100).unwrap(), "Ümlaut-Tasse 2");
         assert_eq!(notes("notes", "tired\n\tthen better").unwrap(), "tired\n\tthen better");
         assert!(notes("notes", "bell\u{7}").is_err());
         assert!(notes("notes", "\u{202e}").is_ok(), "a format character is not a control character");
