@@ -213,12 +213,18 @@ async fn a_session_lives_in_the_database_until_sign_out_expiry_or_removal() {
     let alice = Who::Cookie(cookie.unwrap());
     let (_, cookie2, _, _) = sign_in(&s, "alice", "a long password").await;
     let alice2 = Who::Cookie(cookie2.unwrap());
-    let body = json!({"password": "a new long password"});
+    // One's own password needs the current one.
+    for current in [None, Some("a wrong password")] {
+        let body = json!({"password": "a new long password", "current_password": current});
+        let (code, answer) = call(&s, &alice, Method::PUT, "/api/v1/users/alice/password", Some(body)).await;
+        assert!(code == 422 && answer["error"]["field"] == "current_password", "{current:?}: {answer}");
+    }
+    let body = json!({"password": "a new long password", "current_password": "a long password"});
     let (code, answer) = call(&s, &alice, Method::PUT, "/api/v1/users/alice/password", Some(body)).await;
     assert_eq!(code, 200, "{answer}");
     assert_eq!(call(&s, &alice, Method::GET, "/api/v1/state", None).await.0, 200, "the session that set it stays");
     assert_eq!(call(&s, &alice2, Method::GET, "/api/v1/state", None).await.0, 401, "the other one ends");
-    let body = json!({"password": "short"});
+    let body = json!({"password": "short", "current_password": "a new long password"});
     let (code, answer) = call(&s, &alice, Method::PUT, "/api/v1/users/alice/password", Some(body)).await;
     assert!(code == 422 && answer["error"]["field"] == "password", "{answer}");
     let (code, answer) =

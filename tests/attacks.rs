@@ -369,3 +369,50 @@ async fn look_alike_names_are_refused() {
     assert_eq!(code, 201, "{answer}");
     s.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn requests_the_same_origin_checks_refuse_are_audited_within_a_rate() {
+    let s = common::start().await;
+    let evil = reqwest::Client::new();
+    for _ in 0..30 {
+        let r = evil
+            .post(s.url("/api/v1/grasp/start"))
+            .header("content-type", "application/json")
+            .header("origin", "http://evil.example")
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status().as_u16(), 403);
+    }
+    let r = evil.post(s.url("/api/v1/grasp/release")).header("host", "rebound.example").send().await.unwrap();
+    assert_eq!(r.status().as_u16(), 421);
+    let log = audit(&s, 10).await;
+    let refused: Vec<&Value> =
+        log.iter().filter(|e| e["detail"].as_str().unwrap_or("").starts_with("refused by the same-origin")).collect();
+    assert_eq!(refused.len(), 10, "ten lines a minute from one address, not thirty-one: {log:?}");
+    let first = refused.last().unwrap();
+    assert_eq!((first["actor"].as_str(), first["status"].as_i64()), (Some("-"), Some(403)), "{first}");
+    assert!(first["detail"].as_str().unwrap().contains("cross_origin"), "{first}");
+    assert_eq!(first["action"], "POST /api/v1/grasp/start");
+    assert_eq!(s.state().await["state"], "idle", "nothing started");
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_session_left_open_ends_after_twelve_hours_however_active() {
+    let s = common::start().await;
+    add_user(&s, "alice").await;
+    let (_, cookie, _, _) = s.sign_in("alice", "a long password").await;
+    let cookie = cookie.unwrap();
+    let get = |cookie: String| {
+        let url = s.url("/api/v1/state");
+        async move { reqwest::Client::new().get(url).header("cookie", cookie).send().await.unwrap().status().as_u16() }
+    };
+    assert_eq!(get(cookie.clone()).await, 200);
+    let pool = sqlx::SqlitePool::connect(&format!("sqlite://{}", s.db().display())).await.unwrap();
+    // Active a minute ago, signed in twelve hours and a minute ago.
+    sqlx::query("UPDATE sessions SET created_at_ms = created_at_ms - 721 * 60 * 1000").execute(&pool).await.unwrap();
+    assert_eq!(get(cookie).await, 401, "the session's lifetime is over");
+    pool.close().await;
+    s.stop().await;
+}

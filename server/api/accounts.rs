@@ -239,6 +239,10 @@ pub async fn remove_user(State(s): State<AppState>, ApiPath(name): ApiPath<Strin
 #[serde(deny_unknown_fields)]
 pub struct NewPassword {
     password: String,
+    /// One's own password, where the account has one: a session left open on another's PC must
+    /// not be enough to take the account over.
+    #[serde(default)]
+    current_password: Option<String>,
 }
 
 /// `PUT /users/{name}/password`: one's own, or (an admin) anybody's. The account's other
@@ -256,6 +260,28 @@ pub async fn set_password(
             "forbidden",
             format!("{} may set only their own password; an admin sets another's", p.label()),
         ));
+    }
+    if own && p.has_password {
+        let wrong = || AppError::invalid("current_password", "is not this account's password: type the current one");
+        let current = b.current_password.as_deref().ok_or_else(wrong)?;
+        // Checked as a sign-in is: counted first, and in turn with the other password checks.
+        let address = "password change".to_string();
+        let attempt = s.access.limits.begin(&p.name, &address, Instant::now()).map_err(|wait| {
+            AppError::new(
+                StatusCode::TOO_MANY_REQUESTS,
+                "too_many_sign_ins",
+                format!("Too many wrong current passwords. Try again in {} s.", wait.as_secs().max(1)),
+            )
+        })?;
+        let permit = s.access.limits.check_permit().await.map_err(|_| {
+            AppError::new(StatusCode::SERVICE_UNAVAILABLE, "busy", "Too many passwords are being checked. Try again.")
+        })?;
+        let right = s.access.accounts.password_matches(&p.name, current).await?;
+        drop(permit);
+        if !right {
+            return Err(wrong());
+        }
+        s.access.limits.succeeded(attempt);
     }
     let keep = match p.credential {
         Credential::Session(id) if own => Some(id),

@@ -54,7 +54,9 @@ fn host_name(host: &str) -> &str {
 }
 
 fn refused(status: StatusCode, code: &'static str, message: String) -> Response {
-    AppError::new(status, code, message).into_response()
+    let mut r = AppError::new(status, code, message).into_response();
+    r.extensions_mut().insert(RefusalCode(code));
+    r
 }
 
 /// Why a request is refused, if it is: `None` lets it through.
@@ -117,10 +119,80 @@ fn check(hosts: &Hosts, method: &Method, path: &str, headers: &HeaderMap) -> Opt
 const CSP: &str =
     "default-src 'self'; img-src 'self' blob:; frame-ancestors 'none'; base-uri 'none'; form-action 'self'";
 
-/// The middleware: refuses what [`check`] refuses and adds the security headers to every answer.
-pub async fn guard(State(hosts): State<Hosts>, request: Request, next: Next) -> Response {
-    let mut response = match check(&hosts, request.method(), request.uri().path(), request.headers()) {
-        Some(refusal) => refusal,
+/// What the guard needs: the names it answers to, and the audit log its refusals go to.
+#[derive(Clone)]
+pub struct Guard {
+    pub hosts: Hosts,
+    pub audit: crate::auth::audit::AuditLog,
+    refusals: Arc<std::sync::Mutex<RefusalLines>>,
+}
+
+/// Refusals are audited, at most [`REFUSALS_PER_MINUTE`] lines a minute for one address; the
+/// ones past it are counted and named in that address's next line, so that a flood of refused
+/// requests can neither fill the disk nor push genuine lines out of the audit queue.
+#[derive(Default)]
+struct RefusalLines {
+    /// Per address: the minute's start, the lines written in it, the refusals not written.
+    by_address: std::collections::HashMap<String, (std::time::Instant, u32, u64)>,
+}
+
+const REFUSALS_PER_MINUTE: u32 = 10;
+
+impl Guard {
+    pub fn new(hosts: Hosts, audit: crate::auth::audit::AuditLog) -> Guard {
+        Guard { hosts, audit, refusals: Arc::default() }
+    }
+
+    /// Audits the refusal of `action` from `address`, within the per-address rate.
+    fn audit_refusal(&self, address: String, action: String, response: &Response) {
+        let now = std::time::Instant::now();
+        let unwritten = {
+            let mut lines = self.refusals.lock().unwrap_or_else(|e| e.into_inner());
+            if lines.by_address.len() > 10_000 {
+                lines.by_address.retain(|_, (start, ..)| now.duration_since(*start).as_secs() < 60);
+            }
+            let entry = lines.by_address.entry(address.clone()).or_insert((now, 0, 0));
+            if now.duration_since(entry.0).as_secs() >= 60 {
+                (entry.0, entry.1) = (now, 0);
+            }
+            if entry.1 >= REFUSALS_PER_MINUTE {
+                entry.2 += 1;
+                return;
+            }
+            entry.1 += 1;
+            std::mem::take(&mut entry.2)
+        };
+        let code = response.extensions().get::<RefusalCode>().map_or("refused", |c| c.0);
+        let more = if unwritten > 0 {
+            format!(" ({unwritten} more from this address, not each written)")
+        } else {
+            String::new()
+        };
+        self.audit.record(crate::auth::accounts::NewAudit {
+            actor: "-".into(),
+            role: None,
+            address,
+            action,
+            detail: format!("refused by the same-origin checks: {code}{more}"),
+            status: Some(response.status().as_u16()),
+        });
+    }
+}
+
+/// The error code of a refusal, for its audit line.
+#[derive(Clone, Copy)]
+struct RefusalCode(&'static str);
+
+/// The middleware: refuses (and audits) what [`check`] refuses and adds the security headers to
+/// every answer.
+pub async fn guard(State(guard): State<Guard>, request: Request, next: Next) -> Response {
+    let mut response = match check(&guard.hosts, request.method(), request.uri().path(), request.headers()) {
+        Some(refusal) => {
+            let address = super::access::address(&request);
+            let action = format!("{} {}", request.method(), request.uri().path());
+            guard.audit_refusal(address, action, &refusal);
+            refusal
+        }
         None => next.run(request).await,
     };
     let h = response.headers_mut();

@@ -115,7 +115,10 @@ pub fn app(state: AppState, static_dir: PathBuf) -> Router {
         )
         .fallback(not_found)
         .layer(axum::middleware::from_fn(move |request, next| crate::http::deadline(timeout, request, next)))
-        .layer(axum::middleware::from_fn_with_state(state.hosts.clone(), guard::guard))
+        .layer(axum::middleware::from_fn_with_state(
+            guard::Guard::new(state.hosts.clone(), state.access.audit.clone()),
+            guard::guard,
+        ))
         // Under TLS browsers are told to come back over HTTPS only.
         .layer(tower::util::option_layer(state.access.secure_cookies.then(|| {
             SetResponseHeaderLayer::overriding(

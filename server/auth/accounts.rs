@@ -10,6 +10,10 @@ use serde::Serialize;
 use sqlx::SqlitePool;
 use std::time::Duration;
 
+/// A session ends this long after its sign-in, however active: a dashboard left signed in on a
+/// ward PC does not stay so for days.
+pub const SESSION_LIFETIME: Duration = Duration::from_secs(12 * 3600);
+
 /// A session's last-seen time is written at most this often.
 const TOUCH_EVERY_MS: i64 = 30_000;
 
@@ -234,20 +238,30 @@ impl Accounts {
     /// Checks a user name and password; on success opens a session and returns its secret (the
     /// cookie's value) with who it is.
     pub async fn sign_in(&self, username: &str, password: &str, address: &str) -> Result<Option<(String, Principal)>> {
-        let row: Option<(i64, String, Option<String>)> =
-            sqlx::query_as("SELECT id, role, password_hash FROM users WHERE username = ?")
-                .bind(username)
-                .fetch_optional(&self.pool)
-                .await?;
-        let hash = row.as_ref().and_then(|r| r.2.clone());
-        let p = password.to_string();
-        let ok = tokio::task::spawn_blocking(move || verify_password(hash.as_deref(), &p))
-            .await
-            .expect("verifying does not panic");
-        match row {
-            Some((id, _, _)) if ok => self.open_session(id, address).await.map(Some),
-            _ => Ok(None),
+        // Checked whether or not the account exists (against a dummy hash), so that the answer
+        // takes as long either way.
+        if !self.password_matches(username, password).await? {
+            return Ok(None);
         }
+        let row: Option<(i64,)> =
+            sqlx::query_as("SELECT id FROM users WHERE username = ?").bind(username).fetch_optional(&self.pool).await?;
+        match row {
+            Some((id,)) => self.open_session(id, address).await.map(Some),
+            None => Ok(None),
+        }
+    }
+
+    /// Whether `password` is the password of `username` (false for an account without one).
+    pub async fn password_matches(&self, username: &str, password: &str) -> Result<bool> {
+        let row: Option<(Option<String>,)> = sqlx::query_as("SELECT password_hash FROM users WHERE username = ?")
+            .bind(username)
+            .fetch_optional(&self.pool)
+            .await?;
+        let hash = row.and_then(|r| r.0);
+        let p = password.to_string();
+        Ok(tokio::task::spawn_blocking(move || verify_password(hash.as_deref(), &p))
+            .await
+            .expect("verifying does not panic"))
     }
 
     /// Opens a session for the account `user_id`.
@@ -304,13 +318,14 @@ impl Accounts {
     /// Who a session cookie belongs to, if the session is open and was used within `idle`;
     /// an expired session is deleted. Counts as activity.
     pub async fn session(&self, secret: &str, idle: Duration) -> Result<Option<Principal>> {
-        let row: Option<(i64, i64)> = sqlx::query_as("SELECT id, last_seen_ms FROM sessions WHERE secret_hash = ?")
-            .bind(digest(secret))
-            .fetch_optional(&self.pool)
-            .await?;
-        let Some((id, last_seen)) = row else { return Ok(None) };
+        let row: Option<(i64, i64, i64)> =
+            sqlx::query_as("SELECT id, created_at_ms, last_seen_ms FROM sessions WHERE secret_hash = ?")
+                .bind(digest(secret))
+                .fetch_optional(&self.pool)
+                .await?;
+        let Some((id, created, last_seen)) = row else { return Ok(None) };
         let now = unix_ms_now();
-        if now - last_seen > idle.as_millis() as i64 {
+        if now - last_seen > idle.as_millis() as i64 || now - created > SESSION_LIFETIME.as_millis() as i64 {
             self.end_session(id).await?;
             return Ok(None);
         }

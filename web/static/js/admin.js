@@ -6,6 +6,7 @@ import { api } from "./api.js";
 import { $ } from "./dom.js";
 import { formatWallTime } from "./format.js";
 import { flash } from "./notices.js";
+import { signedIn } from "./session.js";
 import { clearInvalid, clearOnEdit, markInvalid, reportError } from "./validation.js";
 
 const TABLES = ["users", "tokens"];
@@ -49,6 +50,8 @@ function askPassword(user) {
   form.reset();
   clearInvalid(form);
   form.dataset.user = user;
+  // One's own password needs the current one (a session left open must not be enough).
+  $("passwd-current-row").hidden = user !== signedIn().name;
   $("passwd-title").textContent = `Set the password of ${user}`;
   dialog.showModal();
 }
@@ -59,13 +62,15 @@ async function setPassword(ev) {
   const user = form.dataset.user;
   clearInvalid(form);
   try {
-    await api("PUT", `/users/${encodeURIComponent(user)}/password`, { password: $("passwd-value").value });
+    const body = { password: $("passwd-value").value };
+    if (!$("passwd-current-row").hidden) body.current_password = $("passwd-current").value;
+    await api("PUT", `/users/${encodeURIComponent(user)}/password`, body);
     $("passwd-dialog").close();
     flash($("user-status"), `Password of ${user} set`);
     await refreshTables();
   } catch (e) {
     // Beside the field: a notice would be hidden behind the modal dialog.
-    markInvalid(form, "password", e.message);
+    markInvalid(form, e.field === "current_password" ? "current_password" : "password", e.message);
   }
 }
 
