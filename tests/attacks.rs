@@ -416,3 +416,49 @@ async fn a_session_left_open_ends_after_twelve_hours_however_active() {
     pool.close().await;
     s.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn signing_in_again_on_the_same_browser_ends_the_session_it_had() {
+    let s = common::start().await;
+    add_user(&s, "alice").await;
+    add_user(&s, "bert").await;
+    let (_, first, _, _) = s.sign_in("alice", "a long password").await;
+    let first = first.unwrap();
+    // The same browser signs in as bert: it sends alice's cookie with the sign-in.
+    let r = reqwest::Client::new()
+        .post(s.url("/api/v1/session"))
+        .header("cookie", &first)
+        .json(&serde_json::json!({"username": "bert", "password": "a long password"}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    let state = reqwest::Client::new().get(s.url("/api/v1/state")).header("cookie", &first).send().await.unwrap();
+    assert_eq!(state.status().as_u16(), 401, "alice's session on that browser ended");
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_lease_that_ends_with_its_session_is_audited() {
+    let s = common::start().await;
+    add_user(&s, "alice").await;
+    let (_, cookie, _, _) = s.sign_in("alice", "a long password").await;
+    let alice = reqwest::Client::new();
+    let r = alice
+        .post(s.url("/api/v1/lease"))
+        .header("cookie", cookie.unwrap())
+        .header("content-type", "application/json")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    let pool = sqlx::SqlitePool::connect(&format!("sqlite://{}", s.db().display())).await.unwrap();
+    sqlx::query("UPDATE sessions SET last_seen_ms = last_seen_ms - 61 * 60 * 1000").execute(&pool).await.unwrap();
+    pool.close().await;
+    let (_, lease) = s.get("/api/v1/lease").await;
+    assert!(lease["holder"].is_null(), "{lease}");
+    let log = audit(&s, 1).await;
+    let ended = log.iter().find(|e| e["action"] == "lease ended").unwrap_or_else(|| panic!("{log:?}"));
+    assert_eq!(ended["actor"], "alice", "{ended}");
+    s.stop().await;
+}

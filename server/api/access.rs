@@ -154,7 +154,7 @@ impl Access {
         if let Some(token) = bearer {
             return Ok(self.accounts.token(token.trim()).await?);
         }
-        match cookie_value(headers, self.cookie_name()) {
+        match self.session_secret(headers) {
             Some(secret) => Ok(self.accounts.session(secret, self.idle).await?),
             None => Ok(None),
         }
@@ -166,7 +166,16 @@ impl Access {
         if self.accounts.still_valid(h.credential, self.idle).await? {
             return Ok(Some(h));
         }
-        self.lease.give_back(h.credential);
+        if self.lease.give_back(h.credential) {
+            self.audit.record(NewAudit {
+                actor: h.name.clone(),
+                role: Some(h.role),
+                address: "-".into(),
+                action: "lease ended".into(),
+                detail: format!("{}'s control lease ended with their session or token", h.name),
+                status: None,
+            });
+        }
         Ok(None)
     }
 
@@ -184,6 +193,11 @@ impl Access {
                 ),
             )
         })
+    }
+
+    /// The secret of the session cookie `headers` carry, if any.
+    pub fn session_secret<'h>(&self, headers: &'h HeaderMap) -> Option<&'h str> {
+        cookie_value(headers, self.cookie_name())
     }
 
     /// The session cookie's name: [`TLS_COOKIE`] under TLS, else [`COOKIE`].

@@ -43,6 +43,8 @@ fn who(p: &Principal) -> serde_json::Value {
 /// `POST /session`: checks the password (within the sign-in limits) and sets the cookie.
 pub async fn sign_in(State(s): State<AppState>, request: Request) -> Response {
     let address = address(&request);
+    // The session this browser had, if any: a new sign-in replaces it.
+    let previous = s.access.session_secret(request.headers()).map(str::to_string);
     let max = s.limits.max_body_bytes as usize;
     let body = match axum::body::to_bytes(request.into_body(), max).await {
         Ok(b) => b,
@@ -107,6 +109,11 @@ pub async fn sign_in(State(s): State<AppState>, request: Request) -> Response {
     match verified {
         Ok(Some((secret, p))) => {
             s.access.limits.succeeded(attempt);
+            if let Some(old) = previous {
+                if let Err(e) = s.access.accounts.end_session_of(&old).await {
+                    tracing::warn!("cannot end the session this browser had before signing in again: {e}");
+                }
+            }
             let mut r = (StatusCode::OK, Json(who(&p))).into_response();
             r.headers_mut()
                 .insert(header::SET_COOKIE, s.access.cookie(Some(&secret)).parse().expect("cookie is ASCII"));

@@ -346,6 +346,12 @@ impl Accounts {
         });
     }
 
+    /// Ends the session whose cookie secret is `secret`, if it still exists.
+    pub async fn end_session_of(&self, secret: &str) -> Result<()> {
+        sqlx::query("DELETE FROM sessions WHERE secret_hash = ?").bind(digest(secret)).execute(&self.pool).await?;
+        Ok(())
+    }
+
     pub async fn end_session(&self, id: i64) -> Result<()> {
         sqlx::query("DELETE FROM sessions WHERE id = ?").bind(id).execute(&self.pool).await?;
         Ok(())
