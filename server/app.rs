@@ -142,6 +142,8 @@ fn start_button(
     } else {
         (Box::new(crate::trigger::device::EvdevButton::new(config).map_err(anyhow::Error::msg)?), None)
     };
+    // A real input device's plugs and unplugs are audited; a replay's or the simulator's are not.
+    let real_device = config.replay.is_none() && !simulated;
     let runtime = tokio::runtime::Handle::current();
     let thread = crate::trigger::ButtonThread::spawn(
         source,
@@ -150,6 +152,7 @@ fn start_button(
         control.clone(),
         access.audit.clone(),
         runtime,
+        real_device,
     )
     .context("cannot start the patient's button's thread")?;
     Ok((Some(thread), handle))

@@ -270,6 +270,9 @@ impl Config {
         section("stream", self.stream.validate())?;
         section("store", self.store.validate())?;
         section("trigger", self.trigger.validate())?;
+        if self.hardware.servo == ServoKind::Mx64 && self.trigger.replay.is_none() {
+            section("trigger", self.trigger.validate_named())?;
+        }
         Ok(())
     }
 }

@@ -20,9 +20,16 @@ async fn the_simulated_world_cannot_move_a_real_finger() {
     let sim = Sim::new(&SimConfig::default(), std::time::Instant::now());
     let servo = PtyServo::spawn(VirtualMx64::new(sim.clone(), 1, TendonRange::default()), sim).unwrap();
     let port = servo.path().to_string_lossy().into_owned();
+    // A real finger's button is named by its USB id or path: "auto" would take any device that
+    // reports the key, a stranger's presenter or macro pad included.
+    let mut auto = sixthfinger::config::Config::default();
+    (auto.hardware.servo, auto.servo.port) = (ServoKind::Mx64, port.clone());
+    let e = auto.validate().unwrap_err().to_string();
+    assert!(e.contains("trigger.device") && e.contains("USB id") && e.contains("sixthfinger devices"), "{e}");
     let s = common::start_with(move |c| {
         c.hardware.servo = ServoKind::Mx64;
         c.servo.port = port;
+        c.trigger.device = "/dev/input/by-path/pci-0000:00:14.0-usb-0:9:1.0-event-kbd".into();
     })
     .await;
     let t = s.wait_for(3.0, "frames", |t| t["frame_seq"].as_u64() > Some(2)).await;

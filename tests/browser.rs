@@ -568,7 +568,7 @@ async fn an_observer_watches_without_controls_in_firefox() {
 }
 
 /// An observer gets the image, the plots, the events and the trials, and the E-STOP, but no
-/// control; when their account is removed the page goes back to the sign-in page.
+/// control; when their account is removed the page stays, says so, and its E-STOP still works.
 async fn an_observer_watches_without_controls(kind: Kind) {
     let _one = ONE_AT_A_TIME.lock().await;
     let s = common::start().await;
@@ -590,12 +590,25 @@ async fn an_observer_watches_without_controls(kind: Kind) {
 
     let r = admin.delete(s.url("/api/v1/users/olga")).header("content-type", "application/json").send().await.unwrap();
     assert_eq!(r.status(), 200);
+    // The bedside page stays, with its E-STOP: a banner says the session ended and links to the
+    // sign-in page, to come back to the dashboard.
     b.until(
         10.0,
-        "the sign-in page, to come back to the dashboard",
-        "return location.pathname === '/signin' && new URLSearchParams(location.search).get('next') === '/'",
+        "the session-ended banner",
+        "const a = document.querySelector('#session-ended a'); \
+         return location.pathname === '/' && !!a && new URL(a.href).pathname === '/signin' \
+         && new URL(a.href).searchParams.get('next') === '/'",
     )
     .await;
+    b.js("document.querySelector('#control-status').textContent = ''").await;
+    b.click("#estop").await;
+    b.until(
+        3.0,
+        "the e-stop sent without a session",
+        "return document.querySelector('#control-status').textContent === 'E-STOP sent'",
+    )
+    .await;
+    b.screenshot("dashboard-session-ended").await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -15,7 +15,7 @@ fn serve(dir: &std::path::Path, port: &str) -> (std::process::Child, String) {
 
 fn serve_attempt(dir: &std::path::Path, port: &str, attempt: u32) -> (std::process::Child, String) {
     let config = format!(
-        "[server]\nbind = \"127.0.0.1:0\"\n[hardware]\nservo = \"mx64\"\n[servo]\nport = \"{port}\"\nbaud = 1000000\n"
+        "[server]\nbind = \"127.0.0.1:0\"\n[hardware]\nservo = \"mx64\"\n[servo]\nport = \"{port}\"\nbaud = 1000000\n[trigger]\ndevice = \"\"\n"
     );
     match spawn_service(dir, "servo.toml", &config) {
         (child, Some(addr)) => (child, addr),

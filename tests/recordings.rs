@@ -372,6 +372,7 @@ async fn on_real_hardware_there_is_no_simulator_to_drive() {
         c.replay.path = dir;
         c.hardware.servo = ServoKind::Mx64;
         c.servo.port = port;
+        c.trigger.device = String::new();
     })
     .await;
     let t = real.wait_for(3.0, "replayed frames", |t| t["frame_seq"].as_u64() > Some(2)).await;

@@ -88,6 +88,9 @@ pub struct ButtonLink {
     pub connected: bool,
     /// The device's name when connected; why not otherwise.
     pub detail: String,
+    /// The device that was the button before, where another one has become it.
+    #[serde(skip)]
+    pub changed_from: Option<String>,
 }
 
 /// What a press of the patient's button did.

@@ -357,7 +357,15 @@ impl Controller {
                 let _ = reply.send(Ok(outcome));
             }
             Command::ButtonLink { link, reply } => {
-                if link.connected {
+                if let Some(was) = &link.changed_from {
+                    let alarm = format!(
+                        "a different device is now the patient's button: {} (it was {was}); check that it is the \
+                         patient's, and name it in [trigger] device by its path",
+                        link.detail
+                    );
+                    self.note(now, EventKind::Alarm, alarm.clone());
+                    self.button.alarm = Some(alarm);
+                } else if link.connected {
                     if self.button.alarm.take().is_some() {
                         self.note(now, EventKind::Info, format!("the patient's button is back ({})", link.detail));
                     }

@@ -62,6 +62,27 @@ impl Config {
         Ok(())
     }
 
+    /// With a real finger, the button must be named by what a stranger's device cannot take by
+    /// merely being plugged in or calling itself a button: its USB id or its path (best a
+    /// `/dev/input/by-path/…` one, which is the USB port it is plugged into). `"auto"` and name
+    /// pieces stay for the simulator.
+    pub fn validate_named(&self) -> Result<(), crate::validate::Invalid> {
+        let d = self.device.trim();
+        let usb_id = d.len() == 9
+            && d.as_bytes()[4] == b':'
+            && d.split(':').all(|half| half.len() == 4 && half.chars().all(|c| c.is_ascii_hexdigit()));
+        if d.is_empty() || usb_id || d.starts_with("/dev/") {
+            return Ok(());
+        }
+        Err(crate::validate::Invalid::new(
+            "device",
+            format!("\"{}\"", self.device),
+            "on a real finger the patient's button must be named by its USB id (\"413d:2107\") or its path \
+             (/dev/input/by-path/…, the USB port it is plugged into), so that no other device can become it: \
+             `sixthfinger devices` lists both; \"\" for no button",
+        ))
+    }
+
     pub fn presses(&self) -> Presses {
         Presses::new(Duration::from_millis(self.debounce_ms as u64), Duration::from_millis(self.long_press_ms as u64))
     }
@@ -175,10 +196,10 @@ pub fn run(source: &mut dyn ButtonSource, presses: &mut Presses, sink: &mut dyn 
         match source.next(deadline) {
             Next::Key { at, down } => presses.key(at, down).into_iter().for_each(|(at, p)| sink.press(at, p)),
             Next::Quiet { now } => presses.advance(now).into_iter().for_each(|(at, p)| sink.press(at, p)),
-            Next::Plugged { name } => sink.link(Link { connected: true, detail: name }),
+            Next::Plugged { name } => sink.link(Link { connected: true, detail: name, changed_from: None }),
             Next::Unplugged { why } => {
                 presses.forget();
-                sink.link(Link { connected: false, detail: why });
+                sink.link(Link { connected: false, detail: why, changed_from: None });
             }
             Next::Closed => break,
         }
@@ -200,6 +221,7 @@ impl ButtonThread {
         control: ControlHandle,
         audit: crate::auth::audit::AuditLog,
         runtime: tokio::runtime::Handle,
+        audit_links: bool,
     ) -> std::io::Result<ButtonThread> {
         let stop = Arc::new(AtomicBool::new(false));
         let mut presses = config.presses();
@@ -208,7 +230,15 @@ impl ButtonThread {
             if short_time_slice {
                 crate::control::wakeup::shorten_slice("button");
             }
-            let mut sink = ControlSink { control, audit, runtime, device: String::new() };
+            let mut sink = ControlSink {
+                control,
+                audit,
+                runtime,
+                device: String::new(),
+                first: None,
+                connected: None,
+                audit_links,
+            };
             run(source.as_mut(), &mut presses, &mut sink, &flag);
         })?;
         Ok(ButtonThread { stop, join: Some(join) })
@@ -229,6 +259,21 @@ struct ControlSink {
     audit: crate::auth::audit::AuditLog,
     runtime: tokio::runtime::Handle,
     device: String,
+    /// The first device that was the button, by [`identity`].
+    first: Option<String>,
+    /// Whether the button was there at the last change.
+    connected: Option<bool>,
+    /// Plugs, unplugs and changes of the device go to the audit log (a real input device's).
+    audit_links: bool,
+}
+
+/// A device as the button's description names it, without its `/dev/input/eventN` path, which
+/// changes from one plug to the next.
+fn identity(detail: &str) -> &str {
+    match detail.split_once(' ') {
+        Some((path, rest)) if path.starts_with("/dev/") => rest,
+        _ => detail,
+    }
 }
 
 impl ControlSink {
@@ -270,12 +315,37 @@ impl ButtonSink for ControlSink {
         });
     }
 
-    fn link(&mut self, link: Link) {
+    fn link(&mut self, mut link: Link) {
         if link.connected {
             tracing::info!("patient's button connected: {}", link.detail);
             self.device = link.detail.clone();
+            let now = identity(&link.detail).to_string();
+            match &self.first {
+                None => self.first = Some(now),
+                Some(first) if *first != now => {
+                    tracing::warn!("a different device is now the patient's button: {} (was {first})", link.detail);
+                    link.changed_from = Some(first.clone());
+                }
+                Some(_) => {}
+            }
         } else {
             tracing::warn!("patient's button not connected: {}", link.detail);
+        }
+        if self.audit_links && self.connected != Some(link.connected) {
+            self.connected = Some(link.connected);
+            let (action, detail) = match (&link.changed_from, link.connected) {
+                (Some(was), _) => ("button changed", format!("{} became the button in place of {was}", link.detail)),
+                (None, true) => ("button plugged", link.detail.clone()),
+                (None, false) => ("button unplugged", link.detail.clone()),
+            };
+            self.audit.record(crate::auth::accounts::NewAudit {
+                actor: "patient's button".into(),
+                role: None,
+                address: "-".into(),
+                action: action.into(),
+                detail,
+                status: None,
+            });
         }
         self.send(|reply| Command::ButtonLink { link: link.clone(), reply });
     }
@@ -284,6 +354,27 @@ impl ButtonSink for ControlSink {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_real_fingers_button_is_named_by_usb_id_or_path() {
+        let named = |device: &str| Config { device: device.into(), ..Config::default() }.validate_named();
+        for ok in ["", "3553:b001", "/dev/input/by-path/pci-0000:00:14.0-usb-0:2:1.0-event", "/dev/input/event5"] {
+            assert!(named(ok).is_ok(), "{ok:?}");
+        }
+        for refused in ["auto", "footswitch", "3553:b0011", "g553:b001", "input/event5"] {
+            let e = named(refused).unwrap_err();
+            assert_eq!(e.key, "device", "{refused:?}");
+        }
+    }
+
+    #[test]
+    fn a_buttons_identity_leaves_out_its_event_path() {
+        let a = "/dev/input/event5 \"PCsensor FootSwitch\" [3553:b001]: keys KEY_SPACE";
+        let b = "/dev/input/event7 \"PCsensor FootSwitch\" [3553:b001]: keys KEY_SPACE";
+        assert_eq!(identity(a), identity(b), "the same switch plugged again");
+        assert_ne!(identity(a), identity("/dev/input/event5 \"Presenter\" [1234:5678]: keys KEY_SPACE"));
+        assert_eq!(identity("simulator's virtual button"), "simulator's virtual button");
+    }
 
     fn ms(base: Instant, t: u64) -> Instant {
         base + Duration::from_millis(t)
