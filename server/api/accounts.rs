@@ -98,6 +98,7 @@ pub async fn sign_in(State(s): State<AppState>, request: Request) -> Response {
             result
         }
         Err(crate::auth::limits::Busy) => {
+            s.access.limits.unchecked(attempt);
             let e = AppError::new(
                 StatusCode::SERVICE_UNAVAILABLE,
                 "busy",
@@ -280,9 +281,14 @@ pub async fn set_password(
                 format!("Too many wrong current passwords. Try again in {} s.", wait.as_secs().max(1)),
             )
         })?;
-        let permit = s.access.limits.check_permit().await.map_err(|_| {
-            AppError::new(StatusCode::SERVICE_UNAVAILABLE, "busy", "Too many passwords are being checked. Try again.")
-        })?;
+        let Ok(permit) = s.access.limits.check_permit().await else {
+            s.access.limits.unchecked(attempt);
+            return Err(AppError::new(
+                StatusCode::SERVICE_UNAVAILABLE,
+                "busy",
+                "Too many passwords are being checked. Try again.",
+            ));
+        };
         let right = s.access.accounts.password_matches(&p.name, current).await?;
         drop(permit);
         if !right {

@@ -148,16 +148,16 @@ impl SignInLimits {
     pub fn succeeded(&self, attempt: Attempt) {
         let mut s = self.state.lock().unwrap_or_else(|e| e.into_inner());
         s.failures.remove(&pair_key(&attempt.username, &attempt.address));
-        for key in [address_key(&attempt.address), account_key(&attempt.username)] {
-            if let Some(times) = s.failures.get_mut(&key) {
-                if let Some(i) = times.iter().position(|t| *t == attempt.at) {
-                    times.remove(i);
-                }
-            }
-        }
+        take_back(&mut s, &attempt);
         if s.known.len() < MAX_KEYS {
             s.known.entry(attempt.username).or_default().insert(attempt.address);
         }
+    }
+
+    /// The attempt's password was never checked (the checks were busy): it is no failure, so
+    /// that a flood that keeps them busy cannot count the owner's own attempts against them.
+    pub fn unchecked(&self, attempt: Attempt) {
+        take_back(&mut self.state.lock().unwrap_or_else(|e| e.into_inner()), &attempt);
     }
 
     /// Waits for a place among the password checks, or answers [`Busy`] at once when the queue
@@ -170,6 +170,19 @@ impl SignInLimits {
         let slot = Slot(self.checking.clone());
         let permit = self.argon2.clone().acquire_owned().await.expect("the semaphore is never closed");
         Ok(CheckPermit { _permit: permit, _slot: slot })
+    }
+}
+
+/// Removes `attempt` from the failures it was counted in.
+fn take_back(s: &mut State, attempt: &Attempt) {
+    let keys =
+        [pair_key(&attempt.username, &attempt.address), address_key(&attempt.address), account_key(&attempt.username)];
+    for key in keys {
+        if let Some(times) = s.failures.get_mut(&key) {
+            if let Some(i) = times.iter().position(|t| *t == attempt.at) {
+                times.remove(i);
+            }
+        }
     }
 }
 
@@ -248,6 +261,17 @@ mod tests {
             limits.succeeded(a);
         }
         assert!(limits.begin("alice", "10.0.0.5", t0 + 6 * S).is_ok());
+    }
+
+    #[test]
+    fn an_attempt_never_checked_is_no_failure() {
+        let limits = limits(2);
+        let t0 = Instant::now();
+        for i in 0..5 {
+            let a = limits.begin("alice", "10.0.0.5", t0 + i * S).unwrap();
+            limits.unchecked(a);
+        }
+        assert!(limits.begin("alice", "10.0.0.5", t0 + 6 * S).is_ok(), "five busy answers lock nobody out");
     }
 
     #[tokio::test]
