@@ -72,6 +72,8 @@ async fn run(detector: DetectorSet, viewer_counts: &[usize], busy_cores: bool, s
     let server = common::start_with(|c| {
         c.perception.detector = DetectorChoice::Fixed(detector);
         c.control.short_time_slice = short_slice;
+        // Every viewer of the bench is the harness's token: one caller may hold them all here.
+        c.stream.max_viewers_per_caller = c.stream.max_viewers;
     })
     .await;
     // Hold an object, so perception works on contact frames as in use.

@@ -23,6 +23,8 @@ use std::time::Duration;
 pub struct Config {
     /// Connections open at once; a new one beyond it is closed at once.
     pub max_connections: u32,
+    /// Connections open at once from one address, so that one PC cannot hold them all.
+    pub max_connections_per_address: u32,
     /// Time a client has to send a request's headers (a connection that trickles them is closed).
     pub header_timeout_ms: u32,
     /// Time a request has, body and answer, before it is answered 408.
@@ -33,13 +35,20 @@ pub struct Config {
 
 impl Default for Config {
     fn default() -> Self {
-        Config { max_connections: 256, header_timeout_ms: 5000, request_timeout_ms: 10_000, max_body_bytes: 64 * 1024 }
+        Config {
+            max_connections: 256,
+            max_connections_per_address: 64,
+            header_timeout_ms: 5000,
+            request_timeout_ms: 10_000,
+            max_body_bytes: 64 * 1024,
+        }
     }
 }
 
 impl Config {
     pub fn validate(&self) -> Result<(), Invalid> {
         in_range("max_connections", self.max_connections, 8, 65_536)?;
+        in_range("max_connections_per_address", self.max_connections_per_address, 4, 65_536)?;
         in_range("header_timeout_ms", self.header_timeout_ms, 100, 60_000)?;
         in_range("request_timeout_ms", self.request_timeout_ms, 100, 600_000)?;
         in_range("max_body_bytes", self.max_body_bytes, 1024, 16 * 1024 * 1024)
@@ -82,30 +91,105 @@ pub fn tls_config(cert: &Path, key: &Path) -> anyhow::Result<axum_server::tls_ru
     Ok(axum_server::tls_rustls::RustlsConfig::from_config(Arc::new(c)))
 }
 
-/// An acceptor that closes a new connection while `max` are open.
+/// An acceptor that closes a new connection while `max` are open, or `per_address` from its
+/// address.
 #[derive(Clone)]
 struct Capped<A> {
     inner: A,
     handle: Handle<SocketAddr>,
     max: usize,
+    per_address: usize,
+    open: Arc<std::sync::Mutex<std::collections::HashMap<std::net::IpAddr, usize>>>,
 }
 
-impl<A, I, S> Accept<I, S> for Capped<A>
+/// A connection counted against its address while it is open.
+pub struct Counted {
+    stream: tokio::net::TcpStream,
+    _slot: AddressSlot,
+}
+
+struct AddressSlot {
+    address: std::net::IpAddr,
+    open: Arc<std::sync::Mutex<std::collections::HashMap<std::net::IpAddr, usize>>>,
+}
+
+impl Drop for AddressSlot {
+    fn drop(&mut self) {
+        let mut open = self.open.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(n) = open.get_mut(&self.address) {
+            *n -= 1;
+            if *n == 0 {
+                open.remove(&self.address);
+            }
+        }
+    }
+}
+
+impl tokio::io::AsyncRead for Counted {
+    fn poll_read(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &mut tokio::io::ReadBuf<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.stream).poll_read(cx, buf)
+    }
+}
+
+impl tokio::io::AsyncWrite for Counted {
+    fn poll_write(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &[u8],
+    ) -> std::task::Poll<std::io::Result<usize>> {
+        std::pin::Pin::new(&mut self.stream).poll_write(cx, buf)
+    }
+    fn poll_flush(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.stream).poll_flush(cx)
+    }
+    fn poll_shutdown(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.stream).poll_shutdown(cx)
+    }
+}
+
+impl<A, S> Accept<tokio::net::TcpStream, S> for Capped<A>
 where
-    A: Accept<I, S>,
+    A: Accept<Counted, S>,
 {
     type Stream = A::Stream;
     type Service = A::Service;
     type Future = futures_util::future::Either<std::future::Ready<std::io::Result<(A::Stream, A::Service)>>, A::Future>;
 
-    fn accept(&self, stream: I, service: S) -> Self::Future {
+    fn accept(&self, stream: tokio::net::TcpStream, service: S) -> Self::Future {
         use futures_util::future::Either;
+        let refuse = |why: String| {
+            tracing::warn!("{why}: closing a new connection");
+            Either::Left(std::future::ready(Err(std::io::Error::other(why))))
+        };
         // The count includes this connection.
         if self.handle.connection_count() > self.max {
-            tracing::warn!("{} connections are open: closing a new one ([http] max_connections)", self.max);
-            return Either::Left(std::future::ready(Err(std::io::Error::other("too many connections"))));
+            return refuse(format!("{} connections are open ([http] max_connections)", self.max));
         }
-        Either::Right(self.inner.accept(stream, service))
+        let Ok(address) = stream.peer_addr().map(|a| a.ip()) else {
+            return refuse("a connection without a peer address".into());
+        };
+        {
+            let mut open = self.open.lock().unwrap_or_else(|e| e.into_inner());
+            let n = open.entry(address).or_default();
+            if *n >= self.per_address {
+                let n = *n;
+                drop(open);
+                return refuse(format!("{n} connections from {address} are open ([http] max_connections_per_address)"));
+            }
+            *n += 1;
+        }
+        let slot = AddressSlot { address, open: self.open.clone() };
+        Either::Right(self.inner.accept(Counted { stream, _slot: slot }, service))
     }
 }
 
@@ -131,19 +215,20 @@ pub async fn serve(
     handle: Handle<SocketAddr>,
 ) -> std::io::Result<()> {
     let app = router.into_make_service_with_connect_info::<SocketAddr>();
-    let max = config.max_connections as usize;
+    let (max, per_address) = (config.max_connections as usize, config.max_connections_per_address as usize);
+    let open = Arc::new(std::sync::Mutex::new(std::collections::HashMap::new()));
     let headers = Duration::from_millis(config.header_timeout_ms as u64);
     match tls {
         Some(tls) => {
             let mut server = axum_server::from_tcp_rustls(listener, tls)?
-                .map(|inner| Capped { inner, handle: handle.clone(), max })
+                .map(|inner| Capped { inner, handle: handle.clone(), max, per_address, open: open.clone() })
                 .handle(handle);
             server.http_builder().http1().header_read_timeout(headers);
             server.first_request_timeout(headers).serve(app).await
         }
         None => {
             let mut server = axum_server::from_tcp(listener)?
-                .map(|inner| Capped { inner, handle: handle.clone(), max })
+                .map(|inner| Capped { inner, handle: handle.clone(), max, per_address, open: open.clone() })
                 .handle(handle);
             server.http_builder().http1().header_read_timeout(headers);
             server.first_request_timeout(headers).serve(app).await

@@ -469,3 +469,67 @@ async fn a_lease_that_ends_with_its_session_is_audited() {
     assert_eq!(ended["actor"], "alice", "{ended}");
     s.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn one_caller_cannot_take_every_viewer_slot() {
+    use futures_util::StreamExt;
+    use tokio_tungstenite::tungstenite::Message;
+    let s = common::start_with(|c| (c.stream.max_viewers, c.stream.max_viewers_per_caller) = (6, 2)).await;
+    let mut mine = Vec::new();
+    for _ in 0..2 {
+        mine.push(tokio_tungstenite::connect_async(s.stream_request("?fps=0")).await.unwrap().0);
+    }
+    let (mut third, _) = tokio_tungstenite::connect_async(s.stream_request("?fps=0")).await.unwrap();
+    let close = loop {
+        match third.next().await {
+            Some(Ok(Message::Close(Some(frame)))) => break frame,
+            Some(Ok(_)) => continue,
+            other => panic!("the caller's third viewer is closed with a reason: {other:?}"),
+        }
+    };
+    assert_eq!(u16::from(close.code), 1013);
+    assert!(close.reason.contains("the most one account may"), "{}", close.reason);
+    // Another account still gets a slot.
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+    let token = common::add_token(&s.db(), Role::Observer).await;
+    let mut request = format!("ws://{}/api/v1/stream?fps=0", s.running.addr).into_client_request().unwrap();
+    request.headers_mut().insert("authorization", format!("Bearer {token}").parse().unwrap());
+    let (mut other, _) = tokio_tungstenite::connect_async(request).await.unwrap();
+    let first = tokio::time::timeout(common::patience(3.0), other.next()).await.expect("an answer in time");
+    assert!(matches!(first, Some(Ok(Message::Text(_)))), "another account's viewer gets telemetry: {first:?}");
+    drop(mine);
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn one_address_cannot_hold_every_connection() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let s = common::start_with(|c| {
+        c.http.max_connections_per_address = 4;
+        c.http.header_timeout_ms = 60_000;
+    })
+    .await;
+    let addr = s.running.addr;
+    // Six connections from one PC that send half a request and wait.
+    let mut conns = Vec::new();
+    for _ in 0..6 {
+        let socket = tokio::net::TcpSocket::new_v4().unwrap();
+        socket.bind("127.0.0.7:0".parse().unwrap()).unwrap();
+        let mut c = socket.connect(addr).await.unwrap();
+        c.write_all(format!("GET /api/v1/state HTTP/1.1\r\nHost: {addr}\r\n").as_bytes()).await.unwrap();
+        conns.push(c);
+    }
+    let mut closed = 0;
+    for c in conns.iter_mut() {
+        let mut buf = [0u8; 256];
+        // Liveness only: a refused connection is closed at once, a kept one stays open.
+        if let Ok(Ok(0) | Err(_)) = tokio::time::timeout(common::patience(0.3), c.read(&mut buf)).await {
+            closed += 1;
+        }
+    }
+    assert_eq!(closed, 2, "the two beyond four from one address are closed, the others kept");
+    let (code, _) = s.get("/api/v1/state").await;
+    assert_eq!(code, 200, "another address is still served");
+    drop(conns);
+    s.stop().await;
+}

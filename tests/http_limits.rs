@@ -12,7 +12,14 @@ use tokio_tungstenite::tungstenite::Message;
 
 /// A connection that sends half a request's headers and then nothing.
 async fn half_open(addr: std::net::SocketAddr) -> TcpStream {
-    let mut c = TcpStream::connect(addr).await.unwrap();
+    half_open_from(addr, "127.0.0.1").await
+}
+
+/// [`half_open`] from the local address `from` (another loopback address is another PC).
+async fn half_open_from(addr: std::net::SocketAddr, from: &str) -> TcpStream {
+    let socket = tokio::net::TcpSocket::new_v4().unwrap();
+    socket.bind(format!("{from}:0").parse().unwrap()).unwrap();
+    let mut c = socket.connect(addr).await.unwrap();
     c.write_all(format!("GET /api/v1/state HTTP/1.1\r\nHost: {addr}\r\n").as_bytes()).await.unwrap();
     c
 }
@@ -34,9 +41,11 @@ async fn closed_within(c: &mut TcpStream, wait: Duration) -> bool {
 async fn two_hundred_idle_half_open_connections_do_not_hold_the_e_stop_away() {
     let s = common::start_with(|c| c.http.header_timeout_ms = 1000).await;
     let addr = s.running.addr;
+    // From four other PCs, each within its share of the connections ([http]
+    // max_connections_per_address).
     let mut idle = Vec::new();
-    for _ in 0..200 {
-        idle.push(half_open(addr).await);
+    for n in 0..200 {
+        idle.push(half_open_from(addr, &format!("127.0.0.{}", 10 + n % 4)).await);
     }
     let mut took = Vec::new();
     for _ in 0..5 {

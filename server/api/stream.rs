@@ -36,6 +36,8 @@ pub struct Config {
     pub viewer_timeout_ms: u32,
     /// Viewers at once; the next is refused with a close reason that says so.
     pub max_viewers: u32,
+    /// Viewers at once of one account or token, so that one caller cannot take every slot.
+    pub max_viewers_per_caller: u32,
     /// Largest message a viewer may send (they send only `{"fps": N}`), bytes.
     pub max_message_bytes: u32,
 }
@@ -47,6 +49,7 @@ impl Default for Config {
             telemetry_hz: 25,
             viewer_timeout_ms: 10_000,
             max_viewers: 20,
+            max_viewers_per_caller: 5,
             max_message_bytes: 4096,
         }
     }
@@ -59,6 +62,7 @@ impl Config {
         in_range("telemetry_hz", self.telemetry_hz, 1, 100)?;
         in_range("viewer_timeout_ms", self.viewer_timeout_ms, 100, 600_000)?;
         in_range("max_viewers", self.max_viewers, 1, 1000)?;
+        in_range("max_viewers_per_caller", self.max_viewers_per_caller, 1, 1000)?;
         in_range("max_message_bytes", self.max_message_bytes, 64, 1024 * 1024)
     }
 
@@ -75,6 +79,8 @@ pub const MAX_FPS: u32 = 25;
 pub struct JpegFrames {
     pub latest: watch::Receiver<Option<Bytes>>,
     viewers: Arc<AtomicUsize>,
+    /// Viewers by caller (`alice`, `token:NAME`).
+    by_caller: Arc<std::sync::Mutex<std::collections::HashMap<String, usize>>>,
 }
 
 /// Starts the encoder task over the control thread's frames.
@@ -99,7 +105,7 @@ pub fn spawn_encoder(mut frames: watch::Receiver<Option<Arc<Frame>>>, quality: u
             }
         }
     });
-    JpegFrames { latest, viewers }
+    JpegFrames { latest, viewers, by_caller: Arc::default() }
 }
 
 /// Encodes an RGB frame as a baseline JPEG.
@@ -150,14 +156,23 @@ pub async fn stream(
     let fps = q.fps.unwrap_or(MAX_FPS).min(MAX_FPS);
     // The slot is taken before the upgrade, so that two viewers arriving at once cannot both
     // take the last one.
-    let guard = ViewerGuard::new(&s.frames.viewers);
-    let full = guard.count > s.stream.max_viewers as usize;
+    let guard = ViewerGuard::new(&s.frames, p.label());
+    let full = if guard.count > s.stream.max_viewers as usize {
+        Some(format!("{} viewers are watching already: close another dashboard", s.stream.max_viewers))
+    } else if guard.of_caller > s.stream.max_viewers_per_caller as usize {
+        Some(format!(
+            "{} watches on {} dashboards already, the most one account may: close one of them",
+            p.label(),
+            s.stream.max_viewers_per_caller
+        ))
+    } else {
+        None
+    };
     let max = s.stream.max_message_bytes as usize;
     let ws = ws?.max_message_size(max).max_frame_size(max);
     Ok(ws.on_upgrade(move |mut socket| async move {
-        if full {
-            let reason = format!("{} viewers are watching already: close another dashboard", s.stream.max_viewers);
-            tracing::warn!("refused a viewer: {reason} ([stream] max_viewers)");
+        if let Some(reason) = full {
+            tracing::warn!("refused a viewer: {reason} ([stream] max_viewers, max_viewers_per_caller)");
             let close = CloseFrame { code: close_code::AGAIN, reason: Utf8Bytes::from(reason) };
             drop(guard);
             let _ = socket.send(Message::Close(Some(close))).await;
@@ -172,21 +187,36 @@ const RECHECK: Duration = Duration::from_secs(2);
 
 /// Counts a viewer for the encoder and the cap while it lives.
 struct ViewerGuard {
-    viewers: Arc<AtomicUsize>,
-    /// Viewers with this one.
+    frames: JpegFrames,
+    caller: String,
+    /// Viewers with this one, of everybody and of its caller.
     count: usize,
+    of_caller: usize,
 }
 
 impl ViewerGuard {
-    fn new(viewers: &Arc<AtomicUsize>) -> ViewerGuard {
-        let count = viewers.fetch_add(1, Ordering::Relaxed) + 1;
-        ViewerGuard { viewers: viewers.clone(), count }
+    fn new(frames: &JpegFrames, caller: String) -> ViewerGuard {
+        let count = frames.viewers.fetch_add(1, Ordering::Relaxed) + 1;
+        let of_caller = {
+            let mut by = frames.by_caller.lock().unwrap_or_else(|e| e.into_inner());
+            let n = by.entry(caller.clone()).or_default();
+            *n += 1;
+            *n
+        };
+        ViewerGuard { frames: frames.clone(), caller, count, of_caller }
     }
 }
 
 impl Drop for ViewerGuard {
     fn drop(&mut self) {
-        self.viewers.fetch_sub(1, Ordering::Relaxed);
+        self.frames.viewers.fetch_sub(1, Ordering::Relaxed);
+        let mut by = self.frames.by_caller.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(n) = by.get_mut(&self.caller) {
+            *n -= 1;
+            if *n == 0 {
+                by.remove(&self.caller);
+            }
+        }
     }
 }
 
