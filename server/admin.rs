@@ -77,10 +77,14 @@ pub enum TokenCommand {
         name: String,
         #[arg(long, value_parser = parse_role)]
         role: Role,
+        /// Days the token works (default: until it is revoked).
+        #[arg(long, value_name = "DAYS")]
+        expires_days: Option<u32>,
         #[command(flatten)]
         db: DbArgs,
     },
-    /// List the tokens (never their secrets).
+    /// List the tokens (never their secrets), with their owner and expiry; a token whose
+    /// owner's account was removed is marked orphaned.
     List {
         #[command(flatten)]
         db: DbArgs,
@@ -269,9 +273,9 @@ pub fn user(command: UserCommand) -> anyhow::Result<()> {
 pub fn token(command: TokenCommand) -> anyhow::Result<()> {
     runtime()?.block_on(async {
         match command {
-            TokenCommand::Add { name, role, db } => {
+            TokenCommand::Add { name, role, expires_days, db } => {
                 let (store, accounts) = open(&db).await?;
-                let secret = accounts.add_token(&name, role).await?;
+                let secret = accounts.add_token(&name, role, &cli_actor(), expires_days).await?;
                 audit_line(&accounts, "token add", format!("added token {name} ({role})")).await?;
                 store.close().await;
                 eprintln!("added token {name} ({role}); it is shown once, on the next line, and stored only hashed:");
@@ -284,7 +288,15 @@ pub fn token(command: TokenCommand) -> anyhow::Result<()> {
                     println!("no tokens: add one with `sixthfinger token add NAME --role ROLE`");
                 }
                 for t in tokens {
-                    println!("{:24} {:10} last used {}", t.name, t.role, when(t.last_used_ms));
+                    let owner = t.owner.as_deref().unwrap_or("(no owner)");
+                    let expires = t.expires_at_ms.map(|ms| format!(", expires {}", when(Some(ms)))).unwrap_or_default();
+                    let orphaned = if t.orphaned { ", ORPHANED: its owner's account was removed" } else { "" };
+                    println!(
+                        "{:24} {:10} owner {owner}, last used {}{expires}{orphaned}",
+                        t.name,
+                        t.role,
+                        when(t.last_used_ms)
+                    );
                 }
                 store.close().await;
             }

@@ -533,3 +533,55 @@ async fn one_address_cannot_hold_every_connection() {
     drop(conns);
     s.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_token_has_an_owner_and_may_expire_and_a_removed_admins_tokens_are_orphaned() {
+    let s = common::start().await;
+    let root = common::client_with(&common::add_token(&s.db(), Role::Admin).await);
+    let body = serde_json::json!({"username": "adam", "role": "admin", "password": "a long password"});
+    assert_eq!(root.post(s.url("/api/v1/users")).json(&body).send().await.unwrap().status().as_u16(), 201);
+    let (_, cookie, _, _) = s.sign_in("adam", "a long password").await;
+    let adam = cookie.unwrap();
+    let add = |name: &'static str, days: Option<u32>| {
+        let (url, adam) = (s.url("/api/v1/tokens"), adam.clone());
+        async move {
+            let body = serde_json::json!({"name": name, "role": "observer", "expires_days": days});
+            let r = reqwest::Client::new().post(url).header("cookie", adam).json(&body).send().await.unwrap();
+            assert_eq!(r.status().as_u16(), 201);
+            r.json::<Value>().await.unwrap()
+        }
+    };
+    let ward = add("ward-script", None).await;
+    assert_eq!(ward["owner"], "adam", "{ward}");
+    let ward_secret = ward["token"].as_str().unwrap().to_string();
+    let short = add("short-lived", Some(1)).await;
+    let secret = short["token"].as_str().unwrap().to_string();
+    let state = |secret: String| {
+        let url = s.url("/api/v1/state");
+        async move { common::client_with(&secret).get(url).send().await.unwrap().status().as_u16() }
+    };
+    assert_eq!(state(secret.clone()).await, 200, "works within its day");
+    let pool = sqlx::SqlitePool::connect(&format!("sqlite://{}", s.db().display())).await.unwrap();
+    sqlx::query("UPDATE api_tokens SET expires_at_ms = 1 WHERE name = 'short-lived'").execute(&pool).await.unwrap();
+    pool.close().await;
+    assert_eq!(state(secret).await, 401, "an expired token stops working");
+    let r = root
+        .post(s.url("/api/v1/tokens"))
+        .json(&serde_json::json!({"name": "x", "role": "observer", "expires_days": 0}));
+    assert_eq!(r.send().await.unwrap().status().as_u16(), 422, "0 days is no expiry");
+    // adam's account is removed (another admin remains): his tokens still work, listed as
+    // orphaned for review.
+    let body = serde_json::json!({"username": "eve", "role": "admin", "password": "a long password"});
+    assert_eq!(root.post(s.url("/api/v1/users")).json(&body).send().await.unwrap().status().as_u16(), 201);
+    let removed = root.delete(s.url("/api/v1/users/adam")).header("content-type", "application/json").send().await;
+    assert_eq!(removed.unwrap().status().as_u16(), 200);
+    let tokens: Value = root.get(s.url("/api/v1/tokens")).send().await.unwrap().json().await.unwrap();
+    let ward = tokens.as_array().unwrap().iter().find(|t| t["name"] == "ward-script").unwrap();
+    assert_eq!((ward["owner"].as_str(), ward["orphaned"].as_bool()), (Some("adam"), Some(true)), "{ward}");
+    assert_eq!(state(ward_secret).await, 200, "an orphaned token still works until an admin revokes it");
+    let harness = tokens.as_array().unwrap().iter().find(|t| t["owner"] == "cli:harness").unwrap();
+    assert_eq!(harness["orphaned"], false, "a command line's token has no account to lose");
+    let page = root.get(s.url("/admin")).send().await.unwrap().text().await.unwrap();
+    assert!(page.contains("orphaned"), "the Accounts page marks it");
+    s.stop().await;
+}

@@ -313,15 +313,23 @@ pub async fn tokens(State(s): State<AppState>) -> ApiResult<Json<Vec<accounts::T
 pub struct NewToken {
     name: String,
     role: Role,
+    /// Days it works; absent: until it is revoked.
+    #[serde(default)]
+    expires_days: Option<u32>,
 }
 
-/// `POST /tokens`: the token is in the answer, once.
-pub async fn add_token(State(s): State<AppState>, ApiJson(t): ApiJson<NewToken>) -> ApiResult<Response> {
-    let secret = s.access.accounts.add_token(&t.name, t.role).await?;
+/// `POST /tokens`: the token is in the answer, once. The admin who adds it owns it.
+pub async fn add_token(
+    State(s): State<AppState>,
+    Extension(Caller(p)): Extension<Caller>,
+    ApiJson(t): ApiJson<NewToken>,
+) -> ApiResult<Response> {
+    let secret = s.access.accounts.add_token(&t.name, t.role, &p.name, t.expires_days).await?;
+    let expires = t.expires_days.map(|d| format!(", for {d} days")).unwrap_or_default();
     Ok(noted(
         StatusCode::CREATED,
-        json!({"name": t.name, "role": t.role, "token": secret}),
-        format!("added token {} ({})", t.name, t.role),
+        json!({"name": t.name, "role": t.role, "owner": p.name, "expires_days": t.expires_days, "token": secret}),
+        format!("added token {} ({}{expires})", t.name, t.role),
     ))
 }
 

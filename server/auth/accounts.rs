@@ -38,7 +38,16 @@ pub struct Token {
     pub role: String,
     pub created_at_ms: i64,
     pub last_used_ms: Option<i64>,
+    /// Who added it: an account's name, or `cli:USER`; null for tokens older than owners.
+    pub owner: Option<String>,
+    /// When it stops working; null: never.
+    pub expires_at_ms: Option<i64>,
+    /// Its owner's account has been removed: review it, and revoke it if nobody needs it.
+    pub orphaned: bool,
 }
+
+/// Longest life of a token, days.
+pub const MAX_TOKEN_DAYS: u32 = 3650;
 
 /// One line of the audit log.
 #[derive(Debug, Clone, Serialize, sqlx::FromRow)]
@@ -369,7 +378,11 @@ impl Accounts {
                     .await?
             }
             Credential::Token(id) => {
-                sqlx::query_as("SELECT 1 FROM api_tokens WHERE id = ?").bind(id).fetch_optional(&self.pool).await?
+                sqlx::query_as("SELECT 1 FROM api_tokens WHERE id = ? AND (expires_at_ms IS NULL OR expires_at_ms > ?)")
+                    .bind(id)
+                    .bind(unix_ms_now())
+                    .fetch_optional(&self.pool)
+                    .await?
             }
         };
         Ok(found.is_some())
@@ -393,16 +406,27 @@ impl Accounts {
     }
 
     /// Adds an API token and returns its secret, which is shown once and stored only hashed.
-    pub async fn add_token(&self, name: &str, role: Role) -> Result<String> {
+    /// Adds a token `name` of `role`, owned by `owner`, working for `expires_days` (or until it
+    /// is revoked). Returns its secret, which is stored only hashed.
+    pub async fn add_token(&self, name: &str, role: Role, owner: &str, expires_days: Option<u32>) -> Result<String> {
         let name = check_name("name", name)?;
+        if let Some(days) = expires_days.filter(|d| !(1..=MAX_TOKEN_DAYS).contains(d)) {
+            return Err(invalid("expires_days", format!("must be 1 to {MAX_TOKEN_DAYS} days (got {days})")));
+        }
         let secret = new_secret("sf_");
-        let r = sqlx::query("INSERT INTO api_tokens (name, role, secret_hash, created_at_ms) VALUES (?, ?, ?, ?)")
-            .bind(&name)
-            .bind(role.as_str())
-            .bind(digest(&secret))
-            .bind(unix_ms_now())
-            .execute(&self.pool)
-            .await;
+        let now = unix_ms_now();
+        let expires = expires_days.map(|d| now + d as i64 * 86_400_000);
+        let r = sqlx::query(
+            "INSERT INTO api_tokens (name, role, secret_hash, created_at_ms, owner, expires_at_ms) VALUES (?, ?, ?, ?, ?, ?)",
+        )
+        .bind(&name)
+        .bind(role.as_str())
+        .bind(digest(&secret))
+        .bind(now)
+        .bind(owner)
+        .bind(expires)
+        .execute(&self.pool)
+        .await;
         unique(r, "name", || {
             format!("a token named `{name}` already exists: revoke it first, or choose another name")
         })?;
@@ -410,9 +434,14 @@ impl Accounts {
     }
 
     pub async fn tokens(&self) -> Result<Vec<Token>> {
-        Ok(sqlx::query_as("SELECT name, role, created_at_ms, last_used_ms FROM api_tokens ORDER BY name")
-            .fetch_all(&self.pool)
-            .await?)
+        Ok(sqlx::query_as(
+            "SELECT name, role, created_at_ms, last_used_ms, owner, expires_at_ms, \
+             (owner IS NOT NULL AND owner NOT LIKE 'cli:%' \
+              AND NOT EXISTS (SELECT 1 FROM users WHERE username = owner)) AS orphaned \
+             FROM api_tokens ORDER BY name",
+        )
+        .fetch_all(&self.pool)
+        .await?)
     }
 
     pub async fn revoke_token(&self, name: &str) -> Result<()> {
@@ -425,11 +454,14 @@ impl Accounts {
 
     /// Who a bearer token belongs to, if it is not revoked.
     pub async fn token(&self, secret: &str) -> Result<Option<Principal>> {
-        let row: Option<(i64, String, String, Option<i64>)> =
-            sqlx::query_as("SELECT id, name, role, last_used_ms FROM api_tokens WHERE secret_hash = ?")
-                .bind(digest(secret))
-                .fetch_optional(&self.pool)
-                .await?;
+        let row: Option<(i64, String, String, Option<i64>)> = sqlx::query_as(
+            "SELECT id, name, role, last_used_ms FROM api_tokens \
+                 WHERE secret_hash = ? AND (expires_at_ms IS NULL OR expires_at_ms > ?)",
+        )
+        .bind(digest(secret))
+        .bind(unix_ms_now())
+        .fetch_optional(&self.pool)
+        .await?;
         let Some((id, name, role, last_used)) = row else { return Ok(None) };
         let now = unix_ms_now();
         if last_used.is_none_or(|t| now - t > TOUCH_EVERY_MS) {

@@ -11,7 +11,7 @@ import { clearInvalid, clearOnEdit, markInvalid, reportError } from "./validatio
 
 const TABLES = ["users", "tokens"];
 
-/** Shows the tokens' last-used times (`data-ms`, Unix ms) as local times. */
+/** Shows the tokens' times (last used, expiry: `data-ms`, Unix ms) as local times. */
 function showLastUsed() {
   for (const td of document.querySelectorAll("#tokens td[data-ms]")) {
     if (td.dataset.ms === "") continue;
