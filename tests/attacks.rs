@@ -585,3 +585,68 @@ async fn a_token_has_an_owner_and_may_expire_and_a_removed_admins_tokens_are_orp
     assert!(page.contains("orphaned"), "the Accounts page marks it");
     s.stop().await;
 }
+
+/// Under TLS the session cookie is `__Host-` (the browser keeps it for this host alone, Secure)
+/// and every answer tells the browser to come back over HTTPS only.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn under_tls_the_cookie_is_host_only_and_browsers_are_told_to_keep_to_https() {
+    use rustls::pki_types::{pem::PemObject, CertificateDer, ServerName};
+    use std::io::{Read, Write};
+    let dir = tempfile::tempdir().unwrap();
+    let tls = dir.path().join("tls");
+    let cwd = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let (ok, text, _) =
+        common::run_to_exit(&["cert", "self-signed", "--host", "localhost", "--out", tls.to_str().unwrap()], cwd);
+    assert!(ok, "{text}");
+    let mut config = sixthfinger::config::Config::default();
+    config.server.bind = "127.0.0.1:0".parse().unwrap();
+    config.server.data_dir = dir.path().join("data");
+    config.server.hosts = vec!["localhost".into()];
+    (config.server.tls_cert, config.server.tls_key) = (Some(tls.join("cert.pem")), Some(tls.join("key.pem")));
+    let db = config.database_path();
+    let running = sixthfinger::app::start(config).await.expect("serves TLS");
+    let store = sixthfinger::store::Store::attach(&db).await.unwrap();
+    store.accounts().add_user("alice", Role::Therapist, Some("a long password")).await.unwrap();
+    store.close().await;
+
+    let port = running.addr.port();
+    let answer = tokio::task::spawn_blocking(move || {
+        let mut roots = rustls::RootCertStore::empty();
+        for cert in CertificateDer::pem_file_iter(tls.join("cert.pem")).unwrap() {
+            roots.add(cert.unwrap()).unwrap();
+        }
+        // ring, as the service uses (see docs/architecture.md).
+        #[allow(deprecated)]
+        let provider = std::sync::Arc::new(rustls::crypto::ring::default_provider());
+        let client = rustls::ClientConfig::builder_with_provider(provider)
+            .with_safe_default_protocol_versions()
+            .unwrap()
+            .with_root_certificates(roots)
+            .with_no_client_auth();
+        let name = ServerName::try_from("localhost").unwrap();
+        let connection = rustls::ClientConnection::new(std::sync::Arc::new(client), name).unwrap();
+        let tcp = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+        let mut stream = rustls::StreamOwned::new(connection, tcp);
+        let body = r#"{"username": "alice", "password": "a long password"}"#;
+        write!(
+            stream,
+            "POST /api/v1/session HTTP/1.1\r\nHost: localhost:{port}\r\nContent-Type: application/json\r\n\
+             Content-Length: {}\r\nConnection: close\r\n\r\n{body}",
+            body.len()
+        )
+        .unwrap();
+        let mut answer = String::new();
+        // The server may close without a TLS close_notify once it has answered.
+        let _ = stream.read_to_string(&mut answer);
+        answer
+    })
+    .await
+    .unwrap();
+    let head = answer.to_ascii_lowercase();
+    assert!(head.starts_with("http/1.1 200"), "{answer}");
+    assert!(head.contains("strict-transport-security: max-age=31536000"), "{answer}");
+    let cookie = head.lines().find(|l| l.starts_with("set-cookie:")).expect("a cookie");
+    assert!(cookie.contains("__host-sixthfinger_session=") && cookie.contains("; secure"), "{cookie}");
+    assert!(cookie.contains("path=/") && !cookie.contains("domain="), "{cookie}");
+    running.stop().await.unwrap();
+}
