@@ -23,7 +23,8 @@ use std::time::Duration;
 pub struct Config {
     /// Connections open at once; a new one beyond it is closed at once.
     pub max_connections: u32,
-    /// Connections open at once from one address, so that one PC cannot hold them all.
+    /// Connections open at once from one address, so that one PC cannot hold them all (this
+    /// machine's own clients, on 127.0.0.1 or ::1, are not capped).
     pub max_connections_per_address: u32,
     /// Time a client has to send a request's headers (a connection that trickles them is closed).
     pub header_timeout_ms: u32,
@@ -102,10 +103,21 @@ struct Capped<A> {
     open: Arc<std::sync::Mutex<std::collections::HashMap<std::net::IpAddr, usize>>>,
 }
 
-/// A connection counted against its address while it is open.
+/// A connection counted against its address while it is open (unless it is this machine's).
 pub struct Counted {
     stream: tokio::net::TcpStream,
-    _slot: AddressSlot,
+    _slot: Option<AddressSlot>,
+}
+
+/// Whether a peer is this machine itself (the kiosk beside the patient, the button, local
+/// scripts), which `max_connections_per_address` does not cap: no other PC can connect from
+/// it, and an e-stop from beside the patient must never be refused because that PC's own
+/// clients hold many connections. Other loopback addresses stand for other PCs in the tests.
+fn is_this_machine(address: std::net::IpAddr) -> bool {
+    match address {
+        std::net::IpAddr::V4(a) => a == std::net::Ipv4Addr::LOCALHOST,
+        std::net::IpAddr::V6(a) => a == std::net::Ipv6Addr::LOCALHOST || a.to_ipv4_mapped() == Some(std::net::Ipv4Addr::LOCALHOST),
+    }
 }
 
 struct AddressSlot {
@@ -178,6 +190,9 @@ where
         let Ok(address) = stream.peer_addr().map(|a| a.ip()) else {
             return refuse("a connection without a peer address".into());
         };
+        if is_this_machine(address) {
+            return Either::Right(self.inner.accept(Counted { stream, _slot: None }, service));
+        }
         {
             let mut open = self.open.lock().unwrap_or_else(|e| e.into_inner());
             let n = open.entry(address).or_default();
@@ -189,7 +204,7 @@ where
             *n += 1;
         }
         let slot = AddressSlot { address, open: self.open.clone() };
-        Either::Right(self.inner.accept(Counted { stream, _slot: slot }, service))
+        Either::Right(self.inner.accept(Counted { stream, _slot: Some(slot) }, service))
     }
 }
 

@@ -96,6 +96,39 @@ async fn connections_beyond_the_cap_are_closed_at_once() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn one_pc_holds_at_most_its_share_but_the_machine_itself_is_not_capped() {
+    let s = common::start_with(|c| {
+        c.http.max_connections_per_address = 8;
+        c.http.header_timeout_ms = 60_000;
+    })
+    .await;
+    let addr = s.running.addr;
+    // Another PC: the 4 beyond its 8 are closed at once.
+    let mut other = Vec::new();
+    for _ in 0..12 {
+        other.push(half_open_from(addr, "127.0.0.20").await);
+    }
+    let mut closed = 0;
+    for c in other.iter_mut() {
+        if closed_within(c, Duration::from_millis(300)).await {
+            closed += 1;
+        }
+    }
+    assert_eq!(closed, 4, "the 4 beyond the 8 of one address are closed, the others kept");
+    // The machine itself holds more than that share and still presses the e-stop.
+    let mut own = Vec::new();
+    for _ in 0..12 {
+        own.push(half_open(addr).await);
+    }
+    for c in own.iter_mut().take(3) {
+        assert!(!closed_within(c, Duration::from_millis(100)).await, "the machine's own connections are kept");
+    }
+    let (code, body) = s.press("/api/v1/estop").await;
+    assert_eq!(code, 200, "{body}");
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_big_body_and_a_slow_body_get_the_json_error() {
     let s = common::start_with(|c| c.http.request_timeout_ms = 300).await;
     let big = serde_json::json!({"name": "cup", "notes": "n".repeat(70 * 1024)});
