@@ -5,7 +5,7 @@
 //!
 //! Then `fused` with 10 viewers and two threads beside the service that never sleep (a training
 //! job, another program: both cores always busy), with the control and button threads' short
-//! time slice (`control::wakeup`) and without it, in turn, twice.
+//! time slice (`os::wakeup`) and without it, in turn, twice.
 //!
 //! Run: `cargo bench --bench stream` (release build). Each configuration runs for 10 s, the
 //! length of the control thread's statistics window, after 1 s of warm-up.

@@ -14,7 +14,7 @@
 //! `--real-path`) and `DETECTOR` a `--detector` name (default `fused`). Each frame's encoding
 //! takes about 0.15 s.
 
-use sixthfinger::control::settings::GraspSettings;
+use sixthfinger::domain::settings::GraspSettings;
 use sixthfinger::perception::features::{SlipFeatures, NAMES};
 use sixthfinger::perception::Percept;
 use sixthfinger::sensor::decode::{crop_resize, decode_frame, CROP};

@@ -191,7 +191,7 @@ fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
 async fn open(db: &DbArgs) -> anyhow::Result<(Store, Accounts)> {
     let path = db.service_config()?.database_path();
     let store = Store::attach(&path).await.with_context(|| format!("cannot open the database {}", path.display()))?;
-    let accounts = store.accounts();
+    let accounts = sixthfinger::auth::Accounts::of(&store);
     Ok((store, accounts))
 }
 

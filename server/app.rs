@@ -297,7 +297,7 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         },
         None => config.grasp.clone(),
     };
-    let (records_tx, records_rx) = crate::trial::RecordQueue::new(crate::trial::RECORD_QUEUE);
+    let (records_tx, records_rx) = crate::domain::trial::RecordQueue::new(crate::domain::trial::RECORD_QUEUE);
     let control = control::spawn(ControlSetup {
         hardware,
         perception,
@@ -333,7 +333,7 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
     }
     let recorder = tokio::spawn(recorder::run(store.clone(), records_rx, handle.events.clone(), handle.epoch));
     let (stop_viewers, viewers_stop) = watch::channel(false);
-    let accounts = store.accounts();
+    let accounts = crate::auth::Accounts::of(&store);
     // Nobody can sign in yet: a one-time link creates the first admin.
     let first_run = (accounts.user_count().await? == 0).then(|| auth::new_secret(""));
     let first_run_state = Arc::new(Mutex::new(first_run.as_deref().map(|secret| FirstRun {

@@ -7,6 +7,7 @@
 //! neither idle time nor the time the thread spent off its core (another thread's turn, a
 //! virtual machine's host pausing it) is counted.
 
+use crate::os::{cpu_time, this_thread_clock};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -29,7 +30,7 @@ impl Clock {
     /// Waits until `t` (not at all if it has passed).
     pub fn sleep_until(&self, t: Instant) {
         match self {
-            Clock::Wall => crate::sensor::sleep_until(t),
+            Clock::Wall => crate::os::sleep_until(t),
             Clock::Virtual(v) => v.sleep_until(t),
         }
     }
@@ -46,26 +47,6 @@ struct Base {
     counts_work: bool,
 }
 
-/// The CPU time `thread` has used so far; `None` once the thread is gone.
-fn cpu_time(thread: libc::clockid_t) -> Option<Duration> {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: `ts` is a valid timespec to write to; a clock id of a thread that ended gives an
-    // error, not undefined behaviour.
-    if unsafe { libc::clock_gettime(thread, &mut ts) } != 0 {
-        return None;
-    }
-    Some(Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32))
-}
-
-/// The CPU-time clock of the calling thread.
-fn this_thread() -> libc::clockid_t {
-    let mut id: libc::clockid_t = libc::CLOCK_THREAD_CPUTIME_ID;
-    // SAFETY: `pthread_self` is always valid for the calling thread and `id` is written to only.
-    // On failure `id` keeps the calling thread's own clock, which is right for its reads.
-    unsafe { libc::pthread_getcpuclockid(libc::pthread_self(), &mut id) };
-    id
-}
-
 /// Virtual time, shared by everything of one closed-loop run, counting the work of the thread
 /// that made it (from any thread that reads it). It starts at the wall clock's now.
 #[derive(Clone, Debug)]
@@ -73,7 +54,7 @@ pub struct VirtualClock(Arc<Mutex<Base>>);
 
 impl Default for VirtualClock {
     fn default() -> Self {
-        let thread = this_thread();
+        let thread = this_thread_clock();
         let cpu = cpu_time(thread).unwrap_or_default();
         VirtualClock(Arc::new(Mutex::new(Base { at: Instant::now(), cpu, thread, counts_work: true })))
     }
@@ -143,8 +124,8 @@ mod tests {
 
     /// Works on the CPU for `d` of its own time.
     fn spin(d: Duration) {
-        let start = cpu_time(this_thread()).unwrap();
-        while cpu_time(this_thread()).unwrap() - start < d {
+        let start = cpu_time(this_thread_clock()).unwrap();
+        while cpu_time(this_thread_clock()).unwrap() - start < d {
             std::hint::black_box(0u64);
         }
     }

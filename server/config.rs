@@ -4,7 +4,8 @@
 
 use crate::api::stream;
 use crate::auth;
-use crate::control::{self, safety, settings::GraspSettings, trial_recording};
+use crate::control::{self, safety, trial_recording};
+use crate::domain::settings::GraspSettings;
 use crate::perception::{self, DetectorSet};
 use crate::sensor::{gelsight, replay};
 use crate::servo;

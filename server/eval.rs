@@ -10,7 +10,7 @@
 //! frame k depends only on frames 0..=k (`tests/eval.rs` checks it), and the clip length is never
 //! used.
 
-use crate::control::settings::GraspSettings;
+use crate::domain::settings::GraspSettings;
 use crate::perception::detector_set::{BuildError, UnknownDetectorSet};
 use crate::perception::model::ModelError;
 use crate::perception::{DetectorSet, Perception, SlipEvents};

@@ -2,13 +2,8 @@
 //! slow or hostile client from holding the dashboard and its e-stop away: a connection cap, a
 //! deadline for a request's headers and for its whole handling, and a body size limit.
 
-use crate::api::AppError;
 use crate::validate::{in_range, Invalid};
 use anyhow::Context;
-use axum::extract::Request;
-use axum::http::StatusCode;
-use axum::middleware::Next;
-use axum::response::{IntoResponse, Response};
 use axum_server::accept::Accept;
 use axum_server::Handle;
 use serde::{Deserialize, Serialize};
@@ -205,19 +200,6 @@ where
         }
         let slot = AddressSlot { address, open: self.open.clone() };
         Either::Right(self.inner.accept(Counted { stream, _slot: Some(slot) }, service))
-    }
-}
-
-/// Answers 408 (as the JSON error) when a request takes longer than `limit`.
-pub async fn deadline(limit: Duration, request: Request, next: Next) -> Response {
-    match tokio::time::timeout(limit, next.run(request)).await {
-        Ok(response) => response,
-        Err(_) => AppError::new(
-            StatusCode::REQUEST_TIMEOUT,
-            "timeout",
-            format!("the request took longer than {} ms: try again ([http] request_timeout_ms)", limit.as_millis()),
-        )
-        .into_response(),
     }
 }
 

@@ -3,7 +3,8 @@
 //! an axum server streams its state to a browser dashboard and keeps every trial in SQLite.
 //!
 //! Data flows one way: `sensor → perception → control → servo`; `api` and `store` observe and
-//! command through the control thread's channels. See `docs/architecture.md`.
+//! command through the control thread's channels. The modules import one way, in the layers of
+//! `tests/layers.rs`; see `docs/architecture.md`.
 
 #[cfg(test)]
 mod alloc_count;
@@ -14,9 +15,11 @@ pub mod clock;
 pub mod closed_loop;
 pub mod config;
 pub mod control;
+pub mod domain;
 pub mod eval;
 pub mod frame_arena;
 pub mod http;
+pub mod os;
 pub mod perception;
 pub mod private_files;
 pub mod provenance;
@@ -25,7 +28,6 @@ pub mod servo;
 pub mod sim;
 pub mod store;
 pub mod supervisor;
-pub mod trial;
 pub mod trigger;
 pub mod units;
 pub mod validate;

@@ -542,7 +542,7 @@ fn eval(command: EvalCommand) -> anyhow::Result<()> {
 
 fn closed_loop(args: ClosedLoopArgs) -> anyhow::Result<()> {
     use sixthfinger::closed_loop::{self, Options};
-    use sixthfinger::control::settings::{GraspSettings, SettingsPatch};
+    use sixthfinger::domain::settings::{GraspSettings, SettingsPatch};
     let mut settings = GraspSettings::default();
     if let Some(json) = &args.settings {
         let value: serde_json::Value = serde_json::from_str(json).context("--settings is not JSON")?;

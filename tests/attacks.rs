@@ -606,7 +606,7 @@ async fn under_tls_the_cookie_is_host_only_and_browsers_are_told_to_keep_to_http
     let db = config.database_path();
     let running = sixthfinger::app::start(config).await.expect("serves TLS");
     let store = sixthfinger::store::Store::attach(&db).await.unwrap();
-    store.accounts().add_user("alice", Role::Therapist, Some("a long password")).await.unwrap();
+    sixthfinger::auth::Accounts::of(&store).add_user("alice", Role::Therapist, Some("a long password")).await.unwrap();
     store.close().await;
 
     let port = running.addr.port();

@@ -3,7 +3,7 @@
 //! per object, 10 000 fault-injected grasps) are in docs/evaluation.md with their commands.
 
 use sixthfinger::closed_loop::{self, faults, Options};
-use sixthfinger::control::settings::GraspSettings;
+use sixthfinger::domain::settings::GraspSettings;
 use sixthfinger::units::Milliamps;
 use std::sync::{RwLock, RwLockReadGuard, RwLockWriteGuard};
 

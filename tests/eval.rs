@@ -7,7 +7,7 @@ mod ffmpeg;
 
 use ffmpeg::have_ffmpeg;
 use serde_json::Value;
-use sixthfinger::control::settings::GraspSettings;
+use sixthfinger::domain::settings::GraspSettings;
 use sixthfinger::eval::{default_models_dir, eval_slip, eval_touch, perception, run_video, DETECTORS};
 use std::path::{Path, PathBuf};
 use std::process::Command;

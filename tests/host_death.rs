@@ -154,7 +154,7 @@ fn a_killed_or_hung_service_lets_the_watchdog_stop_the_servo_and_a_restart_turns
         let open = TendonRange::default().open;
         assert_eq!(register(&port, &mx64::GOAL_POSITION), open, "hang={hang}: after the restart the finger is let go");
         let approach =
-            mx64::current_to_raw(sixthfinger::control::settings::GraspSettings::default().approach_current_ma);
+            mx64::current_to_raw(sixthfinger::domain::settings::GraspSettings::default().approach_current_ma);
         assert_eq!(register(&port, &mx64::GOAL_CURRENT), approach, "hang={hang}: at the approach current");
     }
     servo.kill().unwrap();

@@ -4,10 +4,10 @@
 mod common;
 
 use common::state_is;
-use sixthfinger::control::settings::GraspSettings;
+use sixthfinger::domain::settings::GraspSettings;
+use sixthfinger::domain::trial::Record;
 use sixthfinger::provenance::{ModelFile, Provenance};
 use sixthfinger::store::{NewObject, Store};
-use sixthfinger::trial::Record;
 
 #[tokio::test]
 async fn a_grasp_running_at_a_crash_is_marked_aborted_at_the_next_start() {

@@ -1,8 +1,8 @@
 //! One error type for every handler: it logs the cause and answers with a stable JSON shape,
 //! `{"error": {"code", "message", "field"}}`, whose message tells the user what to do.
 
-use crate::control::settings::SettingsError;
 use crate::control::ControlError;
+use crate::domain::settings::SettingsError;
 use crate::store::StoreError;
 use axum::extract::path::ErrorKind;
 use axum::extract::rejection::{JsonRejection, PathRejection, QueryRejection};

@@ -12,8 +12,8 @@ pub mod stream;
 
 pub use error::{ApiBody, ApiJson, ApiPath, ApiQuery, ApiResult, AppError};
 
-use crate::control::settings::{GraspSettings, SettingsPatch};
 use crate::control::{Command, ControlHandle, Telemetry};
+use crate::domain::settings::{GraspSettings, SettingsPatch};
 use crate::sim::{self, Sim, SimCommand, SimFaults, SimStatus};
 use crate::store::Store;
 use crate::units::Milliamps;
@@ -114,7 +114,7 @@ pub fn app(state: AppState, static_dir: PathBuf) -> Router {
                 .service(ServeDir::new(static_dir)),
         )
         .fallback(not_found)
-        .layer(axum::middleware::from_fn(move |request, next| crate::http::deadline(timeout, request, next)))
+        .layer(axum::middleware::from_fn(move |request, next| deadline(timeout, request, next)))
         .layer(axum::middleware::from_fn_with_state(
             guard::Guard::new(state.hosts.clone(), state.access.audit.clone()),
             guard::guard,
@@ -362,4 +362,22 @@ async fn sim_button(State(s): State<AppState>, ApiJson(b): ApiJson<ButtonBody>) 
     let button = s.button.as_ref().ok_or_else(|| AppError::not_found("this simulator has no virtual button"))?;
     button.key(b.pressed);
     Ok(Json(serde_json::json!({"pressed": b.pressed})))
+}
+
+/// Answers 408 (as the JSON error) when a request takes longer than `limit`.
+async fn deadline(
+    limit: std::time::Duration,
+    request: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> axum::response::Response {
+    use axum::response::IntoResponse;
+    match tokio::time::timeout(limit, next.run(request)).await {
+        Ok(response) => response,
+        Err(_) => AppError::new(
+            StatusCode::REQUEST_TIMEOUT,
+            "timeout",
+            format!("the request took longer than {} ms: try again ([http] request_timeout_ms)", limit.as_millis()),
+        )
+        .into_response(),
+    }
 }

@@ -144,7 +144,7 @@ struct Tagged<'a, T: Serialize> {
 struct EventMessage<'a> {
     #[serde(rename = "type")]
     kind: &'a str,
-    event: &'a crate::trial::Event,
+    event: &'a crate::domain::trial::Event,
 }
 
 pub async fn stream(

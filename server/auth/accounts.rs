@@ -152,6 +152,11 @@ async fn hashed(password: &str) -> String {
 }
 
 impl Accounts {
+    /// The accounts, sessions, tokens and audit log kept in `store`'s database.
+    pub fn of(store: &crate::store::Store) -> Accounts {
+        Accounts::new(store.pool().clone())
+    }
+
     pub fn new(pool: SqlitePool) -> Accounts {
         Accounts { pool }
     }

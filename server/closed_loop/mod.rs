@@ -15,8 +15,9 @@ pub mod objects;
 mod record;
 
 use crate::clock::{Clock, VirtualClock};
-use crate::control::settings::GraspSettings;
 use crate::control::{Command, ControlSetup, Hardware, InProcess};
+use crate::domain::settings::GraspSettings;
+use crate::domain::trial::{EndReason, Record};
 use crate::eval::EvalError;
 use crate::servo::bus::Bus;
 use crate::servo::finger::Mx64Finger;
@@ -26,7 +27,6 @@ use crate::sim::physics::{World, G};
 use crate::sim::tactile::{ExposureLog, PathStats, VirtualCamera};
 use crate::sim::wire::{InProcessServo, PortFault};
 use crate::sim::{Config as SimConfig, Sim};
-use crate::trial::{EndReason, Record};
 use crate::units::Milliamps;
 use objects::{ObjectSpec, OBJECTS};
 use serde::Serialize;
@@ -265,7 +265,7 @@ impl Rig {
             .and_then(|f| f.with_bus_watchdog(options.bus_watchdog))
             .map_err(|e| EvalError::Dataset(format!("the in-process virtual MX-64 did not start: {e}")))?;
         let perception = crate::eval::perception(&options.detector, &options.models_dir)?;
-        let (records, rx) = crate::trial::RecordQueue::new(crate::trial::RECORD_QUEUE);
+        let (records, rx) = crate::domain::trial::RecordQueue::new(crate::domain::trial::RECORD_QUEUE);
         let control = InProcess::new(ControlSetup {
             hardware: Hardware { source: Box::new(camera), actuator: Box::new(finger) },
             perception,

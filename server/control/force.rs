@@ -2,48 +2,12 @@
 //! more often than the refractory interval allows (the grip needs that long to act). How big the
 //! step is, and whether the grip eases off again, is the therapist's choice of [`StepRule`].
 
-use super::settings::GraspSettings;
+pub use crate::domain::settings::StepRule;
+use crate::domain::settings::{GraspSettings, SCALED_MAX, SCALED_MIN};
 use crate::units::Milliamps;
-use serde::{Deserialize, Serialize};
+
 use std::time::{Duration, Instant};
 
-/// How the grip answers a slip, and whether it eases off when no slip is seen.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum StepRule {
-    /// The therapist's step on every slip.
-    #[default]
-    Fixed,
-    /// The step scaled by how sure the detector is: half the step just over the slip
-    /// threshold, twice the step at certainty.
-    Scaled,
-    /// The fixed step; and after [`RELAX_AFTER`] without slip, the grip eases off by
-    /// [`RELAX_STEP`] every [`RELAX_EVERY`] towards [`RELAX_MARGIN`] above the grip the
-    /// object last slipped at, as a human hand settles 10–40 % above its slip limit.
-    Relax,
-}
-
-impl StepRule {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            StepRule::Fixed => "fixed",
-            StepRule::Scaled => "scaled",
-            StepRule::Relax => "relax",
-        }
-    }
-
-    /// The largest step this rule takes, in therapist's steps.
-    pub fn max_step_factor(self) -> f32 {
-        match self {
-            StepRule::Scaled => SCALED_MAX,
-            StepRule::Fixed | StepRule::Relax => 1.0,
-        }
-    }
-}
-
-/// The scaled step's range, in therapist's steps.
-const SCALED_MIN: f32 = 0.5;
-const SCALED_MAX: f32 = 2.0;
 /// Relaxation: how long without slip before it starts, its pace, and where it stops.
 pub const RELAX_AFTER: Duration = Duration::from_millis(1000);
 pub const RELAX_EVERY: Duration = Duration::from_millis(200);

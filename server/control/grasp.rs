@@ -6,9 +6,9 @@
 //! goal to the hardware; tests drive the machine with made-up observations and clocks.
 
 use super::force::ForcePolicy;
-use super::settings::GraspSettings;
+use crate::domain::settings::GraspSettings;
+pub use crate::domain::trial::{EndReason, EventKind};
 use crate::perception::SlipEvents;
-pub use crate::trial::{EndReason, EventKind};
 use crate::units::{Closure, Milliamps};
 use serde::Serialize;
 use std::time::{Duration, Instant};

@@ -2,15 +2,15 @@
 //! started and stopped, and the handle through which the web side commands and watches it.
 
 use super::messages::{Command, ControlError, Reply, Telemetry};
-use super::settings::GraspSettings;
 use super::thread::{Controller, Pace};
 use super::trial_recording::TrialRecorder;
 use super::Config;
 use crate::clock::Clock;
+use crate::domain::settings::GraspSettings;
+use crate::domain::trial::Event;
 use crate::perception::Perception;
 use crate::sensor::{Frame, TactileSource};
 use crate::servo::FingerActuator;
-use crate::trial::Event;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
 use std::sync::Arc;
@@ -119,7 +119,7 @@ pub struct ControlSetup {
     pub config: Config,
     /// The id the next grasp gets (one past the largest in the database).
     pub next_grasp_id: i64,
-    pub records: crate::trial::RecordQueue,
+    pub records: crate::domain::trial::RecordQueue,
     /// Where each grasp's tactile recording goes; `None` records nothing.
     pub recorder: Option<TrialRecorder>,
     /// The wall clock, or the closed-loop evaluation's virtual one.

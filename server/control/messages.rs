@@ -2,8 +2,8 @@
 //! its answer), why it refuses one, and the telemetry it publishes every tick.
 
 use super::grasp::{CommandError, GraspState};
-use super::settings::GraspSettings;
 use super::stats::{LatencyStats, TickStats};
+use crate::domain::settings::GraspSettings;
 use crate::servo::ActuatorError;
 use crate::units::{Closure, Milliamps};
 use serde::Serialize;

@@ -9,11 +9,9 @@ pub mod grasp;
 mod handle;
 pub mod messages;
 pub mod safety;
-pub mod settings;
 pub mod stats;
 mod thread;
 pub mod trial_recording;
-pub mod wakeup;
 
 pub use handle::{spawn, ControlHandle, ControlSetup, ControlThread, Hardware, InProcess};
 pub use messages::{Command, ControlError, Reply, Telemetry};
@@ -38,7 +36,7 @@ pub struct Config {
     /// No new tactile frame for this long is a sensor loss.
     pub sensor_timeout_ms: u32,
     /// The control and button threads ask the kernel for a short time slice, so that they wake
-    /// on time when models, decodes and viewers keep both cores busy (`wakeup.rs`).
+    /// on time when models, decodes and viewers keep both cores busy (`os::wakeup`).
     pub short_time_slice: bool,
 }
 

@@ -18,12 +18,12 @@ use super::stats::{LatencyRecorder, LatencyStats, TickRecorder, TickStats};
 use super::trial_recording::{FrameTelemetry, TrialRecorder};
 use super::Config;
 use crate::clock::Clock;
+use crate::domain::trial::{EndReason, Event, EventKind, Record};
 use crate::perception::rating::{InlineRating, Rated, Rating, RatingThread, Restart};
 use crate::perception::{Gates, Percept, Provenance};
 use crate::sensor::recording::Meta;
 use crate::sensor::Frame;
 use crate::servo::{ActuatorError, ActuatorStatus, FingerActuator, HardwareFault};
-use crate::trial::{EndReason, Event, EventKind, Record};
 use crate::units::unix_ms_now;
 use std::sync::mpsc::TryRecvError;
 use std::sync::Arc;
@@ -61,7 +61,7 @@ pub(super) struct Controller {
     config: Config,
     epoch: Instant,
     ch: Channels,
-    records: crate::trial::RecordQueue,
+    records: crate::domain::trial::RecordQueue,
     tick: u64,
     stats: TickRecorder,
     tick_stats: TickStats,
@@ -130,7 +130,7 @@ impl Controller {
     pub(super) fn run(mut self) {
         tracing::info!(sensor = self.rating.source_name(), servo = self.actuator.name(), "control thread started");
         if self.config.short_time_slice {
-            super::wakeup::shorten_slice("control");
+            crate::os::wakeup::shorten_slice("control");
         }
         self.warm_up();
         let mut pace = Pace::new(self.clock.now());

@@ -86,7 +86,7 @@ pub trait TactileSource: Send {
     /// control thread waits here between ticks, so a frame is perceived when it arrives rather
     /// than at the next tick. The default just sleeps until the deadline.
     fn wait_until(&mut self, deadline: Instant) -> bool {
-        sleep_until(deadline);
+        crate::os::sleep_until(deadline);
         false
     }
 }
@@ -106,16 +106,8 @@ pub(crate) fn wait_on<M>(messages: &std::sync::mpsc::Receiver<M>, waiting: &mut 
         // The thread is gone: the next poll says so. Not early, or a loop that waits here
         // would spin.
         Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
-            sleep_until(deadline);
+            crate::os::sleep_until(deadline);
             false
         }
-    }
-}
-
-/// Sleeps until `deadline` (not at all if it has passed).
-pub fn sleep_until(deadline: Instant) {
-    let now = Instant::now();
-    if deadline > now {
-        std::thread::sleep(deadline - now);
     }
 }

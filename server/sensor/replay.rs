@@ -147,7 +147,7 @@ impl TactileSource for ReplaySource {
             (Pace::RealTime, Some(start)) if self.next < self.recording.index.len() => start + self.t(self.next),
             _ => deadline,
         };
-        super::sleep_until(due.min(deadline));
+        crate::os::sleep_until(due.min(deadline));
         due < deadline
     }
 }

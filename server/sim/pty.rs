@@ -38,8 +38,8 @@ impl PtyServo {
         let join = std::thread::Builder::new().name("virtual-mx64".into()).spawn(move || {
             let _hold = hold;
             // The servo's own processor answers whatever the host's cores are doing: the
-            // virtual one is woken first, as far as the kernel allows (`control::wakeup`).
-            let _ = crate::control::wakeup::request_short_slice(crate::control::wakeup::CONTROL_SLICE);
+            // virtual one is woken first, as far as the kernel allows (`os::wakeup`).
+            let _ = crate::os::wakeup::request_short_slice(crate::os::wakeup::CONTROL_SLICE);
             let mut decoder = Decoder::new();
             let mut buf = [0u8; 512];
             while !stopping.load(Ordering::Relaxed) {

@@ -4,9 +4,9 @@
 pub mod recorder;
 pub mod text;
 
-use crate::control::settings::GraspSettings;
+use crate::domain::settings::GraspSettings;
+use crate::domain::trial::{EventKind, Record};
 use crate::provenance::ModelFile;
-use crate::trial::{EventKind, Record};
 use crate::units::unix_ms_now;
 use serde::{Deserialize, Serialize};
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous};
@@ -213,9 +213,9 @@ impl Store {
         self
     }
 
-    /// The accounts, sessions, tokens and audit log kept in this database.
-    pub fn accounts(&self) -> crate::auth::Accounts {
-        crate::auth::Accounts::new(self.pool.clone())
+    /// The database's pool, for the parts that keep their own tables in it (the accounts).
+    pub fn pool(&self) -> &SqlitePool {
+        &self.pool
     }
 
     pub async fn close(&self) {

@@ -2,7 +2,7 @@
 //! order, so the control loop never waits on the disk.
 
 use super::Store;
-use crate::trial::{Event, EventKind, Record};
+use crate::domain::trial::{Event, EventKind, Record};
 use std::time::Instant;
 use tokio::sync::{broadcast, mpsc};
 

@@ -228,7 +228,7 @@ impl ButtonThread {
         let flag = stop.clone();
         let join = std::thread::Builder::new().name("button".into()).spawn(move || {
             if short_time_slice {
-                crate::control::wakeup::shorten_slice("button");
+                crate::os::wakeup::shorten_slice("button");
             }
             let mut sink = ControlSink {
                 control,

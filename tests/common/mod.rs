@@ -93,7 +93,10 @@ pub async fn start_in(dir: tempfile::TempDir, tweak: impl FnOnce(&mut Config)) -
 pub async fn add_token(db: &std::path::Path, role: Role) -> String {
     let store = sixthfinger::store::Store::attach(db).await.expect("the database opens");
     let name = format!("harness-{}", &sixthfinger::auth::new_secret("")[..12]);
-    let token = store.accounts().add_token(&name, role, "cli:harness", None).await.expect("a token is added");
+    let token = sixthfinger::auth::Accounts::of(&store)
+        .add_token(&name, role, "cli:harness", None)
+        .await
+        .expect("a token is added");
     store.close().await;
     token
 }

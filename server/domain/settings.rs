@@ -1,9 +1,45 @@
 //! The grasp parameters a therapist tunes at run time (force step, currents, thresholds).
 
-use super::force::StepRule;
 use crate::units::Milliamps;
 use serde::{Deserialize, Serialize};
 
+/// How the grip answers a slip, and whether it eases off when no slip is seen.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StepRule {
+    /// The therapist's step on every slip.
+    #[default]
+    Fixed,
+    /// The step scaled by how sure the detector is: half the step just over the slip
+    /// threshold, twice the step at certainty.
+    Scaled,
+    /// The fixed step; and after `RELAX_AFTER` (`control::force`) without slip, the grip eases off by
+    /// `RELAX_STEP` every `RELAX_EVERY` towards `RELAX_MARGIN` above the grip the
+    /// object last slipped at, as a human hand settles 10–40 % above its slip limit.
+    Relax,
+}
+
+impl StepRule {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StepRule::Fixed => "fixed",
+            StepRule::Scaled => "scaled",
+            StepRule::Relax => "relax",
+        }
+    }
+
+    /// The largest step this rule takes, in therapist's steps.
+    pub fn max_step_factor(self) -> f32 {
+        match self {
+            StepRule::Scaled => SCALED_MAX,
+            StepRule::Fixed | StepRule::Relax => 1.0,
+        }
+    }
+}
+
+/// The scaled step's range, in therapist's steps.
+pub const SCALED_MIN: f32 = 0.5;
+pub const SCALED_MAX: f32 = 2.0;
 /// Runtime-adjustable grasp parameters. Validated as a whole: every change goes through
 /// [`GraspSettings::validate`] before the control thread sees it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

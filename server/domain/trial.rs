@@ -1,7 +1,7 @@
 //! A grasp trial as it is logged and kept: its events and how it ended, and the records the
 //! control thread hands to the store. Both sides import these; neither imports the other.
 
-use crate::control::settings::GraspSettings;
+use crate::domain::settings::GraspSettings;
 use crate::units::Milliamps;
 use serde::Serialize;
 

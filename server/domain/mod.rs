@@ -1,0 +1,6 @@
+//! What the control thread, the store and the API all speak: the therapist's grasp settings and
+//! the trial records. It imports only the units it is written in, so each side can use it
+//! without importing the others.
+
+pub mod settings;
+pub mod trial;
