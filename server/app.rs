@@ -194,47 +194,9 @@ fn build_hardware(config: &Config) -> anyhow::Result<(Hardware, Option<Simulator
         }
     };
     let simulator = sim.map(|sim| Simulator { sim, _servo: virtual_servo });
-    let actuator = match std::env::var(PanicAfter::VAR).ok().and_then(|ms| ms.parse().ok()) {
-        Some(ms) => Box::new(PanicAfter { inner: actuator, at: Instant::now() + Duration::from_millis(ms) }),
-        None => actuator,
-    };
+    #[cfg(feature = "fault-injection")]
+    let actuator = fault_injection::panic_after(actuator);
     Ok((Hardware { source, actuator }, simulator))
-}
-
-/// A test-only fault: with `SIXTHFINGER_TEST_PANIC_CONTROL_MS=N` set, the control thread panics
-/// (inside its servo read) N ms after start-up, so that a test can check that the service then
-/// ends with an error, the torque off.
-struct PanicAfter {
-    inner: Box<dyn FingerActuator>,
-    at: Instant,
-}
-
-impl PanicAfter {
-    const VAR: &str = "SIXTHFINGER_TEST_PANIC_CONTROL_MS";
-}
-
-impl FingerActuator for PanicAfter {
-    fn name(&self) -> &str {
-        self.inner.name()
-    }
-    fn enable(&mut self) -> Result<(), crate::servo::ActuatorError> {
-        self.inner.enable()
-    }
-    fn disable(&mut self) -> Result<(), crate::servo::ActuatorError> {
-        self.inner.disable()
-    }
-    fn set_goal_position(&mut self, goal: crate::units::Closure) -> Result<(), crate::servo::ActuatorError> {
-        self.inner.set_goal_position(goal)
-    }
-    fn set_goal_current(&mut self, goal: crate::units::Milliamps) -> Result<(), crate::servo::ActuatorError> {
-        self.inner.set_goal_current(goal)
-    }
-    fn read_status(&mut self, now: Instant) -> Result<crate::servo::ActuatorStatus, crate::servo::ActuatorError> {
-        if now >= self.at {
-            panic!("the test fault {} fired", PanicAfter::VAR);
-        }
-        self.inner.read_status(now)
-    }
 }
 
 /// The detectors of `perception.detector`, built once at start-up, before the control thread
@@ -436,6 +398,57 @@ pub async fn start(config: Config) -> anyhow::Result<Running> {
         Ok(())
     });
     Ok(Running { addr, control_stopped: Some(stopped_rx), url, first_run_link, first_run_file, shutdown, task })
+}
+
+/// Faults that only test builds carry (feature `fault-injection`, which the tests enable).
+#[cfg(feature = "fault-injection")]
+mod fault_injection {
+    use crate::servo::FingerActuator;
+    use std::time::{Duration, Instant};
+
+    /// `actuator`, wrapped in [`PanicAfter`] when its variable is set.
+    pub(super) fn panic_after(actuator: Box<dyn FingerActuator>) -> Box<dyn FingerActuator> {
+        match std::env::var(PanicAfter::VAR).ok().and_then(|ms| ms.parse().ok()) {
+            Some(ms) => Box::new(PanicAfter { inner: actuator, at: Instant::now() + Duration::from_millis(ms) }),
+            None => actuator,
+        }
+    }
+
+    /// A test-only fault: with `SIXTHFINGER_TEST_PANIC_CONTROL_MS=N` set, the control thread panics
+    /// (inside its servo read) N ms after start-up, so that a test can check that the service then
+    /// ends with an error, the torque off.
+    struct PanicAfter {
+        inner: Box<dyn FingerActuator>,
+        at: Instant,
+    }
+
+    impl PanicAfter {
+        const VAR: &str = "SIXTHFINGER_TEST_PANIC_CONTROL_MS";
+    }
+
+    impl FingerActuator for PanicAfter {
+        fn name(&self) -> &str {
+            self.inner.name()
+        }
+        fn enable(&mut self) -> Result<(), crate::servo::ActuatorError> {
+            self.inner.enable()
+        }
+        fn disable(&mut self) -> Result<(), crate::servo::ActuatorError> {
+            self.inner.disable()
+        }
+        fn set_goal_position(&mut self, goal: crate::units::Closure) -> Result<(), crate::servo::ActuatorError> {
+            self.inner.set_goal_position(goal)
+        }
+        fn set_goal_current(&mut self, goal: crate::units::Milliamps) -> Result<(), crate::servo::ActuatorError> {
+            self.inner.set_goal_current(goal)
+        }
+        fn read_status(&mut self, now: Instant) -> Result<crate::servo::ActuatorStatus, crate::servo::ActuatorError> {
+            if now >= self.at {
+                panic!("the test fault {} fired", PanicAfter::VAR);
+            }
+            self.inner.read_status(now)
+        }
+    }
 }
 
 #[cfg(test)]

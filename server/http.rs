@@ -111,7 +111,9 @@ pub struct Counted {
 fn is_this_machine(address: std::net::IpAddr) -> bool {
     match address {
         std::net::IpAddr::V4(a) => a == std::net::Ipv4Addr::LOCALHOST,
-        std::net::IpAddr::V6(a) => a == std::net::Ipv6Addr::LOCALHOST || a.to_ipv4_mapped() == Some(std::net::Ipv4Addr::LOCALHOST),
+        std::net::IpAddr::V6(a) => {
+            a == std::net::Ipv6Addr::LOCALHOST || a.to_ipv4_mapped() == Some(std::net::Ipv4Addr::LOCALHOST)
+        }
     }
 }
 
