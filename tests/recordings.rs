@@ -136,10 +136,12 @@ fn replay_all(dir: &Path) -> (Vec<Vec<u8>>, Vec<String>) {
                 frames.push(f.rgb);
             }
             Ok(None) => panic!("as fast as possible never waits"),
-            Err(SensorError::Lost(why)) => {
-                assert!(why.contains("ended after 30 frames"), "{why}");
+            Err(e @ SensorError::ReplayEnded { frames, .. }) => {
+                assert_eq!(frames, 30, "{e}");
+                assert!(e.to_string().contains("ended after 30 frames"), "{e}");
                 break;
             }
+            Err(e) => panic!("the replay ends, nothing else: {e}"),
         }
     }
     (frames, percepts)

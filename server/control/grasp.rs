@@ -6,6 +6,7 @@
 //! goal to the hardware; tests drive the machine with made-up observations and clocks.
 
 use super::force::ForcePolicy;
+use super::safety::Fault;
 use crate::domain::settings::GraspSettings;
 pub use crate::domain::trial::{EndReason, EventKind};
 use crate::perception::SlipEvents;
@@ -279,8 +280,10 @@ impl GraspMachine {
         self.fault_with(now, EndReason::EStop, "e-stop pressed: torque is off".into());
     }
 
-    /// A hardware fault. `torque_off` for servo errors; sensor loss keeps the current grip.
-    pub fn fault(&mut self, now: Instant, reason: String, torque_off: bool) {
+    /// A hardware fault: the torque goes off where [`Fault::torque_off`] says, else the grip is
+    /// kept.
+    pub fn fault(&mut self, now: Instant, fault: Fault) {
+        let torque_off = fault.torque_off();
         // A link that keeps failing is one fault, whatever each failure says (a corrupted
         // answer names its own checksum); a hardware error still turns the torque off.
         if self.state == GraspState::Fault && !torque_off {
@@ -289,7 +292,7 @@ impl GraspMachine {
         if torque_off {
             self.goal.torque = false;
         }
-        self.fault_with(now, EndReason::Fault, reason);
+        self.fault_with(now, EndReason::Fault, fault.to_string());
     }
 
     fn fault_with(&mut self, now: Instant, end: EndReason, reason: String) {
@@ -362,12 +365,8 @@ impl GraspMachine {
                     self.finish(EndReason::Released);
                     self.enter(GraspState::Idle, now, "finger open");
                 } else if in_state >= self.timing.release_timeout {
-                    let why = format!(
-                        "the finger did not open within {} ms (closure {:.2}): torque is off; check the tendon and the servo",
-                        self.timing.release_timeout.as_millis(),
-                        obs.closure.0
-                    );
-                    self.fault(now, why, true);
+                    let after = self.timing.release_timeout;
+                    self.fault(now, Fault::ReleaseTimedOut { after, closure: obs.closure.0 });
                 }
             }
         }
@@ -650,7 +649,7 @@ mod tests {
             if estop {
                 r.m.estop(r.now);
             } else {
-                r.m.fault(r.now, "release timed out".into(), true);
+                r.m.fault(r.now, Fault::ReleaseTimedOut { after: Duration::from_millis(2000), closure: 0.5 });
             }
             let want = if estop { EndReason::EStop } else { EndReason::Fault };
             assert_eq!(r.m.take_ended(), Some(want), "not `released`");
@@ -733,15 +732,22 @@ mod tests {
     }
 
     #[test]
-    fn sensor_loss_keeps_the_grip() {
+    fn a_servo_that_stops_answering_keeps_the_grip() {
         let mut r = Rig::new();
         r.m.start(r.now).unwrap();
         r.obs.in_contact = true;
         r.run(300);
         let before = r.m.goal();
-        r.m.fault(r.now, "tactile sensor lost".into(), false);
+        let timeout = crate::servo::bus::BusError::Timeout {
+            port: "/dev/ttyUSB0".into(),
+            id: 1,
+            instruction: "READ",
+            timeout_ms: 2.0,
+            attempts: 1,
+        };
+        r.m.fault(r.now, Fault::Servo(crate::servo::ActuatorError::NoResponse(timeout)));
         assert_eq!(r.m.state(), GraspState::Fault);
-        assert_eq!(r.m.goal(), before, "grip unchanged on sensor loss");
+        assert_eq!(r.m.goal(), before, "grip unchanged while the servo is silent");
     }
 
     #[test]

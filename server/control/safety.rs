@@ -96,21 +96,33 @@ pub fn new_alert(before: Option<HardwareAlert>, now: Option<HardwareAlert>) -> O
     }
 }
 
-/// How the finger answers a servo failure.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct FaultAction {
-    /// For the fault state and the event log: what happened and what to do.
-    pub message: String,
-    /// Torque off: the servo reported a hardware error and has dropped its torque already. A
-    /// servo that only stopped answering keeps its goals (it may still be holding the object).
-    pub torque_off: bool,
+/// Why the finger faults, as data; its message, for the fault state and the event log, says
+/// what happened and what to do.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum Fault {
+    /// The servo failed (see [`Fault::torque_off`]).
+    #[error("{0}{advice}", advice = if .0.is_hardware() { "" } else { "; check the servo power and cable" })]
+    Servo(ActuatorError),
+    /// A release that did not open the finger in time.
+    #[error("the finger did not open within {} ms (closure {closure:.2}): torque is off; check the tendon and the servo", .after.as_millis())]
+    ReleaseTimedOut { after: Duration, closure: f32 },
 }
 
-pub fn on_servo_failure(e: &ActuatorError) -> FaultAction {
-    match e {
-        ActuatorError::Hardware(_) => FaultAction { message: e.to_string(), torque_off: true },
-        _ => FaultAction { message: format!("{e}; check the servo power and cable"), torque_off: false },
+impl Fault {
+    /// Whether the torque goes off: on a servo's hardware error (it has dropped its torque
+    /// already) and on a release that did not open. A servo that only stopped answering keeps
+    /// its goals: it may still be holding the object.
+    pub fn torque_off(&self) -> bool {
+        match self {
+            Fault::Servo(e) => e.is_hardware(),
+            Fault::ReleaseTimedOut { .. } => true,
+        }
     }
+}
+
+/// How the finger answers a servo failure.
+pub fn on_servo_failure(e: &ActuatorError) -> Fault {
+    Fault::Servo(e.clone())
 }
 
 /// Whether the tactile sensor is delivering, and the alarm while it is not.
@@ -201,12 +213,12 @@ mod tests {
     fn a_hardware_error_drops_torque_and_a_silent_servo_keeps_its_goals() {
         let hw =
             on_servo_failure(&ActuatorError::Hardware(crate::servo::HardwareFault::Alert(HardwareAlert::Overload)));
-        assert!(hw.torque_off && hw.message.contains("overload"), "{hw:?}");
+        assert!(hw.torque_off() && hw.to_string().contains("overload"), "{hw:?}");
         let timeout =
             BusError::Timeout { port: "/dev/ttyUSB0".into(), id: 1, instruction: "READ", timeout_ms: 2.0, attempts: 1 };
         let silent = on_servo_failure(&ActuatorError::NoResponse(timeout));
-        assert!(!silent.torque_off, "{silent:?}");
-        assert!(silent.message.ends_with("check the servo power and cable"), "{}", silent.message);
+        assert!(!silent.torque_off(), "{silent:?}");
+        assert!(silent.to_string().ends_with("check the servo power and cable"), "{silent}");
     }
 
     #[test]

@@ -329,8 +329,7 @@ impl Controller {
     }
 
     fn actuator_fault(&mut self, now: Instant, e: ActuatorError) {
-        let action = safety::on_servo_failure(&e);
-        self.machine.fault(now, action.message, action.torque_off);
+        self.machine.fault(now, safety::on_servo_failure(&e));
         // Make the next goal write happen again once the servo answers.
         self.applied = None;
     }

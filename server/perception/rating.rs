@@ -218,9 +218,7 @@ impl Rating for RatingThread {
             Ok(Message::Rated(r)) => Ok(Some(r)),
             Ok(Message::Lost(e)) => Err(e),
             Err(TryRecvError::Empty) => Ok(None),
-            Err(TryRecvError::Disconnected) => Err(SensorError::Lost(
-                "the rating thread stopped (a detector failed: see the service log); restart the service".into(),
-            )),
+            Err(TryRecvError::Disconnected) => Err(SensorError::RatingStopped),
         }
     }
 

@@ -25,14 +25,37 @@ pub struct Captured {
     pub truth: Option<super::Truth>,
 }
 
+/// What went wrong with a camera, as the capture thread tells it.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CameraError {
+    /// No device matches the configured selector (the message lists what is present).
+    #[error("{0}")]
+    NotFound(String),
+    #[error("{} is not a /dev/videoN node", .0.display())]
+    NotAVideoNode(std::path::PathBuf),
+    /// The device is there but would not open or start streaming (`why`: the driver's words).
+    #[error("cannot {step} {} ({name}): {why}", .device.display())]
+    Open { step: &'static str, device: std::path::PathBuf, name: String, why: String },
+    #[error("camera read failed: {0}")]
+    Read(String),
+    /// Frames that do not decode, one after another: the stream is broken.
+    #[error("{count} bad frames in a row from the camera: {last}")]
+    BadFrames { count: u32, last: String },
+    #[error("grab before open")]
+    NotOpen,
+    /// The simulator's unplug fault.
+    #[error("simulated GelSight Mini unplugged (injected fault){}", if *.opening { ": no such device" } else { "" })]
+    Unplugged { opening: bool },
+}
+
 /// A camera device the capture thread opens, reads and reopens. It lives on that thread only
 /// (camera handles such as nokhwa's are not `Send`).
 pub trait Camera {
     /// Opens (or reopens) the device; on success, says which device it found.
-    fn open(&mut self) -> Result<String, String>;
+    fn open(&mut self) -> Result<String, CameraError>;
     /// Blocks until the next frame. An error means the device is gone or broken: the capture
     /// thread closes it and reconnects. It should not block much longer than a frame period.
-    fn grab(&mut self) -> Result<Captured, String>;
+    fn grab(&mut self) -> Result<Captured, CameraError>;
     /// Releases the device (called before every reopen).
     fn close(&mut self);
 }
@@ -59,7 +82,7 @@ impl Default for Backoff {
 
 enum Message {
     Frame(Frame),
-    Lost(String),
+    Lost(CameraError),
 }
 
 /// A camera captured on its own thread; the thread ends when this source is dropped.
@@ -70,7 +93,7 @@ pub struct CaptureSource {
     waiting: Option<Message>,
     stop: Arc<AtomicBool>,
     /// Why the camera is gone, while it is.
-    lost: Option<String>,
+    lost: Option<SensorError>,
     /// A frame must arrive within this time once connected, or the camera counts as lost.
     stall: Option<Duration>,
     last_frame: Option<Instant>,
@@ -98,7 +121,7 @@ impl CaptureSource {
             messages,
             waiting: None,
             stop,
-            lost: Some("the camera has not delivered a frame yet".into()),
+            lost: Some(SensorError::NoFrameYet),
             stall,
             last_frame: None,
         }
@@ -188,12 +211,12 @@ impl TactileSource for CaptureSource {
                     newest = Some(f);
                 }
                 Ok(Message::Lost(why)) => {
-                    self.lost = Some(why);
+                    self.lost = Some(why.into());
                     newest = None;
                 }
                 Err(TryRecvError::Empty) => break,
                 Err(TryRecvError::Disconnected) => {
-                    return Err(SensorError::Lost(format!("the {} capture thread stopped", self.name)));
+                    return Err(SensorError::CaptureStopped(self.name.clone()));
                 }
             }
         }
@@ -201,12 +224,12 @@ impl TactileSource for CaptureSource {
             return Ok(newest);
         }
         if let Some(why) = &self.lost {
-            return Err(SensorError::Lost(why.clone()));
+            return Err(why.clone());
         }
         if let (Some(stall), Some(last)) = (self.stall, self.last_frame) {
             let silent = now.saturating_duration_since(last);
             if silent > stall {
-                return Err(SensorError::Lost(format!("no frame for {} ms", silent.as_millis())));
+                return Err(SensorError::Stalled(silent));
             }
         }
         Ok(None)

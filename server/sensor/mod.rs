@@ -67,11 +67,34 @@ pub fn luma_x256(px: &[u8]) -> u32 {
     px[0] as u32 * 77 + px[1] as u32 * 150 + px[2] as u32 * 29
 }
 
-/// A sensor failure the control thread must react to.
-#[derive(Debug, Clone, thiserror::Error)]
+/// Why the tactile sensor gives no frames, which the control thread must react to (it keeps
+/// the grip and waits): each case as data, its message saying what happened and what to do.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SensorError {
+    /// The camera would not open, or failed while streaming; its capture thread reopens it.
     #[error("tactile sensor lost: {0}")]
-    Lost(String),
+    Camera(#[from] capture::CameraError),
+    #[error("tactile sensor lost: the camera has not delivered a frame yet")]
+    NoFrameYet,
+    /// A camera that stays connected but sends nothing.
+    #[error("tactile sensor lost: no frame for {} ms", .0.as_millis())]
+    Stalled(std::time::Duration),
+    #[error("tactile sensor lost: the {0} capture thread stopped")]
+    CaptureStopped(String),
+    #[error(
+        "tactile sensor lost: the rating thread stopped (a detector failed: see the service log); restart the service"
+    )]
+    RatingStopped,
+    /// A frame of a replayed recording that cannot be read.
+    #[error("tactile sensor lost: {0}")]
+    Recording(String),
+    #[error("tactile sensor lost: the replay of {} ended after {frames} frames", .dir.display())]
+    ReplayEnded { dir: std::path::PathBuf, frames: usize },
+    /// A simulated camera's frame that its decoder refused (the real sensor's path).
+    #[error("tactile sensor lost: the simulated camera's frame did not decode: {0}")]
+    Decode(String),
+    #[error("tactile sensor lost: simulated GelSight Mini unplugged (injected fault)")]
+    Unplugged,
 }
 
 /// A source of tactile frames, owned and polled by the control thread.

@@ -82,7 +82,7 @@ impl ReplaySource {
     }
 
     fn frame(&mut self, i: usize, captured: Instant) -> Result<Frame, SensorError> {
-        let rgb = self.recording.decode_rgb(i).map_err(|e| SensorError::Lost(e.to_string()))?;
+        let rgb = self.recording.decode_rgb(i).map_err(|e| SensorError::Recording(e.to_string()))?;
         let m = &self.recording.meta;
         let frame = Frame {
             seq: self.seq,
@@ -106,10 +106,7 @@ impl TactileSource for ReplaySource {
         let n = self.recording.index.len();
         if self.next >= n {
             if !self.looping {
-                return Err(SensorError::Lost(format!(
-                    "the replay of {} ended after {n} frames",
-                    self.recording.dir.display()
-                )));
+                return Err(SensorError::ReplayEnded { dir: self.recording.dir.clone(), frames: n });
             }
             self.next = 0;
             // The next pass starts one frame period after the last frame of this one.

@@ -97,6 +97,13 @@ pub enum ActuatorError {
     Unsupported(Unsupported),
 }
 
+impl ActuatorError {
+    /// Whether the servo itself reported the error (it has dropped its torque).
+    pub fn is_hardware(&self) -> bool {
+        matches!(self, ActuatorError::Hardware(_))
+    }
+}
+
 /// The finger's motor, owned by the control thread.
 pub trait FingerActuator: Send {
     /// Short name for logs and telemetry ("sim", "mx64").

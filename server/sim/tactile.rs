@@ -9,7 +9,7 @@ use super::physics::ContactState;
 use super::Config as SimConfig;
 use super::Sim;
 use crate::clock::VirtualClock;
-use crate::sensor::capture::{Backoff, Camera, CaptureSource, Captured};
+use crate::sensor::capture::{Backoff, Camera, CameraError, CaptureSource, Captured};
 use crate::sensor::{Frame, SensorError, TactileSource, Truth, FRAME_HEIGHT, FRAME_WIDTH};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -49,16 +49,16 @@ pub fn sim_source(sim: Sim, config: &SimConfig) -> CaptureSource {
 }
 
 impl Camera for SimCamera {
-    fn open(&mut self) -> Result<String, String> {
+    fn open(&mut self) -> Result<String, CameraError> {
         if self.unplugged() {
-            return Err("simulated GelSight Mini unplugged (injected fault): no such device".into());
+            return Err(CameraError::Unplugged { opening: true });
         }
         self.open = true;
         self.next = Instant::now();
         Ok("simulated GelSight Mini".into())
     }
 
-    fn grab(&mut self) -> Result<Captured, String> {
+    fn grab(&mut self) -> Result<Captured, CameraError> {
         assert!(self.open, "grab before open");
         let now = Instant::now();
         if self.next > now {
@@ -71,7 +71,7 @@ impl Camera for SimCamera {
             (s.world.contact(), s.faults.sensor_disconnected)
         };
         if unplugged {
-            return Err("simulated GelSight Mini unplugged (injected fault)".into());
+            return Err(CameraError::Unplugged { opening: false });
         }
         let (rgb, truth) = expose(&mut self.renderer, &contact, self.sim.seconds(captured), &mut self.was_slipping);
         Ok(Captured { captured, width: FRAME_WIDTH, height: FRAME_HEIGHT, rgb, truth: Some(truth) })
@@ -251,9 +251,7 @@ impl VirtualCamera {
         if decoded.is_ok() {
             keep(tap, clock, &frame);
         }
-        let frame = decoded
-            .map(|()| frame)
-            .map_err(|e| SensorError::Lost(format!("the simulated camera's frame did not decode: {e}")));
+        let frame = decoded.map(|()| frame).map_err(|e| SensorError::Decode(e.to_string()));
         path.in_flight.push_back((frame, ready));
     }
 }
@@ -345,7 +343,7 @@ impl TactileSource for VirtualCamera {
             (s.world.contact(), s.faults.sensor_disconnected)
         };
         if unplugged {
-            return Err(SensorError::Lost("simulated GelSight Mini unplugged (injected fault)".into()));
+            return Err(SensorError::Unplugged);
         }
         let t = self.sim.seconds(captured);
         let (renderer, was_slipping) = (&mut self.renderer, &mut self.was_slipping);

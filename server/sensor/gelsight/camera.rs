@@ -7,7 +7,7 @@
 //! failing read closes the device; [`CaptureSource`] reopens it with back-off.
 
 use super::Config;
-use crate::sensor::capture::{Backoff, Camera, CaptureSource, Captured};
+use crate::sensor::capture::{Backoff, Camera, CameraError, CaptureSource, Captured};
 use crate::sensor::decode::decode_frame;
 use crate::sensor::discovery::{find_sensor, video_devices_in, Selector};
 use crate::sensor::{FRAME_HEIGHT, FRAME_WIDTH};
@@ -69,21 +69,24 @@ impl GelSightCamera {
 }
 
 impl Camera for GelSightCamera {
-    fn open(&mut self) -> Result<String, String> {
+    fn open(&mut self) -> Result<String, CameraError> {
         let devices = video_devices_in(Path::new("/sys/class/video4linux"));
-        let device = find_sensor(&devices, &Selector::parse(&self.config.device))?;
+        let device = find_sensor(&devices, &Selector::parse(&self.config.device)).map_err(CameraError::NotFound)?;
         let n: u32 = device
             .path
             .to_string_lossy()
             .trim_start_matches("/dev/video")
             .parse()
-            .map_err(|_| format!("{} is not a /dev/videoN node", device.path.display()))?;
+            .map_err(|_| CameraError::NotAVideoNode(device.path.clone()))?;
         let mode = CameraFormat::new(Resolution::new(3280, 2464), FrameFormat::MJPEG, 25);
         let format = RequestedFormat::new::<RgbFormat>(RequestedFormatType::Closest(mode));
-        let mut camera = nokhwa::Camera::new(CameraIndex::Index(n), format)
-            .map_err(|e| format!("cannot open {} ({}): {e}", device.path.display(), device.name))?;
+        let failed = |step: &'static str| {
+            let (device, name) = (device.path.clone(), device.name.clone());
+            move |e: nokhwa::NokhwaError| CameraError::Open { step, device, name, why: e.to_string() }
+        };
+        let mut camera = nokhwa::Camera::new(CameraIndex::Index(n), format).map_err(failed("open"))?;
         self.set_controls(&mut camera);
-        camera.open_stream().map_err(|e| format!("cannot start streaming from {}: {e}", device.path.display()))?;
+        camera.open_stream().map_err(failed("start streaming from"))?;
         let f = camera.camera_format();
         let found = format!(
             "{} \"{}\" {}×{} {:?} @ {} fps",
@@ -98,14 +101,14 @@ impl Camera for GelSightCamera {
         Ok(found)
     }
 
-    fn grab(&mut self) -> Result<Captured, String> {
-        let camera = self.camera.as_mut().ok_or("grab before open")?;
+    fn grab(&mut self) -> Result<Captured, CameraError> {
+        let camera = self.camera.as_mut().ok_or(CameraError::NotOpen)?;
         let mut rgb = vec![0u8; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
         // A torn USB transfer gives one broken JPEG: skip it. Several in a row mean the stream is
         // broken, and the capture thread reopens it.
         let mut bad = 0;
         loop {
-            let jpeg = camera.frame_raw().map_err(|e| format!("camera read failed: {e}"))?;
+            let jpeg = camera.frame_raw().map_err(|e| CameraError::Read(e.to_string()))?;
             let captured = Instant::now();
             match decode_frame(&jpeg, &mut rgb) {
                 Ok(()) => return Ok(Captured { captured, width: FRAME_WIDTH, height: FRAME_HEIGHT, rgb, truth: None }),
@@ -113,7 +116,7 @@ impl Camera for GelSightCamera {
                     bad += 1;
                     tracing::warn!("GelSight: skipping a bad frame: {e}");
                 }
-                Err(e) => return Err(format!("{MAX_BAD_FRAMES} bad frames in a row from the camera: {e}")),
+                Err(e) => return Err(CameraError::BadFrames { count: MAX_BAD_FRAMES, last: e.to_string() }),
             }
         }
     }
