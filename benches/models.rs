@@ -6,16 +6,13 @@
 //! Run: `taskset -c 0 cargo bench --bench models` (one core, as the control thread has). The
 //! control thread has 10 ms per tick and a new frame every 40 ms. `BENCH_CLIP_MODELS=a.onnx:b.onnx`
 //! adds rows for candidate clip models (each with its `.json` sidecar), alone and fused. The
-//! fused rows run twice: on the system allocator, and as the service runs them, in the frame
-//! arena (`sixthfinger::frame_arena`, installed here as in the binary); then once more with a
-//! rendered slide after the real frames, timed apart on the frames its GRUs are sure of (where
-//! the clip transformer does not run) and on the others.
+//! fused rows run once more with a rendered slide after the real frames, timed apart on the
+//! frames its GRUs are sure of (where the clip transformer does not run) and on the others.
 
 #[path = "common/timing.rs"]
 mod timing;
 use timing::times_ms;
 
-use sixthfinger::frame_arena::{self, FrameArena};
 use sixthfinger::perception::baseline::{DiffTouch, MarkerFlowSlip};
 use sixthfinger::perception::model::{FusedSlip, LearnedSlip, LearnedTouch, ModelError, WindowSlip, TOUCH_BLOCK};
 use sixthfinger::perception::preprocess::block_mean;
@@ -27,9 +24,6 @@ use std::path::Path;
 use std::time::Instant;
 
 const PASSES: usize = 10;
-
-#[global_allocator]
-static ALLOCATOR: FrameArena<std::alloc::System> = FrameArena::new(std::alloc::System);
 
 fn main() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
@@ -106,8 +100,7 @@ fn main() {
     }
 }
 
-/// The fused detector of the GRU `gru` and the clip model `clip`, on the system allocator and in
-/// the frame arena.
+/// The fused detector of the GRU `gru` and the clip model `clip`.
 fn fused(frames: &[Frame], gru: &Path, clip: &Path, which: &str, copy_median: f64) {
     match LearnedSlip::load(gru).and_then(|gru| Ok(FusedSlip::new(gru, WindowSlip::load(clip)?))) {
         Ok(mut fused) => {
@@ -115,17 +108,6 @@ fn fused(frames: &[Frame], gru: &Path, clip: &Path, which: &str, copy_median: f6
                 &format!("slip slip-fused (GRU and clip model, mean){which}"),
                 &stream(frames, &mut fused, |d, _| d.reset(), |d, f| d.slip_probability(f)),
                 copy_median,
-            );
-            let before = frame_arena::stats();
-            let arena =
-                stream(frames, &mut fused, |d, _| d.reset(), |d, f| frame_arena::frame(|| d.slip_probability(f)));
-            row(&format!("  the same in the frame arena{which}"), &arena, copy_median);
-            let after = frame_arena::stats();
-            println!(
-                "    (arena: {} blocks a frame, {} did not fit, {:.1} MB at most)",
-                (after.served - before.served) / arena.len(),
-                after.overflowed - before.overflowed,
-                after.high_water as f64 / 1e6
             );
             // On a frame its GRUs are sure of, fused does not run its clip transformer: the
             // real clip has none, the rendered slide some.
@@ -177,7 +159,7 @@ fn by_sureness(clips: &[&[Frame]], detector: &mut dyn SlipDetector) -> (Vec<f64>
             detector.reset();
             for f in clip.iter() {
                 let t = Instant::now();
-                let p = frame_arena::frame(|| detector.slip_probability(black_box(f)));
+                let p = detector.slip_probability(black_box(f));
                 let ms = t.elapsed().as_secs_f64() * 1e3;
                 if detector.is_sure(p) { &mut sure } else { &mut unsure }.push(ms);
             }

@@ -1,11 +1,8 @@
 //! Test builds only: the global allocator counts each thread's calls to the system allocator, so
-//! a test can check that a per-frame path makes none. It is the service's own [`FrameArena`]
-//! over a counting system allocator: what the arena serves inside a frame is not counted.
+//! a test can check that a per-frame path makes none.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
-
-use crate::frame_arena::FrameArena;
 
 struct Counting;
 
@@ -40,7 +37,7 @@ unsafe impl GlobalAlloc for Counting {
 }
 
 #[global_allocator]
-static COUNTING: FrameArena<Counting> = FrameArena::new(Counting);
+static COUNTING: Counting = Counting;
 
 /// What `f` returns, and how many system allocations this thread made while it ran.
 pub fn allocations<R>(f: impl FnOnce() -> R) -> (R, usize) {

@@ -17,7 +17,6 @@ pub mod config;
 pub mod control;
 pub mod domain;
 pub mod eval;
-pub mod frame_arena;
 pub mod http;
 pub mod os;
 pub mod perception;

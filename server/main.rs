@@ -12,12 +12,6 @@ use sixthfinger::config::Config;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 
-/// Rating a frame allocates from a fixed region, never from the system allocator (see
-/// `frame_arena`); everything else goes to the system allocator as usual.
-#[global_allocator]
-static ALLOCATOR: sixthfinger::frame_arena::FrameArena<std::alloc::System> =
-    sixthfinger::frame_arena::FrameArena::new(std::alloc::System);
-
 /// Control software of the sixthfinger soft robotic extra finger.
 ///
 /// Without a subcommand it runs `serve`: the dashboard on http://127.0.0.1:8080 with the embedded

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 /// Lowest first. A module may import from the layers before its own, none from its own or after.
 const LAYERS: &[&[&str]] = &[
-    &["units", "validate", "provenance", "private_files", "os", "supervisor", "frame_arena"],
+    &["units", "validate", "provenance", "private_files", "os", "supervisor"],
     &["clock", "domain", "http", "alloc_count"],
     &["sensor", "servo", "store"],
     &["perception", "auth"],

@@ -51,9 +51,6 @@ pub struct LatencyStats {
     pub slips_answered: usize,
     /// True slips since start that stopped (or whose grasp ended) before any grip raise.
     pub slips_unanswered: u64,
-    /// Frames since start whose perception fell back on the system allocator because the frame
-    /// arena had no room (see `frame_arena`); 0 while the per-frame path allocates nothing.
-    pub frames_allocating: usize,
     /// Frames since start the control thread never received: the camera's sequence skipped
     /// them because rating (or decoding) fell behind the camera.
     pub frames_dropped: u64,
@@ -244,7 +241,6 @@ impl LatencyRecorder {
             slip_reaction_ms_p99: (answered > 0).then_some(r99),
             slips_answered: answered,
             slips_unanswered: self.slips_unanswered,
-            frames_allocating: crate::frame_arena::stats().missed_frames,
             frames_dropped: self.frames_dropped,
         }
     }

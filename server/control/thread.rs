@@ -156,17 +156,7 @@ impl Controller {
         pace.previous = Some(start);
         if self.tick % 25 == 0 {
             self.tick_stats = self.stats.stats();
-            let allocating = self.latency_stats.frames_allocating;
             self.latency_stats = self.latency.stats();
-            if allocating == 0 && self.latency_stats.frames_allocating > 0 {
-                tracing::warn!(
-                    "rating frames fell back on the system allocator ({} so far): the frame arena's \
-                     {} MiB region was full (models too large for it) or taken; detection goes on, with less \
-                     predictable timing (see docs/architecture.md)",
-                    self.latency_stats.frames_allocating,
-                    crate::frame_arena::REGION_BYTES >> 20
-                );
-            }
         }
         self.publish();
         if !keep_going {

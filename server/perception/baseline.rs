@@ -113,7 +113,7 @@ impl MarkerFinder {
     pub fn find(&mut self, frame: &Frame) -> &[[f32; 2]] {
         let (w, h) = (frame.width, frame.height);
         self.mask.clear();
-        crate::frame_arena::reserve_lasting(&mut self.mask, (w * h) as usize);
+        super::reserve(&mut self.mask, (w * h) as usize);
         self.mask.extend((0..w * h).map(|i| frame.luma(i % w, i / w) < MARKER_LUMA));
         self.found.clear();
         for start in 0..(w * h) {
@@ -300,9 +300,9 @@ impl ImprintTracker {
         let (w, h) = (frame.width as usize / 2, frame.height as usize / 2);
         let len = w * h;
         for v in [&mut self.reference, &mut self.previous, &mut self.current, &mut self.changed] {
-            crate::frame_arena::reserve_lasting(v, len);
+            super::reserve(v, len);
         }
-        crate::frame_arena::reserve_lasting(&mut self.points, MAX_IMPRINT_PIXELS);
+        super::reserve(&mut self.points, MAX_IMPRINT_PIXELS);
         self.current.clear();
         let row = frame.width as usize * 3;
         for y in 0..h {

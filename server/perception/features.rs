@@ -70,7 +70,7 @@ impl Default for SlipFeatures {
 
 fn samples(frame: &Frame, out: &mut Vec<[u8; 3]>) {
     out.clear();
-    crate::frame_arena::reserve_lasting(out, ((frame.height / STRIDE) * (frame.width / STRIDE)) as usize);
+    super::reserve(out, ((frame.height / STRIDE) * (frame.width / STRIDE)) as usize);
     for j in 0..frame.height / STRIDE {
         for i in 0..frame.width / STRIDE {
             out.push(frame.pixel(i * STRIDE, j * STRIDE));
@@ -122,7 +122,7 @@ impl SlipFeatures {
     /// Starts over with `reference` as the untouched gel.
     pub fn reset(&mut self, reference: &Frame) {
         samples(reference, &mut self.reference);
-        crate::frame_arena::reserve_lasting(&mut self.previous, self.reference.len());
+        super::reserve(&mut self.previous, self.reference.len());
         self.previous.clone_from(&self.reference);
         self.tracks.clear();
         for &m in self.finder.find(reference) {

@@ -27,10 +27,10 @@ pub trait TouchDetector: Send {
     fn set_reference(&mut self, reference: &Frame);
     /// Probability (0–1) that something touches the gel in `frame`.
     fn touch_probability(&mut self, frame: &Frame) -> f32;
-    /// Runs what rating a frame runs, once, on the calling thread, outside the frame arena, so
-    /// that thread-local state made on first use (tract's scratch space) is made here and not
-    /// inside a frame, where it would keep the arena's region from rewinding. Rates nothing
-    /// and changes nothing a rating depends on. The learned detectors override it.
+    /// Runs what rating a frame runs, once, on the calling thread, so that thread-local state
+    /// made on first use (tract's scratch space) is made here and not in the first frame's
+    /// time. Rates nothing and changes nothing a rating depends on. The learned detectors
+    /// override it.
     fn warm_up(&mut self) {}
 }
 
@@ -102,23 +102,25 @@ impl Detectors {
         self.slip.reset();
     }
 
-    /// Prepares the calling thread to rate frames without allocating: call it once on the thread
+    /// Prepares the calling thread to rate frames: call it once on the thread
     /// that will call [`rate`](Self::rate) (see [`TouchDetector::warm_up`]).
     pub fn warm_up(&mut self) {
         self.touch.warm_up();
         self.slip.warm_up();
     }
 
-    /// Touch and slip probability of one frame, and whether the slip detector is sure of it. The
-    /// detectors' allocations (tract allocates each node's output) come from the frame arena, not
-    /// the system allocator.
+    /// Touch and slip probability of one frame, and whether the slip detector is sure of it.
     pub fn rate(&mut self, frame: &Frame) -> Ratings {
-        crate::frame_arena::frame(|| {
-            let touch = self.touch.touch_probability(frame);
-            let slip = self.slip.slip_probability(frame);
-            Ratings { touch, slip, slip_sure: self.slip.is_sure(slip) }
-        })
+        let touch = self.touch.touch_probability(frame);
+        let slip = self.slip.slip_probability(frame);
+        Ratings { touch, slip, slip_sure: self.slip.is_sure(slip) }
     }
+}
+
+/// Makes room in `v` for `len` values, once: a detector sizes its frame-sized buffers on its
+/// first frame and keeps them, so that the frames after it allocate nothing.
+pub(crate) fn reserve<T>(v: &mut Vec<T>, len: usize) {
+    v.reserve_exact(len.saturating_sub(v.len()));
 }
 
 /// Touch and slip detectors with the debouncing that turns their probabilities into decisions,

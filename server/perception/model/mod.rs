@@ -223,24 +223,21 @@ mod tests {
     }
 
     /// Rates `frames` with every learned model (touch CNN, fused GRU and clip model) on a new
-    /// thread, as the control thread does: loaded on this one, warmed up (or not) on that one, no
-    /// reset until `reset_at`. The system allocations of each frame and the ratings.
-    fn rate_on_a_new_thread(frames: Vec<Frame>, warm_up: bool, reset_at: usize) -> Vec<(usize, Percept)> {
+    /// thread, as the rating thread does: loaded on this one, warmed up on that one, no reset
+    /// until `reset_at`.
+    fn rate_on_a_new_thread(frames: Vec<Frame>, reset_at: usize) -> Vec<Percept> {
         let touch = LearnedTouch::load(&model("touch.onnx")).unwrap();
         let gru = LearnedSlip::load(&model("slip.onnx")).unwrap();
         let clip = WindowSlip::load(&model("slip_timesformer.onnx")).unwrap();
         let mut perception = Perception::new(Box::new(touch), Box::new(FusedSlip::new(gru, clip)));
         std::thread::spawn(move || {
-            if warm_up {
-                perception.warm_up();
-            }
+            perception.warm_up();
             let mut out = Vec::with_capacity(frames.len());
             for (i, frame) in frames.iter().enumerate() {
                 if i == reset_at {
-                    perception.reset(&frames[0]); // Start, outside the frame as on the rating thread
+                    perception.reset(&frames[0]); // Start, as on the rating thread
                 }
-                let (percept, system) = allocations(|| perception.process(frame, 0.5, 0.5));
-                out.push((system, percept));
+                out.push(perception.process(frame, 0.5, 0.5));
             }
             out
         })
@@ -249,29 +246,14 @@ mod tests {
     }
 
     #[test]
-    fn rating_a_frame_with_every_learned_model_never_calls_the_system_allocator() {
+    fn every_learned_model_rates_a_grasp_on_a_thread_of_its_own() {
         // Idle frames first (the touch model has no reference yet), then a grasp's Start.
         let mut frames = grasp();
         frames.splice(0..0, grasp().into_iter().take(3));
-        let rated = rate_on_a_new_thread(frames, true, 3);
-        for (i, (system, _)) in rated.iter().enumerate() {
-            // The first frame the GRU sees sizes its features' frame-sized buffers, which it keeps.
-            if i != 0 {
-                // (Or all of the arena's regions were held by other test threads at that moment.)
-                assert_eq!(*system, 0, "frame {i}: {system} system allocations");
-            }
-        }
+        let rated = rate_on_a_new_thread(frames, 3);
         // The models did rate the grasp: it pressed, and the slip rating moved with the frames.
-        assert!(rated.iter().any(|(_, p)| p.in_contact), "the touch model never saw the press");
-        assert!(rated[4..].iter().any(|(_, p)| p.slip != rated[4].1.slip), "the slip rating never changed");
-    }
-
-    #[test]
-    fn without_a_warm_up_a_new_thread_would_allocate_in_its_frames() {
-        // The reason for `Perception::warm_up`: tract makes its thread-local scratch space on a
-        // thread's first run, inside the first frame; kept, it stops the region from rewinding.
-        let rated = rate_on_a_new_thread(grasp(), false, 0);
-        assert!(rated[1..].iter().any(|(system, _)| *system > 0));
+        assert!(rated.iter().any(|p| p.in_contact), "the touch model never saw the press");
+        assert!(rated[4..].iter().any(|p| p.slip != rated[4].slip), "the slip rating never changed");
     }
 
     #[test]
