@@ -1,5 +1,7 @@
-//! The finger's reflex in the simulator: from the simulator's true slip onset to the raised grip
-//! written to the servo (`latency.slip_reaction_ms` of `GET /api/v1/state`), over repeated
+//! The finger's reflex in the simulator: from the physical slip onset (when the simulated object
+//! began to slide, between two frames as a rule) to the raised grip written to the servo
+//! (`latency.slip_reaction_ms` of `GET /api/v1/state`, as `eval closed-loop` counts it), over
+//! repeated
 //! grasps of a cup that water is poured into, with varied masses, friction and pour times so
 //! that the slips start at different phases of the frames and ticks.
 //!
@@ -52,7 +54,7 @@ async fn main() {
     let f = |k: &str| l[k].as_f64().unwrap();
     println!("simulated reflex over {GRASPS} grasps with a slip (baseline detectors, 25 fps, 10 ms tick)");
     println!(
-        "  true slip onset → grip raised on the servo: median {:.1} ms, p99 {:.1} ms ({} answered, {} unanswered)",
+        "  physical slip onset → grip raised on the servo: median {:.1} ms, p99 {:.1} ms ({} answered, {} unanswered)",
         f("slip_reaction_ms_median"),
         f("slip_reaction_ms_p99"),
         l["slips_answered"],
@@ -64,9 +66,9 @@ async fn main() {
         f("servo_ms_median"),
         f("servo_ms_p99")
     );
-    println!("  one frame period (the wait for a frame; an unsure slip waits for a second): 40.0 ms");
+    println!("  one frame period (the wait for the first frame that shows the slip, 0–40 ms; an unsure slip waits for a second): 40.0 ms");
     println!(
-        "  reaction − servo path = {:.1} ms ≈ {:.2} frame periods of detection",
+        "  reaction − servo path = {:.1} ms ≈ {:.2} frame periods (the wait for the frame, and detection)",
         f("slip_reaction_ms_median") - f("servo_ms_median"),
         (f("slip_reaction_ms_median") - f("servo_ms_median")) / 40.0
     );

@@ -369,7 +369,7 @@ async fn dashboard_streams_and_runs_a_grasp(kind: Kind) {
     b.until(
         3.0,
         "latency shown",
-        r"return /^decision \d+\.\d \/ \d+\.\d ms · servo \d+\.\d \/ \d+\.\d ms$/.test(document.querySelector('#latency').textContent)",
+        r"return /^from capture: decision \d+\.\d \/ \d+\.\d ms · servo \d+\.\d \/ \d+\.\d ms$/.test(document.querySelector('#latency').textContent)",
     )
     .await;
     // The rating thread's time per frame and the frames it skipped (a busy machine may make it

@@ -81,7 +81,7 @@ async fn pouring_into_a_held_cup_raises_the_grip_until_it_holds() {
     assert!(latency["grip_changes"].as_u64().unwrap() >= 3, "the touch and two force steps at least: {latency}");
     let servo = latency["servo_ms_median"].as_f64().unwrap();
     assert!(servo > 0.0 && servo < 100.0, "capture → servo write within a few ticks: {latency}");
-    // The whole reflex, from the simulator's true slip onset to the raised grip on the servo: a
+    // The whole reflex, from the simulator's physical slip onset to the raised grip on the servo: a
     // pour's load surge can decide it on the frame the slide begins in (docs/evaluation.md), an
     // unsure slip waits for a second frame; never as long as half a second.
     eprintln!("slip reaction: {latency}");

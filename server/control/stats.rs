@@ -42,8 +42,9 @@ pub struct LatencyStats {
     pub servo_ms_p99: Option<f64>,
     /// Grip changes in the window.
     pub grip_changes: usize,
-    /// True slip onset → the first grip raise written to the servo after it: the finger's whole
-    /// reflex, detector included. Only sources that know the truth (the simulator, replays of
+    /// Physical slip onset (between frames, where the source knows it) → the first grip raise
+    /// written to the servo after it: the finger's whole reflex, the wait for the frame that
+    /// shows the slip and the detector included, as a human reflex is timed. Only sources that know the truth (the simulator, replays of
     /// its recordings) give it; `None` until one such slip was answered.
     pub slip_reaction_ms_median: Option<f64>,
     pub slip_reaction_ms_p99: Option<f64>,
@@ -187,11 +188,14 @@ impl LatencyRecorder {
     }
 
     /// The ground truth of a frame captured at `captured` (sources that know it: the
-    /// simulator): whether the object in the grip slides over the gel.
-    pub fn truth(&mut self, slipping_in_grip: bool, captured: Instant) {
+    /// simulator): whether the object in the grip slides over the gel, and for how long it had
+    /// slid then. A slip is timed from its physical onset, `slipping_for` before the capture of
+    /// the first frame that shows it, as a human reflex is.
+    pub fn truth(&mut self, slipping_in_grip: bool, captured: Instant, slipping_for: Duration) {
         match &mut self.true_slip {
             None if slipping_in_grip => {
-                self.true_slip = Some(TrueSlip { onset: captured, quiet_frames: 0, answered: false });
+                let onset = captured.checked_sub(slipping_for).unwrap_or(captured);
+                self.true_slip = Some(TrueSlip { onset, quiet_frames: 0, answered: false });
             }
             Some(slip) if slipping_in_grip => slip.quiet_frames = 0,
             Some(slip) => {
@@ -311,34 +315,47 @@ mod tests {
         let mut r = LatencyRecorder::default();
         r.grip_raised(at(0));
         assert_eq!(r.stats().slips_answered, 0, "a raise without a true slip times nothing");
-        r.truth(false, at(0));
-        r.truth(true, at(40)); // onset
-        r.truth(true, at(80));
+        r.truth(false, at(0), Duration::ZERO);
+        r.truth(true, at(40), Duration::ZERO); // onset
+        r.truth(true, at(80), Duration::ZERO);
         r.grip_raised(at(84));
-        r.truth(true, at(120));
+        r.truth(true, at(120), Duration::ZERO);
         r.grip_raised(at(164)); // the controller's next step, same slip
         let s = r.stats();
         assert_eq!((s.slips_answered, s.slip_reaction_ms_median), (1, Some(44.0)), "{s:?}");
         // A pause shorter than SLIP_OVER_FRAMES is the same slip; a longer one ends it.
         for k in 0..SLIP_OVER_FRAMES as u64 - 1 {
-            r.truth(false, at(200 + 40 * k));
+            r.truth(false, at(200 + 40 * k), Duration::ZERO);
         }
-        r.truth(true, at(400));
+        r.truth(true, at(400), Duration::ZERO);
         r.grip_raised(at(410));
         assert_eq!(r.stats().slips_answered, 1, "still the answered slip");
         for k in 0..SLIP_OVER_FRAMES as u64 {
-            r.truth(false, at(440 + 40 * k));
+            r.truth(false, at(440 + 40 * k), Duration::ZERO);
         }
         assert_eq!(r.stats().slips_unanswered, 0, "it was answered");
         // A slip that stops by itself, and one whose grasp ends first, went unanswered.
-        r.truth(true, at(1000));
+        r.truth(true, at(1000), Duration::ZERO);
         for k in 0..SLIP_OVER_FRAMES as u64 {
-            r.truth(false, at(1040 + 40 * k));
+            r.truth(false, at(1040 + 40 * k), Duration::ZERO);
         }
-        r.truth(true, at(2000));
+        r.truth(true, at(2000), Duration::ZERO);
         r.grasp_over();
         r.grip_raised(at(2010));
         let s = r.stats();
         assert_eq!((s.slips_answered, s.slips_unanswered), (1, 2), "{s:?}");
+    }
+
+    #[test]
+    fn a_slip_is_timed_from_its_physical_onset_not_from_the_frame_that_shows_it() {
+        let t0 = Instant::now();
+        let at = |ms: u64| t0 + Duration::from_millis(ms);
+        let mut r = LatencyRecorder::default();
+        r.truth(false, at(0), Duration::ZERO);
+        // The object began to slide 25 ms before the frame at 40 ms was exposed.
+        r.truth(true, at(40), Duration::from_millis(25));
+        r.truth(true, at(80), Duration::from_millis(65));
+        r.grip_raised(at(84));
+        assert_eq!(r.stats().slip_reaction_ms_median, Some(69.0), "from 15 ms, not from 40 ms");
     }
 }

@@ -289,7 +289,8 @@ impl Controller {
         if let Some(truth) = frame.truth {
             let gripping =
                 matches!(self.machine.state(), GraspState::Touching | GraspState::Holding | GraspState::Regrip);
-            self.latency.truth(gripping && truth.contact && truth.slipping, frame.captured);
+            let slipping_for = std::time::Duration::from_secs_f32(truth.slipping_for_ms.max(0.0) / 1e3);
+            self.latency.truth(gripping && truth.contact && truth.slipping, frame.captured, slipping_for);
         }
         let frame = Arc::new(frame);
         self.record_frame(&frame);

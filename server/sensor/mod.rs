@@ -44,6 +44,11 @@ pub struct Truth {
     pub stick_ratio: f32,
     /// Normal force on the gel, newtons.
     pub normal_n: f32,
+    /// How long the object had been sliding when this frame was exposed, ms (0 while it does
+    /// not): a slip's physical onset is the frame's capture less this, which can fall between
+    /// two frames. Recordings without it read 0: the onset is then the first sliding frame.
+    #[serde(default)]
+    pub slipping_for_ms: f32,
 }
 
 impl Frame {

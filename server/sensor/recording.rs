@@ -6,8 +6,9 @@
 //!   meta.json        what was recorded: sensor, size, grasp/object/patient, label, frame count
 //!   frames.mjpeg     the frames, JPEG (quality 92) one after another: `ffplay -f mjpeg frames.mjpeg`
 //!   frames.csv       one line per frame: seq,t_us,offset,len,contact,slipping,slip_onset,
-//!                    stick_ratio,normal_n (t_us: capture time since the first frame; the last five
-//!                    are the simulator's ground truth, empty for a real sensor)
+//!                    stick_ratio,normal_n,slipping_for_ms (t_us: capture time since the first
+//!                    frame; the last six are the simulator's ground truth, empty for a real
+//!                    sensor; the last may be missing in older recordings)
 //!   telemetry.jsonl  the controller's view at each frame (state, currents, closure, touch, slip)
 //! ```
 //!
@@ -146,7 +147,7 @@ impl RecordingWriter {
             Ok(BufWriter::with_capacity(1 << 16, File::create(&p).map_err(io_err(&p))?))
         };
         let (frames, mut index, telemetry) = (open("frames.mjpeg")?, open("frames.csv")?, open("telemetry.jsonl")?);
-        writeln!(index, "seq,t_us,offset,len,contact,slipping,slip_onset,stick_ratio,normal_n")
+        writeln!(index, "seq,t_us,offset,len,contact,slipping,slip_onset,stick_ratio,normal_n,slipping_for_ms")
             .map_err(io_err(&partial))?;
         let w = RecordingWriter {
             dir: dir.into(),
@@ -207,10 +208,10 @@ impl RecordingWriter {
         self.frames.write_all(&self.jpeg).map_err(err)?;
         let truth = match frame.truth {
             Some(t) => format!(
-                "{},{},{},{:.4},{:.3}",
-                t.contact as u8, t.slipping as u8, t.slip_onset as u8, t.stick_ratio, t.normal_n
+                "{},{},{},{:.4},{:.3},{:.1}",
+                t.contact as u8, t.slipping as u8, t.slip_onset as u8, t.stick_ratio, t.normal_n, t.slipping_for_ms
             ),
-            None => ",,,,".into(),
+            None => ",,,,,".into(),
         };
         writeln!(self.index, "{},{t_us},{},{},{truth}", self.meta.frames, self.offset, self.jpeg.len())
             .map_err(io_err(&self.partial))?;
@@ -324,6 +325,7 @@ impl Recording {
                     slip_onset: *o == "1",
                     stick_ratio: r.parse().unwrap_or(0.0),
                     normal_n: nf.parse().unwrap_or(0.0),
+                    slipping_for_ms: f.get(9).and_then(|v| v.parse().ok()).unwrap_or(0.0),
                 }),
                 _ => None,
             };

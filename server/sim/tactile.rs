@@ -66,14 +66,15 @@ impl Camera for SimCamera {
         }
         let captured = Instant::now();
         self.next = (self.next + self.period).max(captured);
-        let (contact, unplugged) = {
+        let (contact, slip_since, unplugged) = {
             let s = self.sim.at(captured);
-            (s.world.contact(), s.faults.sensor_disconnected)
+            (s.world.contact(), s.world.object.slip_since, s.faults.sensor_disconnected)
         };
         if unplugged {
             return Err(CameraError::Unplugged { opening: false });
         }
-        let (rgb, truth) = expose(&mut self.renderer, &contact, self.sim.seconds(captured), &mut self.was_slipping);
+        let t = self.sim.seconds(captured);
+        let (rgb, truth) = expose(&mut self.renderer, &contact, t, slip_since, &mut self.was_slipping);
         Ok(Captured { captured, width: FRAME_WIDTH, height: FRAME_HEIGHT, rgb, truth: Some(truth) })
     }
 
@@ -82,9 +83,16 @@ impl Camera for SimCamera {
     }
 }
 
-/// Renders what the gel shows at simulated time `t` with its ground truth; `was_slipping` is the
-/// previous frame's gross slip, for the onset flag.
-fn expose(renderer: &mut GelRenderer, contact: &ContactState, t: f64, was_slipping: &mut bool) -> (Vec<u8>, Truth) {
+/// Renders what the gel shows at simulated time `t` with its ground truth; `slip_since`: when the
+/// world's current gross slip began (s); `was_slipping` is the previous frame's gross slip, for
+/// the onset flag.
+fn expose(
+    renderer: &mut GelRenderer,
+    contact: &ContactState,
+    t: f64,
+    slip_since: Option<f64>,
+    was_slipping: &mut bool,
+) -> (Vec<u8>, Truth) {
     let mut rgb = vec![0u8; (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize];
     renderer.render(contact, t, &mut rgb);
     let slipped_before = std::mem::replace(was_slipping, contact.slipping);
@@ -94,6 +102,10 @@ fn expose(renderer: &mut GelRenderer, contact: &ContactState, t: f64, was_slippi
         slip_onset: contact.slipping && !slipped_before,
         stick_ratio: contact.stick_ratio as f32,
         normal_n: contact.normal_n as f32,
+        slipping_for_ms: match slip_since {
+            Some(t0) if contact.slipping => ((t - t0).max(0.0) * 1e3) as f32,
+            _ => 0.0,
+        },
     };
     (rgb, truth)
 }
@@ -337,17 +349,17 @@ impl TactileSource for VirtualCamera {
         let captured = self.next + self.period * skipped;
         self.next = captured + self.period;
         self.seq += skipped as u64;
-        let (contact, unplugged) = {
+        let (contact, slip_since, unplugged) = {
             let s = self.sim.at(captured);
             self.renderer.indenter = s.indenter;
-            (s.world.contact(), s.faults.sensor_disconnected)
+            (s.world.contact(), s.world.object.slip_since, s.faults.sensor_disconnected)
         };
         if unplugged {
             return Err(SensorError::Unplugged);
         }
         let t = self.sim.seconds(captured);
         let (renderer, was_slipping) = (&mut self.renderer, &mut self.was_slipping);
-        let (rgb, truth) = self.clock.excluding(|| expose(renderer, &contact, t, was_slipping));
+        let (rgb, truth) = self.clock.excluding(|| expose(renderer, &contact, t, slip_since, was_slipping));
         let seq = self.seq;
         self.seq += 1;
         {
