@@ -37,6 +37,17 @@ async fn closed_within(c: &mut TcpStream, wait: Duration) -> bool {
     }
 }
 
+/// How many of `conns` the server closes at once (within 300 ms).
+async fn closed_at_once(conns: &mut [TcpStream]) -> usize {
+    let mut closed = 0;
+    for c in conns.iter_mut() {
+        if closed_within(c, Duration::from_millis(300)).await {
+            closed += 1;
+        }
+    }
+    closed
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn two_hundred_idle_half_open_connections_do_not_hold_the_e_stop_away() {
     let s = common::start_with(|c| c.http.header_timeout_ms = 1000).await;
@@ -79,12 +90,7 @@ async fn connections_beyond_the_cap_are_closed_at_once() {
     for _ in 0..30 {
         conns.push(half_open(s.running.addr).await);
     }
-    let mut closed = 0;
-    for c in conns.iter_mut() {
-        if closed_within(c, Duration::from_millis(300)).await {
-            closed += 1;
-        }
-    }
+    let closed = closed_at_once(&mut conns).await;
     assert!((9..=11).contains(&closed), "the 10 beyond 20 are closed, the others kept: {closed}");
     drop(conns);
     // Once they are gone, new ones are served again.
@@ -108,12 +114,7 @@ async fn one_pc_holds_at_most_its_share_but_the_machine_itself_is_not_capped() {
     for _ in 0..12 {
         other.push(half_open_from(addr, "127.0.0.20").await);
     }
-    let mut closed = 0;
-    for c in other.iter_mut() {
-        if closed_within(c, Duration::from_millis(300)).await {
-            closed += 1;
-        }
-    }
+    let closed = closed_at_once(&mut other).await;
     assert_eq!(closed, 4, "the 4 beyond the 8 of one address are closed, the others kept");
     // The machine itself holds more than that share and still presses the e-stop.
     let mut own = Vec::new();
