@@ -1,5 +1,5 @@
 //! One GelSight Mini frame (3280×2464 MJPEG, built from a real frame scaled up, quality 90) to the
-//! 320×240 working image: the quarter-size decoder (`sensor/quarter.rs`) on one core, and on two
+//! 320×240 working image: the quarter-size decoder (`sensor/jpeg/`) on one core, and on two
 //! (the frame cut into pieces, or at its restart markers where it carries them), against
 //! jpeg-decoder's 1/4 scaling and a full decode, crop and resize with the `image` crate, in the
 //! same run; with `--features bench-turbojpeg`

@@ -121,7 +121,7 @@ macro_rules! short_runs {
     )*};
 }
 
-short_runs!(protocol_decoder, config, viewer_message, recording_reader, import_labels);
+short_runs!(protocol_decoder, config, viewer_message, recording_reader, import_labels, jpeg);
 
 /// The mutator reaches what the checks look for: a seeded run produces inputs the decoder turns
 /// into packets, configs that parse and recordings that open, not only noise.

@@ -1,21 +1,24 @@
 //! GelSight Mini frames to the working image: the camera's MJPEG 3280×2464 frame is decoded at a
 //! quarter of its size (820×616, each pixel the mean of a 4×4 square of the full image; see
-//! `quarter.rs`) instead of a full 8-megapixel decode, then the official preprocessing applies:
+//! [`super::jpeg`]) instead of a full 8-megapixel decode, then the official preprocessing applies:
 //! 15 % cropped off each border (the rows below the crop are not decoded at all) and a box-filter
 //! resize to 320×240.
 //!
 //! Decoding is the dominant CPU cost of the sensor path (`cargo bench --bench decode`).
 
-use super::quarter::QuarterError;
+use super::jpeg;
 use super::{FRAME_HEIGHT, FRAME_WIDTH};
 
 /// Share of each border the official GelSight preprocessing crops away.
 pub const CROP: f64 = 0.15;
 
-#[derive(Debug, thiserror::Error)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DecodeError {
     #[error("not a decodable JPEG frame: {0}")]
-    Jpeg(String),
+    Jpeg(#[from] jpeg::DecodeError),
+    /// A frame left to `jpeg-decoder` (progressive, 12-bit, …) that it refused too, in its words.
+    #[error("not a decodable JPEG frame: {0}")]
+    Fallback(String),
     #[error("unsupported JPEG pixel format {0:?} (expected RGB or grayscale)")]
     PixelFormat(jpeg_decoder::PixelFormat),
     #[error("the frame is {0}×{1}, too small for a {FRAME_WIDTH}×{FRAME_HEIGHT} working image after cropping")]
@@ -40,20 +43,20 @@ fn wanted() -> (usize, usize) {
 }
 
 /// As [`decode_frame`], on up to `threads` threads. Frames large enough are decoded at a
-/// quarter of their size by [`super::quarter`]; the rest (small, progressive, …) by
+/// quarter of their size by [`super::jpeg`]; the rest (small, progressive, …) by
 /// `jpeg-decoder` at the smallest scale that covers the working image.
 pub fn decode_frame_on(jpeg: &[u8], out: &mut [u8], threads: usize) -> Result<(), DecodeError> {
     assert_eq!(out.len(), (FRAME_WIDTH * FRAME_HEIGHT * 3) as usize, "output must be 320×240 RGB");
     // The rows below the crop are never decoded.
     let bottom = |w: usize, h: usize| boxes(w as u32, h as u32).map_or(h, |(_, rows)| rows.last().map_or(h, |r| r.1));
-    match super::quarter::decode_rows(jpeg, threads, wanted(), bottom) {
+    match jpeg::decode_rows(jpeg, threads, wanted(), bottom) {
         Ok(q) => {
             let (cols, rows) = boxes(q.width() as u32, q.height() as u32)?;
             q.box_filter(&cols, &rows, out);
             Ok(())
         }
-        Err(QuarterError::Unsupported(_)) => decode_scaled(jpeg, out),
-        Err(e @ QuarterError::Corrupt(_)) => Err(DecodeError::Jpeg(e.to_string())),
+        Err(jpeg::DecodeError::Unsupported(_)) => decode_scaled(jpeg, out),
+        Err(e) => Err(e.into()),
     }
 }
 
@@ -61,11 +64,11 @@ pub fn decode_frame_on(jpeg: &[u8], out: &mut [u8], threads: usize) -> Result<()
 /// the working image.
 pub fn decode_scaled(jpeg: &[u8], out: &mut [u8]) -> Result<(), DecodeError> {
     let mut decoder = jpeg_decoder::Decoder::new(jpeg);
-    decoder.read_info().map_err(|e| DecodeError::Jpeg(e.to_string()))?;
+    decoder.read_info().map_err(|e| DecodeError::Fallback(e.to_string()))?;
     let (want_w, want_h) = wanted();
-    let (w, h) = decoder.scale(want_w as u16, want_h as u16).map_err(|e| DecodeError::Jpeg(e.to_string()))?;
-    let pixels = decoder.decode().map_err(|e| DecodeError::Jpeg(e.to_string()))?;
-    let format = decoder.info().map(|i| i.pixel_format).ok_or_else(|| DecodeError::Jpeg("no image info".into()))?;
+    let (w, h) = decoder.scale(want_w as u16, want_h as u16).map_err(|e| DecodeError::Fallback(e.to_string()))?;
+    let pixels = decoder.decode().map_err(|e| DecodeError::Fallback(e.to_string()))?;
+    let format = decoder.info().map(|i| i.pixel_format).ok_or_else(|| DecodeError::Fallback("no image info".into()))?;
     let channels = match format {
         jpeg_decoder::PixelFormat::RGB24 => 3,
         jpeg_decoder::PixelFormat::L8 => 1,
@@ -130,8 +133,8 @@ mod tests {
     #[test]
     fn garbage_is_an_error_not_a_panic() {
         let mut out = vec![0u8; 320 * 240 * 3];
-        assert!(matches!(decode_frame(b"not a jpeg", &mut out), Err(DecodeError::Jpeg(_))));
-        assert!(matches!(decode_frame(&[], &mut out), Err(DecodeError::Jpeg(_))));
+        assert_eq!(decode_frame(b"not a jpeg", &mut out), Err(DecodeError::Jpeg(jpeg::DecodeError::NotJpeg)));
+        assert_eq!(decode_frame(&[], &mut out), Err(DecodeError::Jpeg(jpeg::DecodeError::NotJpeg)));
     }
 
     #[test]

@@ -7,7 +7,7 @@ pub mod decode;
 pub mod discovery;
 pub mod gelsight;
 pub mod import;
-pub mod quarter;
+pub mod jpeg;
 pub mod recording;
 pub mod replay;
 
@@ -97,7 +97,7 @@ pub enum SensorError {
     ReplayEnded { dir: std::path::PathBuf, frames: usize },
     /// A simulated camera's frame that its decoder refused (the real sensor's path).
     #[error("tactile sensor lost: the simulated camera's frame did not decode: {0}")]
-    Decode(String),
+    Decode(#[from] decode::DecodeError),
     #[error("tactile sensor lost: simulated GelSight Mini unplugged (injected fault)")]
     Unplugged,
 }

@@ -263,7 +263,7 @@ impl VirtualCamera {
         if decoded.is_ok() {
             keep(tap, clock, &frame);
         }
-        let frame = decoded.map(|()| frame).map_err(|e| SensorError::Decode(e.to_string()));
+        let frame = decoded.map(|()| frame).map_err(SensorError::Decode);
         path.in_flight.push_back((frame, ready));
     }
 }

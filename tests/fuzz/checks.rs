@@ -5,6 +5,7 @@
 use sixthfinger::api::stream::{requested_fps, MAX_FPS};
 use sixthfinger::config::Config;
 use sixthfinger::sensor::import::parse_labels;
+use sixthfinger::sensor::jpeg;
 use sixthfinger::sensor::recording::Recording;
 use sixthfinger::servo::protocol::Decoder;
 use std::path::{Component, Path};
@@ -52,6 +53,20 @@ pub fn recording_reader(data: &[u8]) {
     if let Ok(recording) = Recording::parse(Path::new("fuzz"), meta, csv, mjpeg.to_vec()) {
         for i in 0..recording.index.len() {
             let _ = recording.jpeg(i);
+        }
+    }
+}
+
+/// Any bytes as a camera frame for the quarter-size JPEG decoder, on one to three threads: an
+/// image as large as its header says, or a typed error; never a panic or a hang.
+pub fn jpeg(data: &[u8]) {
+    let threads = 1 + data.len() % 3;
+    if let Ok(image) = jpeg::decode(data, threads, (0, 0)) {
+        let (width, rows) = (image.width(), image.rows());
+        assert_eq!(image.pixels().len(), width * rows * image.channels());
+        if width > 0 && rows > 0 {
+            let mut mean = [0u8; 3];
+            image.box_filter(&[(0, width)], &[(0, rows)], &mut mean);
         }
     }
 }

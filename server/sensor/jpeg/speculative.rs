@@ -22,7 +22,9 @@
 //! error after a meeting — is decoded again serially, which also gives the error a corrupt frame
 //! deserves.
 
-use super::{block, decode_segments, outputs, Bits, Frame, Huffman, QuarterError};
+use super::entropy::{block, decode_segments, outputs, Bits, Huffman};
+use super::header::Frame;
+use super::DecodeError;
 use std::sync::atomic::{AtomicI64, AtomicUsize, Ordering};
 use std::sync::mpsc::{channel, Receiver, Sender};
 use std::sync::Mutex;
@@ -109,7 +111,7 @@ struct Piece {
 /// Decodes the interval `data` (a frame's whole scan) into `coarse`, as
 /// [`decode_segments`] would (as many MCUs as it holds), on `threads` threads; returns how many
 /// pieces made it up (1 where it was decoded again serially).
-pub(super) fn decode(frame: &Frame, data: &[u8], threads: usize, coarse: &mut [u8]) -> Result<usize, QuarterError> {
+pub(super) fn decode(frame: &Frame, data: &[u8], threads: usize, coarse: &mut [u8]) -> Result<usize, DecodeError> {
     let tables = frame.tables()?;
     let total_bits = unstuffed(data) as u64 * 8;
     let wanted = coarse.len() / 4;
@@ -131,10 +133,12 @@ pub(super) fn decode(frame: &Frame, data: &[u8], threads: usize, coarse: &mut [u
         .collect();
     // The guesses on threads of their own, the first piece on this one.
     let first = jobs.remove(0);
-    let pieces: Vec<Result<Piece, QuarterError>> = std::thread::scope(|scope| {
+    let pieces: Vec<Result<Piece, DecodeError>> = std::thread::scope(|scope| {
         let guesses: Vec<_> = jobs.into_iter().map(|job| scope.spawn(job)).collect();
         let first = first();
-        let guesses = guesses.into_iter().map(|h| h.join().unwrap_or(Err(super::Corrupt("a decoder thread panicked"))));
+        let guesses = guesses
+            .into_iter()
+            .map(|h| h.join().unwrap_or(Err(super::DecodeError::Corrupt("a decoder thread panicked"))));
         std::iter::once(first).chain(guesses).collect()
     });
     // Only the first piece's decode is no guess: its error is the frame's.
@@ -202,7 +206,7 @@ fn decode_piece(
     next: Option<(u64, Receiver<Vec<Mark>>)>,
     publish: Option<Sender<Vec<Mark>>>,
     meetings: &Meetings,
-) -> Result<Piece, QuarterError> {
+) -> Result<Piece, DecodeError> {
     let Start { piece: index, first_bit, total_bits, wanted } = at;
     let guess = index > 0;
     let mut offset = (!guess).then_some(0);
