@@ -6,7 +6,7 @@
 use super::{AppError, AppState};
 use crate::auth::lease::{Holder, Lease, Taken};
 use crate::auth::limits::SignInLimits;
-use crate::auth::{accounts::NewAudit, audit::AuditLog, Accounts, Principal, Role};
+use crate::auth::{audit::AuditLog, audit_chain::NewAudit, Accounts, Principal, Role};
 use axum::extract::{ConnectInfo, MatchedPath, Request, State};
 use axum::http::{header, HeaderMap, Method, StatusCode};
 use axum::middleware::Next;

@@ -3,7 +3,7 @@
 use super::access::{address, AuditNote, Caller};
 use super::{ApiJson, ApiPath, ApiQuery, ApiResult, AppError, AppState};
 use crate::auth::lease::{Holder, Taken};
-use crate::auth::{accounts, Credential, Principal, Role};
+use crate::auth::{accounts, audit_chain, Credential, Principal, Role};
 use axum::extract::{Request, State};
 use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
@@ -348,7 +348,7 @@ pub struct AuditQuery {
 pub async fn audit(
     State(s): State<AppState>,
     ApiQuery(q): ApiQuery<AuditQuery>,
-) -> ApiResult<Json<Vec<accounts::AuditEntry>>> {
+) -> ApiResult<Json<Vec<audit_chain::AuditEntry>>> {
     let limit = q.limit.unwrap_or(100);
     if !(1..=1000).contains(&limit) {
         return Err(AppError::invalid("limit", format!("limit must be between 1 and 1000, got {limit}")));

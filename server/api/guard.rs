@@ -168,7 +168,7 @@ impl Guard {
         } else {
             String::new()
         };
-        self.audit.record(crate::auth::accounts::NewAudit {
+        self.audit.record(crate::auth::audit_chain::NewAudit {
             actor: "-".into(),
             role: None,
             address,

@@ -4,7 +4,7 @@
 
 use super::access::{self, Caller};
 use super::{AppError, AppState};
-use crate::auth::{accounts, digest, Principal, Role};
+use crate::auth::{accounts, audit_chain, digest, Principal, Role};
 use crate::perception::detector_set::Status;
 use askama::Template;
 use askama_web::WebTemplate;
@@ -286,7 +286,7 @@ pub async fn first_run(State(s): State<AppState>, Query(q): Query<FirstRunQuery>
     match s.access.accounts.first_admin("admin", &address).await {
         Ok(Some((secret, p))) => {
             end_first_run(&s);
-            let entry = accounts::NewAudit {
+            let entry = audit_chain::NewAudit {
                 actor: p.label(),
                 role: Some(p.role),
                 address,

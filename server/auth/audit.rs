@@ -2,7 +2,8 @@
 //! the disk (an e-stop's answer must not wait on a busy database). Reading the log first lets
 //! the writer catch up, so an admin sees every line written before they asked.
 
-use super::accounts::{Accounts, NewAudit};
+use super::accounts::Accounts;
+use super::audit_chain::NewAudit;
 use tokio::sync::{mpsc, oneshot};
 
 /// Lines waiting at most; beyond it (the database has been stuck for long), lines are dropped

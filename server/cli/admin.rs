@@ -4,7 +4,7 @@
 
 use anyhow::Context;
 use clap::{Args, Subcommand};
-use sixthfinger::auth::accounts::NewAudit;
+use sixthfinger::auth::audit_chain::NewAudit;
 use sixthfinger::auth::{Accounts, Role};
 use sixthfinger::config::Config;
 use sixthfinger::store::Store;

@@ -305,7 +305,7 @@ impl ButtonSink for ControlSink {
             ButtonOutcome::Released(_) => "grasp release",
             ButtonOutcome::Ignored(_) => return,
         };
-        self.audit.record(crate::auth::accounts::NewAudit {
+        self.audit.record(crate::auth::audit_chain::NewAudit {
             actor: "patient's button".into(),
             role: None,
             address: self.device.clone(),
@@ -338,7 +338,7 @@ impl ButtonSink for ControlSink {
                 (None, true) => ("button plugged", link.detail.clone()),
                 (None, false) => ("button unplugged", link.detail.clone()),
             };
-            self.audit.record(crate::auth::accounts::NewAudit {
+            self.audit.record(crate::auth::audit_chain::NewAudit {
                 actor: "patient's button".into(),
                 role: None,
                 address: "-".into(),
