@@ -76,10 +76,10 @@ async fn pouring_into_a_held_cup_raises_the_grip_until_it_holds() {
     // The tactile path's latency from each frame's capture, as the dashboard shows it.
     let latency = s.state().await["latency"].clone();
     assert!(latency["frames"].as_u64().unwrap() > 10, "{latency}");
-    let decision = latency["decision_ms_median"].as_f64().unwrap();
+    let decision = latency["capture_to_decision_ms_median"].as_f64().unwrap();
     assert!(decision > 0.0 && decision < 100.0, "capture → decision within a few ticks: {latency}");
     assert!(latency["grip_changes"].as_u64().unwrap() >= 3, "the touch and two force steps at least: {latency}");
-    let servo = latency["servo_ms_median"].as_f64().unwrap();
+    let servo = latency["capture_to_servo_ms_median"].as_f64().unwrap();
     assert!(servo > 0.0 && servo < 100.0, "capture → servo write within a few ticks: {latency}");
     // The whole reflex, from the simulator's physical slip onset to the raised grip on the servo: a
     // pour's load surge can decide it on the frame the slide begins in (docs/evaluation.md), an
@@ -177,7 +177,7 @@ async fn a_frame_is_perceived_when_it_arrives_not_at_the_next_tick() {
     let frames = |t: &serde_json::Value| t["latency"]["frames"].as_u64().unwrap_or(0);
     let t = s.wait_for(5.0, "20 frames perceived", |t| frames(t) >= 20).await;
     let latency = &t["latency"];
-    let median = latency["decision_ms_median"].as_f64().unwrap();
+    let median = latency["capture_to_decision_ms_median"].as_f64().unwrap();
     assert!(median < 20.0, "capture → decision waited for a tick: {latency}");
     // The loop still ticks on its period between frames, and once more for each frame: two
     // ticks a frame (100 ms, then 30), not a loop that spins.

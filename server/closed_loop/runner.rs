@@ -249,7 +249,7 @@ pub(super) fn object_series(options: &Options, index: usize, pours: usize) -> Re
         if latency.frames > 0 {
             path.rating_ms.push(latency.perception_ms_median);
             path.rating_ms_p99.push(latency.perception_ms_p99);
-            path.decision_ms.push(latency.decision_ms_median);
+            path.decision_ms.push(latency.capture_to_decision_ms_median);
         }
     }
     if let Some(stats) = &rig.path {

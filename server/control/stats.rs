@@ -32,14 +32,14 @@ pub struct LatencyStats {
     pub perception_ms_p99: f64,
     /// Capture → decision: the frame's percept is ready on the control thread (capture thread,
     /// decode, rating thread, hand-overs).
-    pub decision_ms_median: f64,
-    pub decision_ms_p99: f64,
+    pub capture_to_decision_ms_median: f64,
+    pub capture_to_decision_ms_p99: f64,
     /// Frames in the window.
     pub frames: usize,
     /// Capture → servo: a grip change the frame prompted (touch, force step) is written to the
     /// servo. `None` until the first such change.
-    pub servo_ms_median: Option<f64>,
-    pub servo_ms_p99: Option<f64>,
+    pub capture_to_servo_ms_median: Option<f64>,
+    pub capture_to_servo_ms_p99: Option<f64>,
     /// Grip changes in the window.
     pub grip_changes: usize,
     /// Physical slip onset (between frames, where the source knows it) → the first grip raise
@@ -235,11 +235,11 @@ impl LatencyRecorder {
         LatencyStats {
             perception_ms_median: pm,
             perception_ms_p99: p99,
-            decision_ms_median: dm,
-            decision_ms_p99: d99,
+            capture_to_decision_ms_median: dm,
+            capture_to_decision_ms_p99: d99,
             frames: self.perception.values.len(),
-            servo_ms_median: (changes > 0).then_some(sm),
-            servo_ms_p99: (changes > 0).then_some(s99),
+            capture_to_servo_ms_median: (changes > 0).then_some(sm),
+            capture_to_servo_ms_p99: (changes > 0).then_some(s99),
             grip_changes: changes,
             slip_reaction_ms_median: (answered > 0).then_some(rm),
             slip_reaction_ms_p99: (answered > 0).then_some(r99),
@@ -296,7 +296,7 @@ mod tests {
     #[test]
     fn latency_of_frames_and_grip_changes() {
         let mut r = LatencyRecorder::default();
-        assert_eq!(r.stats().servo_ms_median, None, "no grip change yet");
+        assert_eq!(r.stats().capture_to_servo_ms_median, None, "no grip change yet");
         for i in 1..=FRAME_WINDOW as u64 + 50 {
             r.frame(Duration::from_millis(1 + i % 2), Duration::from_millis(10 + i % 10));
         }
@@ -304,8 +304,8 @@ mod tests {
         let s = r.stats();
         assert_eq!(s.frames, FRAME_WINDOW);
         assert_eq!((s.perception_ms_median, s.perception_ms_p99), (1.0, 2.0));
-        assert_eq!((s.decision_ms_median, s.decision_ms_p99), (14.0, 19.0));
-        assert_eq!((s.servo_ms_median, s.grip_changes), (Some(12.0), 1));
+        assert_eq!((s.capture_to_decision_ms_median, s.capture_to_decision_ms_p99), (14.0, 19.0));
+        assert_eq!((s.capture_to_servo_ms_median, s.grip_changes), (Some(12.0), 1));
     }
 
     #[test]

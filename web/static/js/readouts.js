@@ -77,11 +77,11 @@ function renderFooter(t) {
   const l = t.latency;
   if (l && l.frames > 0) {
     const ms = (m, p) => `${m.toFixed(1)} / ${p.toFixed(1)} ms`;
-    const servo = l.servo_ms_median == null ? "–" : ms(l.servo_ms_median, l.servo_ms_p99);
+    const servo = l.capture_to_servo_ms_median == null ? "–" : ms(l.capture_to_servo_ms_median, l.capture_to_servo_ms_p99);
     // The reflex from the physical slip onset to the raised grip, where the sensor knows the
     // truth (the simulator); the other two count from the capture of a frame.
     const reflex = l.slip_reaction_ms_median == null ? "" : ` · slip onset → grip ${ms(l.slip_reaction_ms_median, l.slip_reaction_ms_p99)}`;
-    setText($("latency"), `from capture: decision ${ms(l.decision_ms_median, l.decision_ms_p99)} · servo ${servo}${reflex}`);
+    setText($("latency"), `from capture: decision ${ms(l.capture_to_decision_ms_median, l.capture_to_decision_ms_p99)} · servo ${servo}${reflex}`);
     setText($("rating"), `${ms(l.perception_ms_median, l.perception_ms_p99)} · ${l.frames_dropped} skipped`);
     $("rating").classList.toggle("warn", l.frames_dropped > 0);
   }
