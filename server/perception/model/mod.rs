@@ -16,8 +16,8 @@
 //! copied; the GRU copies its next state into its own), and the clip model keeps its past frames
 //! in a ring allocated at load: our per-frame code allocates nothing (tested below). tract itself
 //! allocates every node's output on every run, and some nodes more: that we cannot remove
-//! without changing tract. What we could, we did (see [`rewrite`] and the clip model's export,
-//! `models/train/small_matmuls.py`); the counts per frame are in `models/MODEL_CARD.md`.
+//! without changing tract; the clip model's export keeps its graph small
+//! (`models/train/small_matmuls.py`), and the counts per frame are in `models/MODEL_CARD.md`.
 
 mod rewrite;
 mod slip_fused;
@@ -104,7 +104,7 @@ fn load_parsed(
         model = model.with_input_fact(k, f32::fact(shape.iter().copied()).into()).map_err(err)?;
     }
     let optimised = model.into_optimized().map_err(err)?;
-    let plan = Arc::new(rewrite::rewrite(optimised).into_runnable().map_err(err)?);
+    let plan = Arc::new(rewrite::without_unicast_kernels(optimised).into_runnable().map_err(err)?);
     check(&plan, which).map_err(err)?;
     Ok((plan, which))
 }
@@ -164,15 +164,13 @@ fn logit_of(out: &[TValue]) -> TractResult<f32> {
 
 #[cfg(test)]
 mod tests {
-    use super::rewrite::{without_unicast_kernels, AxisRange, AxisReduce, Broadcast};
+    use super::rewrite::without_unicast_kernels;
     use super::*;
     use crate::alloc_count::allocations;
     use crate::perception::{Percept, Perception, SlipDetector, TouchDetector};
     use crate::sensor::Frame;
     use crate::sim::physics::ContactState;
-    use tract_onnx::tract_core::ops::array::{Gather, Slice};
-    use tract_onnx::tract_core::ops::binary::TypedBinOp;
-    use tract_onnx::tract_core::ops::nn::{Reduce, Reducer};
+    use tract_onnx::tract_core::ops::binary::OptBinUnicast;
 
     fn model(name: &str) -> std::path::PathBuf {
         crate::eval::default_models_dir().join(name)
@@ -256,34 +254,41 @@ mod tests {
         assert!(rated[4..].iter().any(|p| p.slip != rated[4].slip), "the slip rating never changed");
     }
 
+    /// The one correctness fix among the rewrites: tract 0.21's `OptBinUnicast` kernel still
+    /// panics on the clip model's written-out layer norm. When a tract upgrade fixes it, this
+    /// fails, and `without_unicast_kernels` (and this test) can go.
     #[test]
-    fn the_clip_plan_runs_the_loaders_own_ops_and_computes_the_same() {
+    fn tracts_unicast_kernel_still_fails_on_the_clip_models_layer_norm() {
         let path = model("slip_timesformer.onnx");
-        let mut clip = WindowSlip::load(&path).unwrap();
-        let nodes = clip.plan.model().nodes();
-        assert!(nodes.iter().all(|n| n
-            .op_as::<Reduce>()
-            .is_none_or(|r| r.axes.len() > 1 || !matches!(r.reducer, Reducer::Max | Reducer::Sum))));
-        let replaced = nodes.iter().filter(|n| n.op_as::<AxisReduce>().is_some()).count();
-        assert!(replaced >= 4, "the four softmax maxima at least, got {replaced}");
-        let generic = nodes.iter().filter(|n| n.op_as::<TypedBinOp>().is_some_and(|b| b.0.name() == "Mul")).count();
-        let broadcasts = nodes.iter().filter(|n| n.op_as::<Broadcast>().is_some()).count();
-        assert_eq!(generic, 0, "every f32 Mul runs as Broadcast");
-        assert!(broadcasts >= 10, "the layer norms' and the time attention's products at least, got {broadcasts}");
-        let ranges = nodes.iter().filter(|n| n.op_as::<AxisRange>().is_some()).count();
-        assert!(
-            nodes.iter().all(|n| !n.op_is::<Slice>() && !n.op_is::<Gather>()),
-            "every slice and pick is copied in runs"
-        );
-        assert!(ranges >= 13, "the attention's twelve slices and the pick of the last frame's tokens, got {ranges}");
-        // The same file planned by tract alone (but for the unicast kernel it cannot run).
+        let clip = WindowSlip::load(&path).unwrap();
         let shape = [1, clip.spec().frames, 3, 48, 64];
         let mut m = tract_onnx::onnx().model_for_path(&path).unwrap();
         m = m.with_input_fact(0, f32::fact(shape).into()).unwrap();
-        let plain: Plan = Arc::new(without_unicast_kernels(m.into_optimized().unwrap()).into_runnable().unwrap());
+        let optimised = m.into_optimized().unwrap();
+        let unicast = optimised.nodes().iter().filter(|n| n.op_is::<OptBinUnicast>()).count();
+        assert!(unicast > 0, "tract no longer plans OptBinUnicast here: without_unicast_kernels patches nothing");
+        let plain: Plan = Arc::new(optimised.into_runnable().unwrap());
+        let failed = run_logit(&plain, &[&clip.input]).expect_err(
+            "tract now runs its unicast kernel on the clip model: without_unicast_kernels can go \
+             (docs/architecture.md, upstream candidates)",
+        );
+        assert!(format!("{failed:#}").contains("panic"), "{failed:#}");
+        let fixed: Plan = Arc::new(without_unicast_kernels(plain.model().clone()).into_runnable().unwrap());
+        assert!(run_logit(&fixed, &[&clip.input]).unwrap().is_finite());
+    }
+
+    #[test]
+    fn the_fixed_clip_plan_computes_what_tracts_unoptimised_plan_computes() {
+        let path = model("slip_timesformer.onnx");
+        let mut clip = WindowSlip::load(&path).unwrap();
+        let shape = [1, clip.spec().frames, 3, 48, 64];
+        let mut m = tract_onnx::onnx().model_for_path(&path).unwrap();
+        m = m.with_input_fact(0, f32::fact(shape).into()).unwrap();
+        // Typed and decluttered, not optimised: tract's reference ops, no unicast kernel.
+        let reference: Plan = Arc::new(m.into_typed().unwrap().into_decluttered().unwrap().into_runnable().unwrap());
         for (i, frame) in grasp().iter().enumerate() {
             let ours = clip.logit(frame).unwrap();
-            let theirs = run_logit(&plain, &[&clip.input]).unwrap();
+            let theirs = run_logit(&reference, &[&clip.input]).unwrap();
             assert!((ours - theirs).abs() < 1e-4 * (1.0 + theirs.abs()), "frame {i}: {ours} against tract's {theirs}");
         }
     }
