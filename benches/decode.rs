@@ -12,20 +12,17 @@
 #[path = "../tests/common/camera_jpeg.rs"]
 mod camera_jpeg;
 
+#[path = "common/report.rs"]
+mod report;
 #[path = "common/timing.rs"]
 mod timing;
+use report::Report;
 use timing::times_ms;
 
 use sixthfinger::sensor::decode::{decode_frame_on, decode_scaled};
 use std::time::Instant;
 
 const RUNS: usize = 31;
-
-fn row(name: &str, ms: &[f64]) -> f64 {
-    let (median, p99) = (ms[ms.len() / 2], ms[ms.len() * 99 / 100]);
-    println!("  {name:58} {median:6.2} ms (p99 {p99:6.2})");
-    median
-}
 
 /// Frames per second of `decode` run back to back on `streams` threads at once.
 fn throughput(streams: usize, decode: impl Fn() + Sync) -> f64 {
@@ -59,31 +56,15 @@ fn main() {
     decode_scaled(&plain, &mut out).unwrap();
     let before = camera_jpeg::psnr(&out, &full_image);
 
-    println!("latency, one frame alone (median, p99)");
     let mut buf = vec![0u8; 320 * 240 * 3];
-    let q1 = row("quarter decoder, 1 thread", &times_ms(RUNS, || decode_frame_on(&plain, &mut buf, 1).unwrap()));
-    let q1b = row(
-        "quarter decoder, no markers, cut in 2 pieces on 2 threads",
-        &times_ms(RUNS, || decode_frame_on(&plain, &mut buf, 2).unwrap()),
-    );
-    let q2 = row(
-        "quarter decoder, restart intervals on 2 threads",
-        &times_ms(RUNS, || decode_frame_on(&restarts, &mut buf, 2).unwrap()),
-    );
-    let jd = row(
-        "jpeg-decoder at 1/4 + crop + box filter (before)",
-        &times_ms(RUNS, || decode_scaled(&plain, &mut buf).unwrap()),
-    );
-    let full = row(
-        "full decode + crop + resize (image crate)",
-        &times_ms(11, || {
-            camera_jpeg::full_decode_resize(&plain);
-        }),
-    );
-    #[cfg(feature = "bench-turbojpeg")]
-    turbo(&plain);
+    let q1 = times_ms(RUNS, || decode_frame_on(&plain, &mut buf, 1).unwrap());
+    let q1b = times_ms(RUNS, || decode_frame_on(&plain, &mut buf, 2).unwrap());
+    let q2 = times_ms(RUNS, || decode_frame_on(&restarts, &mut buf, 2).unwrap());
+    let jd = times_ms(RUNS, || decode_scaled(&plain, &mut buf).unwrap());
+    let full = times_ms(11, || {
+        camera_jpeg::full_decode_resize(&plain);
+    });
 
-    println!("throughput, both cores busy");
     let one = |jpeg: &[u8], threads: usize| {
         let mut o = vec![0u8; 320 * 240 * 3];
         decode_frame_on(jpeg, &mut o, threads).unwrap();
@@ -95,27 +76,35 @@ fn main() {
         let mut o = vec![0u8; 320 * 240 * 3];
         decode_scaled(&plain, &mut o).unwrap();
     });
-    println!("  {:58} {t_plain:6.1} fps", "quarter decoder, two frames at once");
-    println!("  {:58} {t_pieces:6.1} fps", "quarter decoder, one frame's 2 pieces on 2 threads");
-    println!("  {:58} {t_dri:6.1} fps", "quarter decoder, one frame's intervals on 2 threads");
-    println!("  {:58} {t_before:6.1} fps", "jpeg-decoder at 1/4, two frames at once (before)");
-    println!(
-        "speed-up over jpeg-decoder at 1/4: {:.2}× on one thread, {:.2}× in pieces on two, {:.2}× with restart markers on two; full decode {:.1}× slower",
-        jd / q1,
-        jd / q1b,
-        jd / q2,
-        full / q1
+
+    let mut report = Report::new(
+        "decode",
+        "cargo bench --bench decode",
+        &["one 3280×2464 frame → 320×240", "median", "p99", "frames/s, both cores busy", "against a full decode"],
     );
+    let fps = |f: f64| format!("{f:.1}");
+    let db = |d: f64| format!("{d:.1} dB");
+    report.timing("quarter decoder, 1 thread (2 frames at once)", &q1, &[fps(t_plain), db(agreement[0])]);
+    report.timing("quarter decoder, no markers, 2 pieces on 2 threads", &q1b, &[fps(t_pieces), db(agreement[0])]);
+    report.timing("quarter decoder, restart intervals on 2 threads", &q2, &[fps(t_dri), db(agreement[1])]);
+    report.timing("jpeg-decoder at 1/4 + crop + box filter", &jd, &[fps(t_before), db(before)]);
+    report.timing("full decode + crop + resize (image crate)", &full, &["—".into(), "the reference".into()]);
+    #[cfg(feature = "bench-turbojpeg")]
+    turbo(&plain, &mut report);
+    let median = |ms: &[f64]| ms[ms.len() / 2];
     println!(
-        "working image against full decode + resize: {:.1} dB (no markers), {:.1} dB (markers); jpeg-decoder at 1/4: {before:.1} dB",
-        agreement[0], agreement[1]
+        "speed-up over jpeg-decoder at 1/4: {:.2}× on one thread, {:.2}× in pieces on two, {:.2}× with restart markers on two",
+        median(&jd) / median(&q1),
+        median(&jd) / median(&q1b),
+        median(&jd) / median(&q2),
     );
+    report.write();
 }
 
 /// libjpeg-turbo through the `turbojpeg` crate (TurboJPEG 2 API: it scales to fit the
 /// destination), decode only.
 #[cfg(feature = "bench-turbojpeg")]
-fn turbo(jpeg: &[u8]) {
+fn turbo(jpeg: &[u8], report: &mut Report) {
     let mut dec = turbojpeg::Decompressor::new().unwrap();
     for den in [4, 8] {
         let (w, h) = (3280 / den, 2464 / den);
@@ -126,9 +115,10 @@ fn turbo(jpeg: &[u8]) {
             height: h,
             format: turbojpeg::PixelFormat::RGB,
         };
-        row(
+        report.timing(
             &format!("libjpeg-turbo at 1/{den}, decode only (no crop, no filter)"),
             &times_ms(RUNS, || dec.decompress(jpeg, img.as_deref_mut()).unwrap()),
+            &["—".into(), "—".into()],
         );
     }
 }

@@ -9,8 +9,11 @@
 //! fused rows run once more with a rendered slide after the real frames, timed apart on the
 //! frames its GRUs are sure of (where the clip transformer does not run) and on the others.
 
+#[path = "common/report.rs"]
+mod report;
 #[path = "common/timing.rs"]
 mod timing;
+use report::{quantile, Report};
 use timing::times_ms;
 
 use sixthfinger::perception::baseline::{DiffTouch, MarkerFlowSlip};
@@ -31,6 +34,11 @@ fn main() {
     let models = root.join("models");
     let n = frames.len() * PASSES;
     println!("{} real 320×240 frames × {PASSES} passes, per frame, one thread", frames.len());
+    let mut report = Report::new(
+        "models",
+        "taskset -c 0 cargo bench --bench models",
+        &["per frame, one core", "median", "p99", "against a frame copy"],
+    );
 
     let mut out = vec![0u8; frames[0].rgb.len()];
     let mut i = 0;
@@ -39,7 +47,7 @@ fn main() {
         i += 1;
     });
     let copy_median = copy[copy.len() / 2];
-    row("baseline: copying one frame", &copy, copy_median);
+    row(&mut report, "baseline: copying one frame", &copy, copy_median);
 
     let mut means = vec![0f32; 3 * (240 / TOUCH_BLOCK) * (320 / TOUCH_BLOCK)];
     let mut i = 0;
@@ -47,64 +55,80 @@ fn main() {
         block_mean(black_box(&frames[i % frames.len()]), TOUCH_BLOCK, &mut means).unwrap();
         i += 1;
     });
-    row("5×5 block means (the models' input)", &pre, copy_median);
+    row(&mut report, "5×5 block means (the models' input)", &pre, copy_median);
 
     let mut diff = DiffTouch::new();
     row(
+        &mut report,
         "touch diff-baseline",
         &stream(&frames, &mut diff, |d, f| d.set_reference(f), |d, f| d.touch_probability(f)),
         copy_median,
     );
     match LearnedTouch::load(&models.join("touch.onnx")) {
         Ok(mut cnn) => row(
+            &mut report,
             "touch touch-cnn (block means + CNN)",
             &stream(&frames, &mut cnn, |d, f| d.set_reference(f), |d, f| d.touch_probability(f)),
             copy_median,
         ),
-        Err(e) => skipped("touch-cnn", e),
+        Err(e) => skipped(&mut report, "touch-cnn", e),
     }
     let mut flow = MarkerFlowSlip::new();
     row(
+        &mut report,
         "slip marker-flow-baseline",
         &stream(&frames, &mut flow, |d, _| d.reset(), |d, f| d.slip_probability(f)),
         copy_median,
     );
     match LearnedSlip::load(&models.join("slip.onnx")) {
         Ok(mut gru) => row(
+            &mut report,
             "slip slip-gru (features + GRU step)",
             &stream(&frames, &mut gru, |d, _| d.reset(), |d, f| d.slip_probability(f)),
             copy_median,
         ),
-        Err(e) => skipped("slip-gru", e),
+        Err(e) => skipped(&mut report, "slip-gru", e),
     }
     match WindowSlip::load(&models.join("slip_timesformer.onnx")) {
         Ok(mut clip) => {
             let s = clip.spec();
             let label = format!("slip slip-timesformer ({}×{} clip, block {})", s.frames, s.stride, s.block);
-            row(&label, &stream(&frames, &mut clip, |d, _| d.reset(), |d, f| d.slip_probability(f)), copy_median)
+            row(
+                &mut report,
+                &label,
+                &stream(&frames, &mut clip, |d, _| d.reset(), |d, f| d.slip_probability(f)),
+                copy_median,
+            )
         }
-        Err(e) => skipped("slip-timesformer", e),
+        Err(e) => skipped(&mut report, "slip-timesformer", e),
     }
-    fused(&frames, &models.join("slip.onnx"), &models.join("slip_timesformer.onnx"), "", copy_median);
+    fused(&mut report, &frames, &models.join("slip.onnx"), &models.join("slip_timesformer.onnx"), "", copy_median);
     // Candidate clip models (not shipped), to price an export before it replaces the shipped one.
     for path in std::env::var("BENCH_CLIP_MODELS").unwrap_or_default().split(':').filter(|p| !p.is_empty()) {
         let path = Path::new(path);
         match WindowSlip::load(path) {
             Ok(mut clip) => {
                 let label = format!("slip candidate {}", path.display());
-                row(&label, &stream(&frames, &mut clip, |d, _| d.reset(), |d, f| d.slip_probability(f)), copy_median)
+                row(
+                    &mut report,
+                    &label,
+                    &stream(&frames, &mut clip, |d, _| d.reset(), |d, f| d.slip_probability(f)),
+                    copy_median,
+                )
             }
-            Err(e) => skipped("candidate", e),
+            Err(e) => skipped(&mut report, "candidate", e),
         }
-        fused(&frames, &models.join("slip.onnx"), path, &format!(" with {}", path.display()), copy_median);
+        fused(&mut report, &frames, &models.join("slip.onnx"), path, &format!(" with {}", path.display()), copy_median);
     }
+    report.write();
 }
 
 /// The fused detector of the GRU `gru` and the clip model `clip`.
-fn fused(frames: &[Frame], gru: &Path, clip: &Path, which: &str, copy_median: f64) {
+fn fused(report: &mut Report, frames: &[Frame], gru: &Path, clip: &Path, which: &str, copy_median: f64) {
     match LearnedSlip::load(gru).and_then(|gru| Ok(FusedSlip::new(gru, WindowSlip::load(clip)?))) {
         Ok(mut fused) => {
             row(
+                report,
                 &format!("slip slip-fused (GRU and clip model, mean){which}"),
                 &stream(frames, &mut fused, |d, _| d.reset(), |d, f| d.slip_probability(f)),
                 copy_median,
@@ -114,12 +138,12 @@ fn fused(frames: &[Frame], gru: &Path, clip: &Path, which: &str, copy_median: f6
             let (sure, unsure) = by_sureness(&[frames, &sixthfinger::sim::gel::rendered_slide()], &mut fused);
             for (which_frames, ms) in [("sure", sure), ("not sure", unsure)] {
                 match ms.len() / PASSES {
-                    0 => println!("    + a rendered slide: no frame {which_frames}{which}"),
-                    n => row(&format!("    + a rendered slide: {n} {which_frames}{which}"), &ms, copy_median),
+                    0 => println!("  + a rendered slide: no frame {which_frames}{which}"),
+                    n => row(report, &format!("  + a rendered slide: {n} {which_frames}{which}"), &ms, copy_median),
                 }
             }
         }
-        Err(e) => skipped("slip-fused", e),
+        Err(e) => skipped(report, "slip-fused", e),
     }
 }
 
@@ -171,12 +195,10 @@ fn by_sureness(clips: &[&[Frame]], detector: &mut dyn SlipDetector) -> (Vec<f64>
     (sure, unsure)
 }
 
-fn row(name: &str, sorted_ms: &[f64], copy_median: f64) {
-    let at = |q: f64| sorted_ms[((sorted_ms.len() - 1) as f64 * q).round() as usize];
-    let median = at(0.5);
-    println!("  {name:<48} median {median:7.3} ms   p99 {:7.3} ms   ({:.0}× the copy)", at(0.99), median / copy_median);
+fn row(report: &mut Report, name: &str, sorted_ms: &[f64], copy_median: f64) {
+    report.timing(name, sorted_ms, &[format!("{:.0}×", quantile(sorted_ms, 0.5) / copy_median)]);
 }
 
-fn skipped(name: &str, e: ModelError) {
-    println!("  {name:<48} skipped: {e}");
+fn skipped(report: &mut Report, name: &str, e: ModelError) {
+    report.row(vec![name.to_string(), "skipped".into(), "—".into(), e.to_string()]);
 }

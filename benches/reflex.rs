@@ -6,7 +6,7 @@
 //! that the slips start at different phases of the frames and ticks.
 //!
 //! Run: `cargo bench --bench reflex` (release build, about a minute). The comparison rows, from
-//! the same run: capture → grip written (`servo_ms`, the finger's own delay without the detector)
+//! the same run: capture → grip written (`capture_to_servo_ms`, the finger's own delay without the detector)
 //! and one frame period (a frame the detector is sure of decides at once, any other on the second
 //! frame over the threshold). For scale,
 //! not measured here: the human slip reflex, 74 ± 9 ms (Johansson & Westling 1987).
@@ -14,7 +14,10 @@
 #[path = "../tests/common/mod.rs"]
 mod common;
 
+#[path = "common/report.rs"]
+mod report;
 use common::state_is;
+use report::Report;
 use serde_json::json;
 use std::time::Duration;
 
@@ -52,26 +55,39 @@ async fn main() {
     }
     let l = s.state().await["latency"].clone();
     let f = |k: &str| l[k].as_f64().unwrap();
-    println!("simulated reflex over {GRASPS} grasps with a slip (baseline detectors, 25 fps, 10 ms tick)");
-    println!(
-        "  physical slip onset → grip raised on the servo: median {:.1} ms, p99 {:.1} ms ({} answered, {} unanswered)",
-        f("slip_reaction_ms_median"),
-        f("slip_reaction_ms_p99"),
-        l["slips_answered"],
-        l["slips_unanswered"]
+    let mut report = Report::new(
+        "reflex",
+        "cargo bench --bench reflex",
+        &[&format!("simulated reflex, {GRASPS} grasps with a slip (baseline detectors)"), "median", "p99", "note"],
     );
-    println!("  grasps that ended before the grip was raised (object lost): {lost} of {GRASPS}");
-    println!(
-        "  baseline, capture → grip written (no detector delay): median {:.1} ms, p99 {:.1} ms",
-        f("servo_ms_median"),
-        f("servo_ms_p99")
-    );
-    println!("  one frame period (the wait for the first frame that shows the slip, 0–40 ms; an unsure slip waits for a second): 40.0 ms");
-    println!(
-        "  reaction − servo path = {:.1} ms ≈ {:.2} frame periods (the wait for the frame, and detection)",
-        f("slip_reaction_ms_median") - f("servo_ms_median"),
-        (f("slip_reaction_ms_median") - f("servo_ms_median")) / 40.0
-    );
-    println!("  for scale: the human slip reflex, 74 ± 9 ms (Johansson & Westling 1987; not measured here)");
+    let cell = |v: f64| report::ms(v);
+    report.row(vec![
+        "physical slip onset → grip raised on the servo".into(),
+        cell(f("slip_reaction_ms_median")),
+        cell(f("slip_reaction_ms_p99")),
+        format!(
+            "{} answered, {} unanswered; {lost} of {GRASPS} objects lost before the grip rose",
+            l["slips_answered"], l["slips_unanswered"]
+        ),
+    ]);
+    report.row(vec![
+        "from capture: a frame → the grip change it prompted, written".into(),
+        cell(f("capture_to_servo_ms_median")),
+        cell(f("capture_to_servo_ms_p99")),
+        "the finger's own delay, without the wait for the frame or the detector".into(),
+    ]);
+    report.row(vec![
+        "one frame period".into(),
+        "40 ms".into(),
+        "—".into(),
+        "the wait for the first frame that shows the slip is 0–40 ms; an unsure slip waits for a second".into(),
+    ]);
+    report.row(vec![
+        "for scale: the human slip reflex".into(),
+        "74 ± 9 ms".into(),
+        "—".into(),
+        "Johansson & Westling 1987; not measured here".into(),
+    ]);
+    report.write();
     s.stop().await;
 }

@@ -12,14 +12,28 @@
 //! run. The grip settings are the shipped defaults (300 mA, steps scaled by slip severity).
 //! For scale, not measured here: the human slip reflex, 74 ± 9 ms (Johansson & Westling 1987).
 
+#[path = "common/report.rs"]
+mod report;
+use report::{ms, Report};
 use sixthfinger::closed_loop::{self, Options};
 
 fn main() {
     let env = |k: &str, d: u64| std::env::var(k).ok().and_then(|v| v.parse().ok()).unwrap_or(d);
     let (pours, seed) = (env("BENCH_POURS", 8) as usize, env("BENCH_SEED", 1));
     println!("{pours} pours into the held paper cup, seed {seed}, 25 fps, 10 ms tick, 1 thread");
-    println!(
-        "detector | frames | slip → grip median | p99 | answered / unanswered | slips by the frame that decided them | held | capture → decision | MJPEG | transfer | decode (p99) | rating (p99)"
+    let mut report = Report::new(
+        "reflex_real_path",
+        &format!("BENCH_POURS={pours} cargo bench --bench reflex_real_path"),
+        &[
+            "detector, frames",
+            "slip onset → grip raised, median",
+            "p99",
+            "answered / unanswered",
+            "slips by the frame that decided them",
+            "held",
+            "from capture: decision",
+            "per frame (medians)",
+        ],
     );
     for detector in ["baseline", "fused"] {
         for real_path in [false, true] {
@@ -33,29 +47,18 @@ fn main() {
                 ..Options::default()
             };
             let r = closed_loop::run(&options, |_| {}).expect("the closed loop runs");
-            let path = match &r.real_path {
-                Some(p) => format!(
-                    "{:5.0} kB | {:5.1} ms | {:5.1} ms ({:5.1}) | {:5.1} ms ({:5.1})",
-                    p.jpeg_kb_median,
-                    p.transfer_ms_median,
-                    p.decode_ms_median,
-                    p.decode_ms_p99,
-                    p.rating_ms_median,
-                    p.rating_ms_p99
-                ),
-                None => "ready 320×240 frames".into(),
-            };
-            println!(
-                "{detector:8} | {:9} | {:8.1} ms | {:6.1} ms | {:3} / {:3} | {:20} | {:.0} % | {:5.1} ms | {path}",
-                if real_path { "camera" } else { "simulator" },
-                r.latency_ms_median,
-                r.latency_ms_p99,
-                r.slips_answered,
-                r.slips_unanswered,
+            let path = r.real_path.as_ref().map_or("ready 320×240 frames".into(), |p| p.to_string());
+            report.row(vec![
+                format!("{detector}, {}", if real_path { "camera (MJPEG over USB, decoded)" } else { "simulator" }),
+                ms(r.latency_ms_median),
+                ms(r.latency_ms_p99),
+                format!("{} / {}", r.slips_answered, r.slips_unanswered),
                 r.answers_by_frames_said(),
-                r.pouring_success_rate * 100.0,
-                r.capture_to_decision_ms_median
-            );
+                format!("{:.0} %", r.pouring_success_rate * 100.0),
+                ms(r.capture_to_decision_ms_median),
+                path,
+            ]);
         }
     }
+    report.write();
 }

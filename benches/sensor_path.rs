@@ -5,8 +5,11 @@
 //! Run: `cargo bench --bench sensor_path`. Targets: render ≤ 4 ms per frame; recording well above
 //! the camera's 25 fps.
 
+#[path = "common/report.rs"]
+mod report;
 #[path = "common/timing.rs"]
 mod timing;
+use report::{ms, Report};
 use timing::median_ms;
 
 use sixthfinger::sensor::recording::{Meta, RecordingWriter};
@@ -22,8 +25,12 @@ fn main() {
     let copy = median_ms(501, || {
         out.copy_from_slice(std::hint::black_box(&src));
     });
-    println!("simulated GelSight frame, 320×240, one core, median of 301 renders");
-    println!("  baseline: copying one frame                      {copy:.3} ms");
+    let mut report = Report::new(
+        "sensor_path",
+        "cargo bench --bench sensor_path",
+        &["simulated 320×240 frame, one core", "median", "against the baseline"],
+    );
+    report.row(vec!["baseline: copying one frame".into(), ms(copy), "1×".into()]);
     let pressed = ContactState { normal_n: 4.0, shear_n: 1.5, stick_ratio: 0.6, ..Default::default() };
     let sliding =
         ContactState { normal_n: 4.0, shear_n: 1.9, slipping: true, slip_disp_m: 0.001, ..Default::default() };
@@ -44,7 +51,7 @@ fn main() {
             r.render(&c, t, &mut out);
         });
         worst = worst.max(ms);
-        println!("  {name:<24} render {ms:.3} ms  ({:.0}× the copy)", ms / copy);
+        report.row(vec![format!("render: {name}"), report::ms(ms), format!("{:.0}× the copy", ms / copy)]);
     }
     println!("  slowest: {worst:.3} ms per frame (target ≤ 4 ms)");
 
@@ -85,7 +92,14 @@ fn main() {
     raw_ms.sort_by(f64::total_cmp);
     let (rec, raw) = (rec_ms[runs / 2], raw_ms[runs / 2]);
     let fps = 250.0 / (rec / 1e3);
-    println!("recording 250 frames (10 s at 25 fps), median of {runs} runs");
-    println!("  recording writer (JPEG q92 + index + telemetry + fsync): {rec:.0} ms = {fps:.0} frames/s = {:.1}× real time, {:.0} kB/frame on disk", fps / 25.0, bytes as f64 / 250.0 / 1024.0);
-    println!("  baseline: raw RGB frames to disk + fsync:               {raw:.0} ms ({:.0} kB/frame)", 230.4);
+    report.row(vec!["baseline: 250 raw RGB frames to disk + fsync (230 kB a frame)".into(), ms(raw), "1×".into()]);
+    report.row(vec![
+        format!(
+            "recording writer, 250 frames (JPEG q92, index, telemetry, fsync; {:.0} kB a frame)",
+            bytes as f64 / 250.0 / 1024.0
+        ),
+        ms(rec),
+        format!("{fps:.0} frames/s, {:.1}× real time", fps / 25.0),
+    ]);
+    report.write();
 }

@@ -12,6 +12,9 @@ use sixthfinger::sim::Config as SimConfig;
 use sixthfinger::sim::{mx64::VirtualMx64, pty::PtyServo, Sim};
 use sixthfinger::units::Milliamps;
 use std::path::Path;
+#[path = "common/report.rs"]
+mod report;
+use report::{ms, Report};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -69,22 +72,23 @@ fn main() {
         .unwrap_or_else(|e| panic!("SDK benchmark output: {e}: {}", String::from_utf8_lossy(&out.stderr)));
     let f = |k: &str| sdk[k].as_f64().unwrap();
 
-    println!("servo I/O on a pty, {COUNT} transactions each (ms)");
-    println!("transaction             | ours median | ours p99 | SDK median | SDK p99 | SDK/ours (median)");
-    println!(
-        "READ 4 bytes            | {:11.4} | {:8.4} | {:10.4} | {:7.4} | {:.1}×",
-        ours_read.0,
-        ours_read.1,
-        f("read_median_ms"),
-        f("read_p99_ms"),
-        f("read_median_ms") / ours_read.0
+    let mut report = Report::new(
+        "servo",
+        "cargo bench --bench servo",
+        &[
+            &format!("servo I/O on a pty, {COUNT} transactions"),
+            "ours median",
+            "ours p99",
+            "ROBOTIS SDK median",
+            "SDK p99",
+            "SDK / ours (median)",
+        ],
     );
-    println!(
-        "tick: write + block read| {:11.4} | {:8.4} | {:10.4} | {:7.4} | {:.1}×",
-        ours_tick.0,
-        ours_tick.1,
-        f("tick_median_ms"),
-        f("tick_p99_ms"),
-        f("tick_median_ms") / ours_tick.0
-    );
+    for (name, ours, key) in
+        [("READ 4 bytes", ours_read, "read"), ("tick: Goal Current write + status-block read", ours_tick, "tick")]
+    {
+        let (median, p99) = (f(&format!("{key}_median_ms")), f(&format!("{key}_p99_ms")));
+        report.row(vec![name.into(), ms(ours.0), ms(ours.1), ms(median), ms(p99), format!("{:.1}×", median / ours.0)]);
+    }
+    report.write();
 }

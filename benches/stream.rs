@@ -14,6 +14,9 @@ use futures_util::StreamExt;
 use sixthfinger::perception::{DetectorChoice, DetectorSet};
 #[path = "../tests/common/mod.rs"]
 mod common;
+#[path = "common/report.rs"]
+mod report;
+use report::{ms, Report};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
@@ -23,14 +26,30 @@ const WINDOW: Duration = Duration::from_secs(10);
 
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
 async fn main() {
+    let mut report = Report::new(
+        "stream",
+        "cargo bench --bench stream",
+        &[
+            "detectors, load, time slice",
+            "viewers",
+            "tick period median",
+            "p99",
+            "busy median / p99",
+            "overruns",
+            "fps per viewer (min / median)",
+            "rating median / p99",
+            "frames skipped",
+        ],
+    );
     for detector in [DetectorSet::Baseline, DetectorSet::Fused] {
-        run(detector, &[0, 1, 10], false, true).await;
+        run(&mut report, detector, &[0, 1, 10], false, true).await;
     }
     let hogs = Hogs::start(2);
     for short_slice in [true, false, true, false] {
-        run(DetectorSet::Fused, &[10], true, short_slice).await;
+        run(&mut report, DetectorSet::Fused, &[10], true, short_slice).await;
     }
     drop(hogs);
+    report.write();
 }
 
 /// Threads that spin until dropped.
@@ -68,7 +87,7 @@ impl Drop for Hogs {
     }
 }
 
-async fn run(detector: DetectorSet, viewer_counts: &[usize], busy_cores: bool, short_slice: bool) {
+async fn run(report: &mut Report, detector: DetectorSet, viewer_counts: &[usize], busy_cores: bool, short_slice: bool) {
     let server = common::start_with(|c| {
         c.perception.detector = DetectorChoice::Fixed(detector);
         c.control.short_time_slice = short_slice;
@@ -79,10 +98,9 @@ async fn run(detector: DetectorSet, viewer_counts: &[usize], busy_cores: bool, s
     // Hold an object, so perception works on contact frames as in use.
     server.press("/api/v1/grasp/start").await;
 
-    let busy = if busy_cores { ", both cores busy beside the service" } else { "" };
-    let slice = if short_slice { "short time slice" } else { "the kernel's default time slice" };
-    println!("\n{} detectors{busy}, {slice}", detector.name());
-    println!("viewers | tick period median | tick period p99 | busy median | busy p99 | overruns | fps per viewer (min / median) | rating median / p99 | frames skipped");
+    let busy = if busy_cores { ", both cores busy beside it" } else { "" };
+    let slice = if short_slice { "short slice" } else { "default slice" };
+    let config = format!("{}{busy}, {slice}", detector.name());
     for &viewers in viewer_counts {
         let frames: Vec<Arc<AtomicUsize>> = (0..viewers).map(|_| Arc::new(AtomicUsize::new(0))).collect();
         let mut tasks = Vec::new();
@@ -113,17 +131,18 @@ async fn run(detector: DetectorSet, viewer_counts: &[usize], busy_cores: bool, s
         let ts = &t["tick_stats"];
         let fps_text =
             if fps.is_empty() { "—".to_string() } else { format!("{:.1} / {:.1}", fps[0], fps[fps.len() / 2]) };
-        println!(
-            "{viewers:7} | {:14.3} ms | {:12.3} ms | {:8.3} ms | {:5.3} ms | {:8} | {fps_text:29} | {:6.2} / {:6.2} ms | {}",
-            ts["period_ms_median"].as_f64().unwrap(),
-            ts["period_ms_p99"].as_f64().unwrap(),
-            ts["busy_ms_median"].as_f64().unwrap(),
-            ts["busy_ms_p99"].as_f64().unwrap(),
-            ts["overruns"].as_u64().unwrap() - overruns_before,
-            t["latency"]["perception_ms_median"].as_f64().unwrap(),
-            t["latency"]["perception_ms_p99"].as_f64().unwrap(),
-            t["latency"]["frames_dropped"].as_u64().unwrap() - dropped_before,
-        );
+        let f = |v: &serde_json::Value| v.as_f64().unwrap();
+        report.row(vec![
+            config.clone(),
+            viewers.to_string(),
+            ms(f(&ts["period_ms_median"])),
+            ms(f(&ts["period_ms_p99"])),
+            format!("{} / {}", ms(f(&ts["busy_ms_median"])), ms(f(&ts["busy_ms_p99"]))),
+            (ts["overruns"].as_u64().unwrap() - overruns_before).to_string(),
+            fps_text,
+            format!("{} / {}", ms(f(&t["latency"]["perception_ms_median"])), ms(f(&t["latency"]["perception_ms_p99"]))),
+            (t["latency"]["frames_dropped"].as_u64().unwrap() - dropped_before).to_string(),
+        ]);
         for task in tasks {
             task.abort();
         }

@@ -271,17 +271,7 @@ fn closed_loop(args: ClosedLoopArgs) -> anyhow::Result<()> {
     })?;
     eprintln!("{}", closed_loop_summary(&r));
     if let Some(p) = &r.real_path {
-        eprintln!(
-            "real sensor path over {} frames: {:.0} kB MJPEG, transfer {:.1} ms, decode {:.1} ms (p99 {:.1}), \
-             rating {:.1} ms (p99 {:.1}) (medians)",
-            p.frames,
-            p.jpeg_kb_median,
-            p.transfer_ms_median,
-            p.decode_ms_median,
-            p.decode_ms_p99,
-            p.rating_ms_median,
-            p.rating_ms_p99
-        );
+        eprintln!("real sensor path over {} frames: {p} (medians)", p.frames);
     }
     write_json(&r, &args.json)
 }

@@ -104,6 +104,23 @@ pub struct PathReport {
     pub rating_ms_p99: f64,
 }
 
+/// "338 kB MJPEG, transfer 13.9 ms, decode 7.9 ms (p99 9.1), rating 2.1 ms (p99 3.0)": medians,
+/// as `eval closed-loop --real-path` and the `reflex_real_path` bench say it.
+impl std::fmt::Display for PathReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{:.0} kB MJPEG, transfer {:.1} ms, decode {:.1} ms (p99 {:.1}), rating {:.1} ms (p99 {:.1})",
+            self.jpeg_kb_median,
+            self.transfer_ms_median,
+            self.decode_ms_median,
+            self.decode_ms_p99,
+            self.rating_ms_median,
+            self.rating_ms_p99
+        )
+    }
+}
+
 pub(super) fn median(v: &mut [f64]) -> f64 {
     percentile(v, 0.5)
 }
