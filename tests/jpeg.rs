@@ -3,24 +3,12 @@
 //! recording may use, with and without restart markers, at sizes that are no multiple of a
 //! block; and what it does with frames cut short, damaged or of a kind it leaves to others.
 
-use jpeg_encoder::{ColorType, Encoder, SamplingFactor};
-use sixthfinger::sensor::jpeg::{self, DecodeError, Unsupported};
+#[path = "common/picture.rs"]
+mod picture;
 
-/// A test image: smooth gradients, a sharp edge and fine texture.
-fn picture(w: usize, h: usize) -> Vec<u8> {
-    let mut rgb = vec![0u8; w * h * 3];
-    for y in 0..h {
-        for x in 0..w {
-            let i = (y * w + x) * 3;
-            let edge = if x > w / 3 { 200 } else { 60 };
-            let texture = ((x * 7 + y * 13) % 17) as u8 * 3;
-            rgb[i] = (x * 255 / w) as u8;
-            rgb[i + 1] = edge - texture;
-            rgb[i + 2] = (y * 255 / h) as u8 ^ texture;
-        }
-    }
-    rgb
-}
+use jpeg_encoder::{ColorType, Encoder, SamplingFactor};
+use picture::picture;
+use sixthfinger::sensor::jpeg::{self, DecodeError, Unsupported};
 
 /// `picture` as a JPEG: colour at `sampling`, or grey where it is `None`.
 fn encode(w: usize, h: usize, sampling: Option<SamplingFactor>, restart: u16, progressive: bool) -> Vec<u8> {

@@ -74,18 +74,19 @@ pub fn ms(v: f64) -> String {
     }
 }
 
-/// The processor's model and the cores this process may use.
+/// The processor's model, its cores, and the cores this process may use where fewer (`taskset`).
 fn machine() -> String {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|info| {
-            info.lines()
-                .find(|l| l.starts_with("model name"))
-                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
-        })
-        .unwrap_or_else(|| std::env::consts::ARCH.to_string());
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    format!("{cpu}, {cores} cores")
+    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let cpu = info
+        .lines()
+        .find(|l| l.starts_with("model name"))
+        .and_then(|l| l.split(':').nth(1))
+        .map_or_else(|| std::env::consts::ARCH.to_string(), |m| m.trim().to_string());
+    let cores = info.lines().filter(|l| l.starts_with("processor")).count().max(1);
+    match std::thread::available_parallelism().map_or(cores, |n| n.get()) {
+        mine if mine < cores => format!("{cpu}, {cores} cores, pinned to {mine}"),
+        _ => format!("{cpu}, {cores} cores"),
+    }
 }
 
 /// Today's date (UTC), as YYYY-MM-DD.

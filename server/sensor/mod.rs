@@ -92,7 +92,7 @@ pub enum SensorError {
     RatingStopped,
     /// A frame of a replayed recording that cannot be read.
     #[error("tactile sensor lost: {0}")]
-    Recording(String),
+    Recording(#[from] recording::FrameError),
     #[error("tactile sensor lost: the replay of {} ended after {frames} frames", .dir.display())]
     ReplayEnded { dir: std::path::PathBuf, frames: usize },
     /// A simulated camera's frame that its decoder refused (the real sensor's path).

@@ -86,6 +86,24 @@ pub enum RecordingError {
     Format { path: PathBuf, why: String },
 }
 
+/// A frame of a recording that does not decode: which recording, which frame, and why.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{}: frame {frame} {problem}", .dir.display())]
+pub struct FrameError {
+    pub dir: PathBuf,
+    pub frame: usize,
+    pub problem: FrameProblem,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FrameProblem {
+    /// jpeg-decoder's refusal, in its words.
+    #[error("is not a readable JPEG: {0}")]
+    NotJpeg(String),
+    #[error("is {width}×{height} {format:?}, not the recording's RGB size")]
+    WrongSize { width: u16, height: u16, format: jpeg_decoder::PixelFormat },
+}
+
 pub(crate) fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> RecordingError + '_ {
     move |source| RecordingError::Io { path: path.to_path_buf(), source }
 }
@@ -341,23 +359,16 @@ impl Recording {
     }
 
     /// Decodes frame `i` to RGB8.
-    pub fn decode_rgb(&self, i: usize) -> Result<Vec<u8>, RecordingError> {
+    pub fn decode_rgb(&self, i: usize) -> Result<Vec<u8>, FrameError> {
+        let bad = |problem| FrameError { dir: self.dir.clone(), frame: i, problem };
         let mut d = jpeg_decoder::Decoder::new(self.jpeg(i));
-        let rgb = d.decode().map_err(|e| RecordingError::Format {
-            path: self.dir.clone(),
-            why: format!("frame {i} is not a readable JPEG: {e}"),
-        })?;
+        let rgb = d.decode().map_err(|e| bad(FrameProblem::NotJpeg(e.to_string())))?;
         let info = d.info().expect("decoded");
         if (info.width as u32, info.height as u32) != (self.meta.width, self.meta.height)
             || info.pixel_format != jpeg_decoder::PixelFormat::RGB24
         {
-            return Err(RecordingError::Format {
-                path: self.dir.clone(),
-                why: format!(
-                    "frame {i} is {}×{} {:?}, not the recording's RGB size",
-                    info.width, info.height, info.pixel_format
-                ),
-            });
+            let (width, height, format) = (info.width, info.height, info.pixel_format);
+            return Err(bad(FrameProblem::WrongSize { width, height, format }));
         }
         Ok(rgb)
     }

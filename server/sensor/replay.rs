@@ -82,7 +82,7 @@ impl ReplaySource {
     }
 
     fn frame(&mut self, i: usize, captured: Instant) -> Result<Frame, SensorError> {
-        let rgb = self.recording.decode_rgb(i).map_err(|e| SensorError::Recording(e.to_string()))?;
+        let rgb = self.recording.decode_rgb(i)?;
         let m = &self.recording.meta;
         let frame = Frame {
             seq: self.seq,
