@@ -453,6 +453,18 @@ async fn dashboard_streams_and_runs_a_grasp(kind: Kind) {
     )
     .await;
     assert_eq!(s.state().await["state"], "idle");
+
+    // The results page: the logged trial's rate with its interval, and the CSV downloads.
+    b.goto(&s.url("/stats")).await;
+    b.until(
+        5.0,
+        "the rate and its interval",
+        "const t = document.querySelector('.stats-table'); return t && t.textContent.includes('water bottle') \
+         && t.textContent.includes('21–100 %')",
+    )
+    .await;
+    b.until(5.0, "the CSV links", "return document.querySelectorAll('.export-links a[download]').length === 2").await;
+    b.screenshot("results").await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -121,13 +121,19 @@ async fn pouring_into_a_held_cup_raises_the_grip_until_it_holds() {
         assert!(kinds.contains(&k), "stored event log has {k}: {kinds:?}");
     }
 
-    let (_, stats) = s.get("/api/v1/stats/objects").await;
+    let (_, mut stats) = s.get("/api/v1/stats/objects").await;
+    // One success in one trial: the 95 % Wilson interval is 21–100 %.
+    let low = stats[0]["ci_low"].take().as_f64().unwrap();
+    assert!((low - 0.2065).abs() < 5e-4, "{low}");
     assert_eq!(
         stats,
-        json!([{"object_id": cup["id"], "name": "paper cup", "attempts": 1, "successes": 1, "failures": 0, "success_rate": 1.0}])
+        json!([{"object_id": cup["id"], "name": "paper cup", "category": "", "attempts": 1, "successes": 1,
+                "failures": 0, "success_rate": 1.0, "ci_low": null, "ci_high": 1.0}])
     );
     let page = s.http.get(s.url("/stats")).send().await.unwrap().text().await.unwrap();
     assert!(page.contains("paper cup") && page.contains("100 %"), "stats page lists the rate");
+    assert!(page.contains("21–100 %"), "and its interval");
+    assert!(page.contains("/api/v1/trials.csv"), "and the CSV download");
     s.stop().await;
 }
 

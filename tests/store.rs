@@ -21,7 +21,7 @@ async fn a_grasp_running_at_a_crash_is_marked_aborted_at_the_next_start() {
     };
     {
         let store = Store::open(&path).await.unwrap();
-        store.add_object(&NewObject { name: "mug".into(), mass_g: Some(300.0), notes: String::new() }).await.unwrap();
+        store.add_object(&NewObject { name: "mug".into(), mass_g: Some(300.0), ..Default::default() }).await.unwrap();
         let started = Record::GraspStarted {
             id: 7,
             at_ms: 1000,
@@ -52,13 +52,13 @@ async fn a_grasp_running_at_a_crash_is_marked_aborted_at_the_next_start() {
         outcome: Outcome::Success,
         notes: String::new(),
     };
-    match store.add_trial(&trial(None)).await {
+    match store.add_trial(&trial(None), "alice").await {
         Err(StoreError::Conflict { field: "grasp_id", message }) => {
             assert!(message.contains("no finished grasp"), "{message}")
         }
         other => panic!("an aborted grasp is not the default target: {other:?}"),
     }
-    match store.add_trial(&trial(Some(7))).await {
+    match store.add_trial(&trial(Some(7)), "alice").await {
         Err(StoreError::Conflict { field: "grasp_id", message }) => assert!(message.contains("aborted"), "{message}"),
         other => panic!("an aborted grasp cannot be judged: {other:?}"),
     }

@@ -48,9 +48,9 @@ pub fn rule(method: &Method, route: &str) -> Rule {
     match (method.as_str(), route) {
         ("POST", "/session") => Open,
         ("POST", "/estop") => Stop,
-        ("POST", "/grasp/start" | "/grasp/release" | "/objects" | "/patients" | "/trials") | ("PUT", "/settings") => {
-            Control
-        }
+        ("POST", "/grasp/start" | "/grasp/release" | "/objects" | "/patients" | "/trials")
+        | ("POST", "/sessions" | "/sessions/{id}/close" | "/objects/paper-set")
+        | ("PUT", "/settings") => Control,
         ("POST", "/sim/pour" | "/sim/button") | ("PUT", "/sim/object" | "/sim/faults") => World,
         ("POST" | "DELETE", "/lease") => Lease,
         // One's own password: any role (the handler allows another's to admins only).
@@ -65,10 +65,17 @@ pub fn rule(method: &Method, route: &str) -> Rule {
             | "/objects"
             | "/patients"
             | "/trials"
+            | "/trials.csv"
+            | "/sessions"
+            | "/sessions/current"
+            | "/sessions/{id}"
             | "/grasps"
+            | "/grasps.csv"
             | "/grasps/{id}"
             | "/grasps/{id}/recording"
             | "/stats/objects"
+            | "/stats/patients"
+            | "/stats/sessions"
             | "/stream"
             | "/sim",
         )

@@ -61,6 +61,8 @@ pub struct StatRow {
     pub successes: i64,
     pub failures: i64,
     pub rate: String,
+    /// The rate's 95 % Wilson interval, "21–94 %".
+    pub interval: String,
 }
 
 #[derive(Template, WebTemplate)]
@@ -165,15 +167,22 @@ pub async fn dashboard(State(s): State<AppState>, Extension(Caller(p)): Extensio
 pub async fn stats(State(s): State<AppState>, Extension(Caller(p)): Extension<Caller>) -> Result<StatsPage, AppError> {
     let rows = s
         .store
-        .object_stats()
+        .object_stats(&Default::default())
         .await?
         .into_iter()
-        .map(|o| StatRow {
-            rate: o.success_rate.map(|r| format!("{:.0} %", r * 100.0)).unwrap_or_else(|| "—".into()),
-            name: o.name,
-            attempts: o.attempts,
-            successes: o.successes,
-            failures: o.failures,
+        .map(|o| {
+            let percent = |r: f64| format!("{:.0} %", r * 100.0);
+            StatRow {
+                rate: o.rate.success_rate.map(percent).unwrap_or_else(|| "—".into()),
+                interval: match (o.rate.ci_low, o.rate.ci_high) {
+                    (Some(l), Some(h)) => format!("{}–{}", percent(l).trim_end_matches(" %"), percent(h)),
+                    _ => "—".into(),
+                },
+                name: o.name,
+                attempts: o.rate.attempts,
+                successes: o.rate.successes,
+                failures: o.rate.failures,
+            }
         })
         .collect();
     Ok(StatsPage { version: VERSION, sim: s.sim.is_some(), who: Some(Who::from(&p)), rows })

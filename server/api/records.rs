@@ -1,11 +1,16 @@
-//! Patients, objects, trials, grasps and success rates: thin handlers over the store.
+//! Patients, objects, therapy sessions, trials, grasps, success rates and CSV exports: thin
+//! handlers over the store.
 
-use super::access::AuditNote;
+use super::access::{AuditNote, Caller};
 use super::{ApiJson, ApiPath, ApiQuery, ApiResult, AppError, AppState};
-use crate::store::{Grasp, GraspEvent, NewObject, NewPatient, NewTrial, Object, ObjectStats, Patient, Trial};
+use crate::store::{
+    Grasp, GraspEvent, NewObject, NewPatient, NewSession, NewTrial, Object, ObjectStats, Patient, StatsFilter,
+    TherapySession, Trial,
+};
 use axum::extract::State;
-use axum::http::StatusCode;
+use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
+use axum::Extension;
 use axum::Json;
 use serde::{Deserialize, Serialize};
 
@@ -41,6 +46,11 @@ pub async fn add_object(
     Ok((StatusCode::CREATED, Json(s.store.add_object(&o).await?)))
 }
 
+/// Adds the paper's nine objects that are missing; answers with those added.
+pub async fn add_paper_objects(State(s): State<AppState>) -> ApiResult<(StatusCode, Json<Vec<Object>>)> {
+    Ok((StatusCode::CREATED, Json(s.store.add_paper_objects().await?)))
+}
+
 /// An audited read: the patient registry.
 pub async fn patients(State(s): State<AppState>) -> ApiResult<Response> {
     let patients = s.store.patients().await?;
@@ -68,11 +78,82 @@ fn with_note(body: impl IntoResponse, note: AuditNote) -> Response {
     r
 }
 
+/// Logs a trial; the caller is who logged it.
 pub async fn add_trial(
     State(s): State<AppState>,
+    Extension(Caller(p)): Extension<Caller>,
     ApiJson(t): ApiJson<NewTrial>,
 ) -> ApiResult<(StatusCode, Json<Trial>)> {
-    Ok((StatusCode::CREATED, Json(s.store.add_trial(&t).await?)))
+    Ok((StatusCode::CREATED, Json(s.store.add_trial(&t, &p.label()).await?)))
+}
+
+/// A session's id in the path.
+#[derive(Deserialize)]
+pub struct SessionId {
+    id: i64,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SessionQuery {
+    patient_id: Option<i64>,
+    limit: Option<i64>,
+}
+
+/// An audited read: sessions name their patients.
+pub async fn sessions(State(s): State<AppState>, ApiQuery(q): ApiQuery<SessionQuery>) -> ApiResult<Response> {
+    let limit = Limit { limit: q.limit }.get()?;
+    let sessions = s.store.sessions(q.patient_id, limit).await?;
+    let note = AuditNote::read(format!("read {} therapy session(s)", sessions.len()));
+    Ok(with_note(Json(sessions), note))
+}
+
+/// The open session, or null.
+pub async fn current_session(State(s): State<AppState>) -> ApiResult<Json<Option<TherapySession>>> {
+    Ok(Json(s.store.current_session().await?))
+}
+
+pub async fn session(State(s): State<AppState>, ApiPath(SessionId { id }): ApiPath<SessionId>) -> ApiResult<Response> {
+    let session = s.store.session(id).await?;
+    let note = AuditNote::read(format!("read therapy session #{id}"));
+    Ok(with_note(Json(session), note))
+}
+
+/// Opens a session for a patient; the caller is its therapist.
+pub async fn open_session(
+    State(s): State<AppState>,
+    Extension(Caller(p)): Extension<Caller>,
+    ApiJson(new): ApiJson<NewSession>,
+) -> ApiResult<(StatusCode, Json<TherapySession>)> {
+    Ok((StatusCode::CREATED, Json(s.store.open_session(&new, &p.label()).await?)))
+}
+
+pub async fn close_session(
+    State(s): State<AppState>,
+    ApiPath(SessionId { id }): ApiPath<SessionId>,
+) -> ApiResult<Json<TherapySession>> {
+    Ok(Json(s.store.close_session(id).await?))
+}
+
+/// A CSV download, audited as a read of patient records.
+fn csv(name: &str, (body, rows): (String, usize)) -> Response {
+    let note = AuditNote::read(format!("exported {rows} {name} as CSV"));
+    let response = (
+        [
+            (header::CONTENT_TYPE, "text/csv; charset=utf-8".to_string()),
+            (header::CONTENT_DISPOSITION, format!("attachment; filename=\"sixthfinger-{name}.csv\"")),
+        ],
+        body,
+    );
+    with_note(response, note)
+}
+
+pub async fn trials_csv(State(s): State<AppState>) -> ApiResult<Response> {
+    Ok(csv("trials", s.store.trials_csv().await?))
+}
+
+pub async fn grasps_csv(State(s): State<AppState>) -> ApiResult<Response> {
+    Ok(csv("grasps", s.store.grasps_csv().await?))
 }
 
 pub async fn grasps(State(s): State<AppState>, ApiQuery(l): ApiQuery<Limit>) -> ApiResult<Json<Vec<Grasp>>> {
@@ -132,6 +213,71 @@ pub async fn grasp_recording(
     Ok(Json(RecordingInfo { id, size_bytes, complete, meta }))
 }
 
-pub async fn object_stats(State(s): State<AppState>) -> ApiResult<Json<Vec<ObjectStats>>> {
-    Ok(Json(s.store.object_stats().await?))
+/// `?patient_id=N&object_id=N&from=YYYY-MM-DD&to=YYYY-MM-DD`: which trials a rate counts (the
+/// dates are UTC days, both included).
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StatsQuery {
+    patient_id: Option<i64>,
+    object_id: Option<i64>,
+    from: Option<String>,
+    to: Option<String>,
+}
+
+impl StatsQuery {
+    fn filter(&self) -> ApiResult<StatsFilter> {
+        let day = |field: &'static str, v: &Option<String>, next: bool| -> ApiResult<Option<i64>> {
+            let Some(v) = v else { return Ok(None) };
+            let ms = day_start_ms(v).ok_or_else(|| {
+                AppError::invalid(field, format!("`{v}` is no date: give it as YYYY-MM-DD, e.g. 2026-12-25"))
+            })?;
+            Ok(Some(if next { ms + 86_400_000 } else { ms }))
+        };
+        let filter = StatsFilter {
+            patient_id: self.patient_id,
+            object_id: self.object_id,
+            from_ms: day("from", &self.from, false)?,
+            to_ms: day("to", &self.to, true)?,
+        };
+        if let (Some(a), Some(b)) = (filter.from_ms, filter.to_ms) {
+            if a >= b {
+                return Err(AppError::invalid("to", "`to` is before `from`"));
+            }
+        }
+        Ok(filter)
+    }
+}
+
+/// The start of the UTC day `YYYY-MM-DD`, Unix milliseconds.
+fn day_start_ms(v: &str) -> Option<i64> {
+    let mut parts = v.split('-');
+    let (y, m, d) = (parts.next()?, parts.next()?, parts.next()?);
+    if parts.next().is_some() || y.len() != 4 || m.len() != 2 || d.len() != 2 {
+        return None;
+    }
+    let month = time::Month::try_from(m.parse::<u8>().ok()?).ok()?;
+    let date = time::Date::from_calendar_date(y.parse().ok()?, month, d.parse().ok()?).ok()?;
+    Some(date.midnight().assume_utc().unix_timestamp() * 1000)
+}
+
+/// Success per object, with intervals.
+pub async fn object_stats(
+    State(s): State<AppState>,
+    ApiQuery(q): ApiQuery<StatsQuery>,
+) -> ApiResult<Json<Vec<ObjectStats>>> {
+    Ok(Json(s.store.object_stats(&q.filter()?).await?))
+}
+
+/// Success per patient, with intervals: an audited read (it names patients).
+pub async fn patient_stats(State(s): State<AppState>, ApiQuery(q): ApiQuery<StatsQuery>) -> ApiResult<Response> {
+    let rows = s.store.patient_stats(&q.filter()?).await?;
+    let note = AuditNote::read(format!("read the success rates of {} patient(s)", rows.len()));
+    Ok(with_note(Json(rows), note))
+}
+
+/// Success per therapy session, oldest first: with `patient_id`, that patient's trend.
+pub async fn session_stats(State(s): State<AppState>, ApiQuery(q): ApiQuery<StatsQuery>) -> ApiResult<Response> {
+    let rows = s.store.session_stats(&q.filter()?).await?;
+    let note = AuditNote::read(format!("read the success rates of {} session(s)", rows.len()));
+    Ok(with_note(Json(rows), note))
 }

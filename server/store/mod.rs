@@ -1,11 +1,14 @@
 //! Persistence: SQLite through sqlx, schema in `migrations/`. Queries are checked at run time, so
 //! building needs no database.
 
+pub mod export;
 pub mod recorder;
+mod sessions;
 pub mod text;
 mod trials;
 
-pub use trials::{NewTrial, ObjectStats, Outcome, Trial};
+pub use sessions::{NewSession, Side, TherapySession};
+pub use trials::{GroupStats, NewTrial, ObjectStats, Outcome, StatsFilter, Trial};
 
 use crate::domain::settings::GraspSettings;
 use crate::domain::trial::{EventKind, Record};
@@ -55,10 +58,14 @@ pub struct Object {
     pub name: String,
     pub mass_g: Option<f64>,
     pub notes: String,
+    /// What kind of object ("fruit", "container", …; empty when not given).
+    pub category: String,
+    /// Its id in the YCB object set, where it has one (e.g. `011_banana`).
+    pub ycb_id: Option<String>,
     pub created_at_ms: i64,
 }
 
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct NewObject {
     pub name: String,
@@ -66,6 +73,10 @@ pub struct NewObject {
     pub mass_g: Option<f64>,
     #[serde(default)]
     pub notes: String,
+    #[serde(default)]
+    pub category: String,
+    #[serde(default)]
+    pub ycb_id: Option<String>,
 }
 
 #[derive(Debug, Clone, Serialize, sqlx::FromRow)]
@@ -73,6 +84,8 @@ pub struct Grasp {
     pub id: i64,
     pub object_id: Option<i64>,
     pub patient_id: Option<i64>,
+    /// The therapy session open when it started, if one was (and it was the session's patient).
+    pub session_id: Option<i64>,
     pub started_at_ms: i64,
     pub ended_at_ms: Option<i64>,
     /// `released`, `no_contact`, `contact_lost`, `estop`, `fault`, `aborted`; null while running.
@@ -93,6 +106,24 @@ pub struct GraspEvent {
     pub message: String,
     pub current_ma: Option<i64>,
 }
+
+/// The paper's nine objects: name, category, YCB id.
+pub const PAPER_OBJECTS: [(&str, &str, Option<&str>); 9] = [
+    ("apple", "fruit", Some("013_apple")),
+    ("paper cup", "container", None),
+    ("capsicum", "vegetable", None),
+    ("orange", "fruit", Some("017_orange")),
+    ("tomato", "vegetable", None),
+    ("plastic bottle", "container", None),
+    ("gelatin box", "box", Some("009_gelatin_box")),
+    ("bread", "food", None),
+    ("jam jar", "container", None),
+];
+
+const GRASP_SELECT: &str =
+    "SELECT g.id, g.object_id, g.patient_id, g.session_id, g.started_at_ms, g.ended_at_ms, g.end_reason, \
+     g.peak_current_ma, g.slip_count, t.id AS trial_id, g.detectors, g.models_json AS models \
+     FROM grasps g LEFT JOIN trials t ON t.grasp_id = g.id";
 
 #[derive(Clone)]
 pub struct Store {
@@ -210,9 +241,29 @@ impl Store {
     }
 
     pub async fn objects(&self) -> Result<Vec<Object>> {
-        Ok(sqlx::query_as("SELECT id, name, mass_g, notes, created_at_ms FROM objects ORDER BY name")
+        Ok(sqlx::query_as("SELECT id, name, mass_g, notes, category, ycb_id, created_at_ms FROM objects ORDER BY name")
             .fetch_all(&self.pool)
             .await?)
+    }
+
+    /// Adds the nine objects of the paper's experiment that are not in the
+    /// registry yet, with their category and YCB id where the YCB set has one; returns those added.
+    pub async fn add_paper_objects(&self) -> Result<Vec<Object>> {
+        let have: Vec<(String,)> = sqlx::query_as("SELECT name FROM objects").fetch_all(&self.pool).await?;
+        let mut added = Vec::new();
+        for (name, category, ycb_id) in PAPER_OBJECTS {
+            if have.iter().any(|(n,)| n.eq_ignore_ascii_case(name)) {
+                continue;
+            }
+            let new = NewObject {
+                name: name.into(),
+                category: category.into(),
+                ycb_id: ycb_id.map(String::from),
+                ..Default::default()
+            };
+            added.push(self.add_object(&new).await?);
+        }
+        Ok(added)
     }
 
     pub async fn add_object(&self, o: &NewObject) -> Result<Object> {
@@ -226,37 +277,39 @@ impl Store {
                 });
             }
         }
-        let r = sqlx::query_as("INSERT INTO objects (name, mass_g, notes, created_at_ms) VALUES (?, ?, ?, ?) RETURNING id, name, mass_g, notes, created_at_ms")
-            .bind(&name)
-            .bind(o.mass_g)
-            .bind(notes)
-            .bind(unix_ms_now())
-            .fetch_one(&self.pool)
-            .await;
+        let category = match o.category.trim() {
+            "" => String::new(),
+            c => text::name("category", c, 40)?,
+        };
+        let ycb_id = o.ycb_id.as_deref().map(|y| text::name("ycb_id", y, 40)).transpose()?;
+        let r = sqlx::query_as(
+            "INSERT INTO objects (name, mass_g, notes, category, ycb_id, created_at_ms) VALUES (?, ?, ?, ?, ?, ?) \
+             RETURNING id, name, mass_g, notes, category, ycb_id, created_at_ms",
+        )
+        .bind(&name)
+        .bind(o.mass_g)
+        .bind(notes)
+        .bind(category)
+        .bind(ycb_id)
+        .bind(unix_ms_now())
+        .fetch_one(&self.pool)
+        .await;
         unique(r, "name", || format!("an object named `{name}` already exists"))
     }
 
     pub async fn grasps(&self, limit: i64) -> Result<Vec<Grasp>> {
-        Ok(sqlx::query_as(
-            "SELECT g.id, g.object_id, g.patient_id, g.started_at_ms, g.ended_at_ms, g.end_reason, g.peak_current_ma, g.slip_count, t.id AS trial_id, \
-             g.detectors, g.models_json AS models \
-             FROM grasps g LEFT JOIN trials t ON t.grasp_id = g.id ORDER BY g.id DESC LIMIT ?",
-        )
-        .bind(limit)
-        .fetch_all(&self.pool)
-        .await?)
+        Ok(sqlx::query_as(sqlx::AssertSqlSafe(format!("{GRASP_SELECT} ORDER BY g.id DESC LIMIT ?")))
+            .bind(limit)
+            .fetch_all(&self.pool)
+            .await?)
     }
 
     pub async fn grasp(&self, id: i64) -> Result<Grasp> {
-        sqlx::query_as(
-            "SELECT g.id, g.object_id, g.patient_id, g.started_at_ms, g.ended_at_ms, g.end_reason, g.peak_current_ma, g.slip_count, t.id AS trial_id, \
-             g.detectors, g.models_json AS models \
-             FROM grasps g LEFT JOIN trials t ON t.grasp_id = g.id WHERE g.id = ?",
-        )
-        .bind(id)
-        .fetch_optional(&self.pool)
-        .await?
-        .ok_or_else(|| StoreError::NotFound(format!("no grasp #{id}")))
+        sqlx::query_as(sqlx::AssertSqlSafe(format!("{GRASP_SELECT} WHERE g.id = ?")))
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await?
+            .ok_or_else(|| StoreError::NotFound(format!("no grasp #{id}")))
     }
 
     pub async fn grasp_events(&self, id: i64) -> Result<Vec<GraspEvent>> {
@@ -271,9 +324,12 @@ impl Store {
     pub async fn apply(&self, record: &Record) -> Result<()> {
         match record {
             Record::GraspStarted { id, at_ms, object_id, patient_id, settings, detectors } => {
+                // The open session takes the grasp when it names no patient or the session's.
                 sqlx::query(
-                    "INSERT INTO grasps (id, object_id, patient_id, started_at_ms, settings_json, detectors, models_json) \
-                     VALUES (?, ?, ?, ?, ?, ?, ?)",
+                    "WITH open AS (SELECT id, patient_id FROM therapy_sessions WHERE ended_at_ms IS NULL \
+                         AND (?3 IS NULL OR patient_id = ?3)) \
+                     INSERT INTO grasps (id, object_id, patient_id, session_id, started_at_ms, settings_json, detectors, models_json) \
+                     VALUES (?1, ?2, COALESCE(?3, (SELECT patient_id FROM open)), (SELECT id FROM open), ?4, ?5, ?6, ?7)",
                 )
                 .bind(id)
                 .bind(object_id)

@@ -1,6 +1,7 @@
 //! The therapist's trials: the outcome logged for a finished grasp, and the success per object.
 
 use super::{text, unique, Result, Store, StoreError};
+use crate::domain::rate::Rate;
 use crate::provenance::ModelFile;
 use crate::units::unix_ms_now;
 use serde::{Deserialize, Serialize};
@@ -45,6 +46,10 @@ pub struct Trial {
     pub object_name: String,
     pub patient_id: Option<i64>,
     pub patient_code: Option<String>,
+    /// The therapy session its grasp belonged to, if any.
+    pub session_id: Option<i64>,
+    /// The account that logged it (null for trials logged before accounts were named).
+    pub logged_by: Option<String>,
     pub outcome: String,
     pub notes: String,
     pub started_at_ms: i64,
@@ -63,16 +68,54 @@ pub struct Trial {
 pub struct ObjectStats {
     pub object_id: i64,
     pub name: String,
-    pub attempts: i64,
-    pub successes: i64,
-    pub failures: i64,
-    /// successes / attempts; null before the first trial.
-    pub success_rate: Option<f64>,
+    pub category: String,
+    /// Attempts, successes, failures, the rate and its 95 % Wilson interval (`ci_low`,
+    /// `ci_high`); the rate and interval are null before the first trial.
+    #[serde(flatten)]
+    #[sqlx(skip)]
+    pub rate: Rate,
+    #[serde(skip)]
+    attempts: i64,
+    #[serde(skip)]
+    successes: i64,
+}
+
+/// Which trials a success rate counts: one patient's, one object's, those whose grasp started
+/// within `from_ms..to_ms`; each bound absent lets all through.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct StatsFilter {
+    pub patient_id: Option<i64>,
+    pub object_id: Option<i64>,
+    pub from_ms: Option<i64>,
+    pub to_ms: Option<i64>,
+}
+
+/// The filter as SQL over `t` (trials) and `g` (their grasps), its four parameters in
+/// [`StatsFilter`]'s order.
+const FILTERED: &str = "(?1 IS NULL OR t.patient_id = ?1) AND (?2 IS NULL OR t.object_id = ?2) \
+     AND (?3 IS NULL OR g.started_at_ms >= ?3) AND (?4 IS NULL OR g.started_at_ms < ?4)";
+
+/// A success rate of a group of trials: a patient's or a session's.
+#[derive(Debug, Clone, Serialize, sqlx::FromRow)]
+pub struct GroupStats {
+    /// The patient's or the session's id.
+    pub id: i64,
+    /// The patient's code.
+    pub label: String,
+    /// When the session started (sessions only).
+    pub started_at_ms: Option<i64>,
+    #[serde(flatten)]
+    #[sqlx(skip)]
+    pub rate: Rate,
+    #[serde(skip)]
+    attempts: i64,
+    #[serde(skip)]
+    successes: i64,
 }
 
 const TRIAL_SELECT: &str =
     "SELECT t.id, t.grasp_id, t.object_id, o.name AS object_name, t.patient_id, p.code AS patient_code, \
-     t.outcome, t.notes, g.started_at_ms, g.ended_at_ms, g.ended_at_ms - g.started_at_ms AS duration_ms, g.end_reason, \
+     t.session_id, t.logged_by, t.outcome, t.notes, g.started_at_ms, g.ended_at_ms, g.ended_at_ms - g.started_at_ms AS duration_ms, g.end_reason, \
      g.peak_current_ma, g.slip_count, t.created_at_ms, g.detectors, g.models_json AS models \
      FROM trials t JOIN grasps g ON g.id = t.grasp_id JOIN objects o ON o.id = t.object_id \
      LEFT JOIN patients p ON p.id = t.patient_id";
@@ -80,7 +123,8 @@ const TRIAL_SELECT: &str =
 impl Store {
     /// Logs the therapist's outcome for a finished grasp, filling timing, peak current and slip
     /// count from the grasp itself.
-    pub async fn add_trial(&self, t: &NewTrial) -> Result<Trial> {
+    /// Logs the outcome `t`, by the account `logged_by`; the trial joins its grasp's session.
+    pub async fn add_trial(&self, t: &NewTrial, logged_by: &str) -> Result<Trial> {
         let grasp = match t.grasp_id {
             Some(id) => self.grasp(id).await?,
             None => {
@@ -140,11 +184,14 @@ impl Store {
             }
         }
         let r = sqlx::query_as::<_, (i64,)>(
-            "INSERT INTO trials (grasp_id, object_id, patient_id, outcome, notes, created_at_ms) VALUES (?, ?, ?, ?, ?, ?) RETURNING id",
+            "INSERT INTO trials (grasp_id, object_id, patient_id, session_id, logged_by, outcome, notes, created_at_ms) \
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
         )
         .bind(grasp.id)
         .bind(object_id)
         .bind(patient_id)
+        .bind(grasp.session_id)
+        .bind(logged_by)
         .bind(t.outcome.as_str())
         .bind(text::notes("notes", &t.notes)?)
         .bind(unix_ms_now())
@@ -169,15 +216,65 @@ impl Store {
         Ok(sqlx::query_as(sqlx::AssertSqlSafe(sql)).bind(limit).fetch_all(&self.pool).await?)
     }
 
-    /// Attempts and successes per object, objects without trials included.
-    pub async fn object_stats(&self) -> Result<Vec<ObjectStats>> {
-        Ok(sqlx::query_as(
-            "SELECT o.id AS object_id, o.name, COUNT(t.id) AS attempts, \
-             COALESCE(SUM(t.outcome = 'success'), 0) AS successes, COALESCE(SUM(t.outcome = 'failure'), 0) AS failures, \
-             CASE WHEN COUNT(t.id) = 0 THEN NULL ELSE CAST(SUM(t.outcome = 'success') AS REAL) / COUNT(t.id) END AS success_rate \
-             FROM objects o LEFT JOIN trials t ON t.object_id = o.id GROUP BY o.id ORDER BY o.name",
-        )
+    /// Attempts and successes per object with their interval, objects without trials included;
+    /// only the trials `filter` lets through count.
+    pub async fn object_stats(&self, filter: &StatsFilter) -> Result<Vec<ObjectStats>> {
+        let mut rows: Vec<ObjectStats> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+            "SELECT o.id AS object_id, o.name, o.category, COUNT(t.id) AS attempts, \
+             COALESCE(SUM(t.outcome = 'success'), 0) AS successes \
+             FROM objects o LEFT JOIN (trials t JOIN grasps g ON g.id = t.grasp_id) ON t.object_id = o.id AND {FILTERED} \
+             GROUP BY o.id ORDER BY o.name"
+        )))
+        .bind(filter.patient_id)
+        .bind(filter.object_id)
+        .bind(filter.from_ms)
+        .bind(filter.to_ms)
         .fetch_all(&self.pool)
-        .await?)
+        .await?;
+        for r in &mut rows {
+            r.rate = Rate::of(r.successes, r.attempts);
+        }
+        Ok(rows)
+    }
+
+    /// Attempts and successes per patient (patients with trials only) under `filter`.
+    pub async fn patient_stats(&self, filter: &StatsFilter) -> Result<Vec<GroupStats>> {
+        self.group_stats(
+            "SELECT p.id, p.code AS label, NULL AS started_at_ms, COUNT(t.id) AS attempts, \
+             COALESCE(SUM(t.outcome = 'success'), 0) AS successes \
+             FROM trials t JOIN grasps g ON g.id = t.grasp_id JOIN patients p ON p.id = t.patient_id",
+            "GROUP BY p.id ORDER BY p.code",
+            filter,
+        )
+        .await
+    }
+
+    /// Attempts and successes per therapy session, oldest first (a patient's trend, with
+    /// `patient_id`), under `filter`.
+    pub async fn session_stats(&self, filter: &StatsFilter) -> Result<Vec<GroupStats>> {
+        self.group_stats(
+            "SELECT s.id, p.code AS label, s.started_at_ms, COUNT(t.id) AS attempts, \
+             COALESCE(SUM(t.outcome = 'success'), 0) AS successes \
+             FROM trials t JOIN grasps g ON g.id = t.grasp_id JOIN therapy_sessions s ON s.id = t.session_id \
+             JOIN patients p ON p.id = s.patient_id",
+            "GROUP BY s.id ORDER BY s.started_at_ms, s.id",
+            filter,
+        )
+        .await
+    }
+
+    async fn group_stats(&self, select: &str, group: &str, filter: &StatsFilter) -> Result<Vec<GroupStats>> {
+        let mut rows: Vec<GroupStats> =
+            sqlx::query_as(sqlx::AssertSqlSafe(format!("{select} WHERE {FILTERED} {group}")))
+                .bind(filter.patient_id)
+                .bind(filter.object_id)
+                .bind(filter.from_ms)
+                .bind(filter.to_ms)
+                .fetch_all(&self.pool)
+                .await?;
+        for r in &mut rows {
+            r.rate = Rate::of(r.successes, r.attempts);
+        }
+        Ok(rows)
     }
 }
