@@ -465,6 +465,46 @@ async fn dashboard_streams_and_runs_a_grasp(kind: Kind) {
     .await;
     b.until(5.0, "the CSV links", "return document.querySelectorAll('.export-links a[download]').length === 2").await;
     b.screenshot("results").await;
+
+    // A therapy session opened and closed on the dashboard (tests/sessions.rs: what joins it).
+    b.goto(&s.url("/")).await;
+    b.until(5.0, "the session form", "return !document.querySelector('#therapy-form').hidden").await;
+    // The patient added as a therapist adds one, under the grasp card's patient picker.
+    b.js("document.querySelector('#patient-add-form').closest('details').open = true").await;
+    b.type_into("#patient-add-form input[name=code]", "P-100").await;
+    b.click("#patient-add-form button[type=submit]").await;
+    b.until(
+        5.0,
+        "the patient offered",
+        "return [...document.querySelectorAll('#therapy-patient option')].some(o => o.textContent === 'P-100')",
+    )
+    .await;
+    b.click("#therapy-form button[type=submit]").await;
+    b.until(
+        5.0,
+        "a missing patient named",
+        "return document.querySelector('#therapy-patient').classList.contains('invalid')",
+    )
+    .await;
+    b.js("const s = document.querySelector('#therapy-patient'); \
+         s.value = [...s.options].find(o => o.textContent === 'P-100').value; s.dispatchEvent(new Event('change'))")
+        .await;
+    b.click("#therapy-form input[value=left]").await;
+    b.click("#therapy-form button[type=submit]").await;
+    b.until(
+        5.0,
+        "the open session shown",
+        "const p = document.querySelector('#therapy-summary'); return !document.querySelector('#therapy-open').hidden \
+         && p.textContent.startsWith('P-100 · left hand')",
+    )
+    .await;
+    let (_, current) = s.get("/api/v1/sessions/current").await;
+    assert_eq!(current["patient_code"], "P-100", "{current}");
+    b.screenshot("dashboard-session").await;
+    b.click("#therapy-close").await;
+    b.until(5.0, "the form again", "return !document.querySelector('#therapy-form').hidden").await;
+    let (_, current) = s.get("/api/v1/sessions/current").await;
+    assert!(current.is_null(), "closed: {current}");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

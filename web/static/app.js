@@ -25,6 +25,7 @@ import { initRecords, loadObjects, loadPatients } from "./js/records.js";
 import { signedIn } from "./js/session.js";
 import { initSettings, loadedSettings, loadSettings, syncSettings } from "./js/settings.js";
 import { initSimPanel } from "./js/sim.js";
+import { initTherapy, loadTherapy } from "./js/therapy.js";
 import { checkSilence, isLive, setStreamFps, startStream, streamStatus } from "./js/stream.js";
 import { expectFrames, initTactile, noteSensorAge, refreshTactile, showFrame } from "./js/tactile.js";
 import { initTrials, loadTrials, offerTrial } from "./js/trials.js";
@@ -50,7 +51,10 @@ function onTelemetry(t) {
 function onEvent(e) {
   const kind = addEvent(e);
   if (kind === "slip") markSlip(e.t_ms);
-  if (kind === "grasp_saved" && e.grasp_id != null) offerTrial(e.grasp_id, lastGrasp());
+  if (kind === "grasp_saved" && e.grasp_id != null) {
+    offerTrial(e.grasp_id, lastGrasp());
+    loadTherapy().catch(() => {});
+  }
 }
 
 function onFrame(data) {
@@ -72,6 +76,7 @@ function loadInitialData() {
     loadObjects(),
     loadPatients(),
     loadTrials(),
+    loadTherapy(),
     api("GET", "/state").then((t) => { if (t && !isLive()) onTelemetry(t); }),
   ];
   for (const t of tasks) t.catch((e) => reportError(e));
@@ -93,6 +98,7 @@ function applyRole(role) {
 }
 
 applyRole(signedIn().role);
+initTherapy({ canChange: signedIn().role !== "observer" });
 initGrasp({ onEnded: (g) => offerTrial(g.id, g) });
 initRecords();
 initTrials();

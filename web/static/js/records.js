@@ -3,6 +3,7 @@
 import { api } from "./api.js";
 import { $ } from "./dom.js";
 import { announce } from "./notices.js";
+import { fillTherapyPatients } from "./therapy.js";
 import { clearInvalid, clearOnEdit, markInvalid, reportError } from "./validation.js";
 
 export function initRecords() {
@@ -25,6 +26,7 @@ export async function loadObjects(selectId = null) {
 export async function loadPatients(selectId = null) {
   const patients = await api("GET", "/patients");
   fillSelect($("patient"), patients, (p) => p.code, selectId);
+  fillTherapyPatients(patients);
 }
 
 /** Refills a select and keeps the current choice, unless `selectId` says which one to pick. */
