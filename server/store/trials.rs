@@ -72,12 +72,8 @@ pub struct ObjectStats {
     /// Attempts, successes, failures, the rate and its 95 % Wilson interval (`ci_low`,
     /// `ci_high`); the rate and interval are null before the first trial.
     #[serde(flatten)]
-    #[sqlx(skip)]
+    #[sqlx(flatten)]
     pub rate: Rate,
-    #[serde(skip)]
-    attempts: i64,
-    #[serde(skip)]
-    successes: i64,
 }
 
 /// Which trials a success rate counts: one patient's, one object's, those whose grasp started
@@ -95,6 +91,14 @@ pub struct StatsFilter {
 const FILTERED: &str = "(?1 IS NULL OR t.patient_id = ?1) AND (?2 IS NULL OR t.object_id = ?2) \
      AND (?3 IS NULL OR g.started_at_ms >= ?3) AND (?4 IS NULL OR g.started_at_ms < ?4)";
 
+/// A rate read from a row's `attempts` and `successes` columns.
+impl<'r> sqlx::FromRow<'r, sqlx::sqlite::SqliteRow> for Rate {
+    fn from_row(row: &'r sqlx::sqlite::SqliteRow) -> std::result::Result<Rate, sqlx::Error> {
+        use sqlx::Row;
+        Ok(Rate::of(row.try_get("successes")?, row.try_get("attempts")?))
+    }
+}
+
 /// A success rate of a group of trials: a patient's or a session's.
 #[derive(Debug, Clone, Serialize, sqlx::FromRow)]
 pub struct GroupStats {
@@ -105,12 +109,8 @@ pub struct GroupStats {
     /// When the session started (sessions only).
     pub started_at_ms: Option<i64>,
     #[serde(flatten)]
-    #[sqlx(skip)]
+    #[sqlx(flatten)]
     pub rate: Rate,
-    #[serde(skip)]
-    attempts: i64,
-    #[serde(skip)]
-    successes: i64,
 }
 
 const TRIAL_SELECT: &str =
@@ -219,7 +219,7 @@ impl Store {
     /// Attempts and successes per object with their interval, objects without trials included;
     /// only the trials `filter` lets through count.
     pub async fn object_stats(&self, filter: &StatsFilter) -> Result<Vec<ObjectStats>> {
-        let mut rows: Vec<ObjectStats> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+        Ok(sqlx::query_as(sqlx::AssertSqlSafe(format!(
             "SELECT o.id AS object_id, o.name, o.category, COUNT(t.id) AS attempts, \
              COALESCE(SUM(t.outcome = 'success'), 0) AS successes \
              FROM objects o LEFT JOIN (trials t JOIN grasps g ON g.id = t.grasp_id) ON t.object_id = o.id AND {FILTERED} \
@@ -230,11 +230,7 @@ impl Store {
         .bind(filter.from_ms)
         .bind(filter.to_ms)
         .fetch_all(&self.pool)
-        .await?;
-        for r in &mut rows {
-            r.rate = Rate::of(r.successes, r.attempts);
-        }
-        Ok(rows)
+        .await?)
     }
 
     /// Attempts and successes per patient (patients with trials only) under `filter`.
@@ -264,17 +260,12 @@ impl Store {
     }
 
     async fn group_stats(&self, select: &str, group: &str, filter: &StatsFilter) -> Result<Vec<GroupStats>> {
-        let mut rows: Vec<GroupStats> =
-            sqlx::query_as(sqlx::AssertSqlSafe(format!("{select} WHERE {FILTERED} {group}")))
-                .bind(filter.patient_id)
-                .bind(filter.object_id)
-                .bind(filter.from_ms)
-                .bind(filter.to_ms)
-                .fetch_all(&self.pool)
-                .await?;
-        for r in &mut rows {
-            r.rate = Rate::of(r.successes, r.attempts);
-        }
-        Ok(rows)
+        Ok(sqlx::query_as(sqlx::AssertSqlSafe(format!("{select} WHERE {FILTERED} {group}")))
+            .bind(filter.patient_id)
+            .bind(filter.object_id)
+            .bind(filter.from_ms)
+            .bind(filter.to_ms)
+            .fetch_all(&self.pool)
+            .await?)
     }
 }
